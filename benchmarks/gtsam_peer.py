@@ -13,15 +13,19 @@ Figures (printed and written to benchmarks/results/gtsam_peer.json):
    hand: p50, p99, max, first call (jaxpush: compile), and RMSE against ground truth; and
    each estimator's RMS distance from the exact filtered MAP (the full-history problem
    solved to convergence at every tick), which tells a better estimate of the same
-   posterior from a lucky approximation. jaxpush runs with the hardware-loop set-up of
+   posterior from a lucky approximation.
+3. **RMSE over several logs** (``--accuracy-seeds``, default 5): jaxpush's window, ISAM2,
+   IncrementalFixedLagSmoother and the exact filtered MAP on streams of 5 standard-procedure
+   logs, per log and the mean, so that one log's luck does not decide the RMSE comparison. jaxpush runs with the hardware-loop set-up of
    :mod:`jaxpush.realtime` (one XLA worker thread, the caller beside it) unless
    ``--default-threads``; GTSAM runs on all CPUs.
    GTSAM's per-tick time includes building that tick's factors (``CustomFactor`` objects
    whose residuals and Jacobians run in Python), as jaxpush's includes preparing its tick.
 
 Usage: ``python benchmarks/gtsam_peer.py [--quick]`` (full: 2000 ticks of 2 logs for the optimum, a 1500-tick
-stream, about 10 min; ``--quick``: one 500-tick log, a 400-tick stream, about 1 min, written
-to ``gtsam_peer_quick.json`` so that it never overwrites the full figures).
+stream and 5 logs of 1500 ticks for the RMSE, about 13 min; ``--quick``: one 500-tick log, a
+400-tick stream and 2 logs of 400 ticks, about 2 min, written to ``gtsam_peer_quick.json`` so
+that it never overwrites the full figures).
 Needs the ``bench`` extra (``pip install -e ".[bench]"``) for gtsam.
 """
 
@@ -177,6 +181,36 @@ def stream_gtsam(kind, meas, truth, t, shape, params, lag_ticks) -> dict:
     return _summary(name, times, estimates, truth, first_s)
 
 
+def accuracy_over_logs(seeds, ticks, lag) -> dict:
+    """RMSE (mm, deg) on ``ticks``-tick streams of several standard-procedure logs: jaxpush's
+    window, ISAM2, IncrementalFixedLagSmoother and the exact filtered MAP (BatchFixedLagSmoother,
+    at ~0.1 s a tick, only in the one timed stream). Per seed and the mean over seeds."""
+    names = ("jaxpush", "ISAM2", "IncrementalFixedLagSmoother", "filtered_map")
+    per_seed = []
+    for seed in seeds:
+        run = jaxpush.sim.standard_procedure("rect1", "plywood", seed=seed)
+        params = run.default_params()
+        T = min(len(run), ticks)
+        meas, truth, t = run.measurements[:T], run.truth[:T], run.t[:T]
+        est = jaxpush.WindowEstimator(run.shape, params, size=lag, iterations=2)
+        poses = {"jaxpush": np.asarray(est.run(meas, jaxpush.vision_baseline(meas)[0])),
+                 "filtered_map": filtered_map(meas, run.shape, params)}
+        for kind in ("ISAM2", "IncrementalFixedLagSmoother"):
+            poses[kind] = stream_gtsam(kind, meas, truth, t, run.shape, params, lag)["estimates"]
+        row = {"seed": seed, "ticks": T}
+        for name in names:
+            e = jaxpush.metrics.rmse(poses[name], truth)
+            row[name] = {"trans_rmse_mm": e.trans_rmse_mm, "rot_rmse_deg": e.rot_rmse_deg}
+        per_seed.append(row)
+        print(f"  seed {seed}: " + ", ".join(f"{n} {row[n]['trans_rmse_mm']:.3f} mm {row[n]['rot_rmse_deg']:.3f} deg"
+                                            for n in names), flush=True)
+    mean = {n: {k: float(np.mean([r[n][k] for r in per_seed])) for k in ("trans_rmse_mm", "rot_rmse_deg")}
+            for n in names}
+    print("  mean: " + ", ".join(f"{n} {mean[n]['trans_rmse_mm']:.3f} mm {mean[n]['rot_rmse_deg']:.3f} deg"
+                                 for n in names))
+    return {"seeds": list(seeds), "per_seed": per_seed, "mean": mean}
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="shorter logs (< 3 min)")
@@ -184,6 +218,8 @@ def main(argv=None) -> int:
     parser.add_argument("--default-threads", action="store_true",
                         help="leave XLA's CPU thread pool as it is (default: jaxpush.realtime.use_one_cpu_thread, "
                              "the set-up for a hardware loop; GTSAM runs on all CPUs either way)")
+    parser.add_argument("--accuracy-seeds", type=int, default=None,
+                        help="logs of the RMSE comparison over several streams (default 5, quick 2)")
     parser.add_argument("--isam2-relinearise-all", action="store_true",
                         help="also stream ISAM2 relinearising every variable at every update (~150 ms a tick)")
     args = parser.parse_args(argv)
@@ -247,6 +283,13 @@ def main(argv=None) -> int:
         print(f"  {name}: p50 ×{ratio['p50']:.1f}, p99 ×{ratio['p99']:.1f}, max ×{ratio['max']:.1f} of jaxpush's")
     results["latency"] = rows
     results["ratios_vs_jaxpush"] = ratios
+    accuracy_seeds = range(args.accuracy_seeds or (2 if args.quick else 5))
+    print(f"\n3. RMSE on {len(accuracy_seeds)} logs ({stream_ticks}-tick streams, seeds {list(accuracy_seeds)}; "
+          "seed 0 is the stream above)")
+    os.sched_setaffinity(0, all_cpus)
+    results["accuracy_over_logs"] = accuracy_over_logs(accuracy_seeds, stream_ticks, lag)
+    os.sched_setaffinity(0, jaxpush_cpus)
+    mean = results["accuracy_over_logs"]["mean"]
     worst = max(results["optimum"], key=lambda r: r["cost_rel_diff"])
     results["targets"] = {
         "same_optimum": all(r["cost_rel_diff"] <= 1e-6 and r["max_trans_diff_m"] <= 1e-6
@@ -255,6 +298,9 @@ def main(argv=None) -> int:
         "no_spike_above_2ms": ours["max_ms"] <= 2.0,
         "rmse_no_worse_than_any_gtsam": all(ours["trans_rmse_mm"] <= r["trans_rmse_mm"] + 1e-9
                                             and ours["rot_rmse_deg"] <= r["rot_rmse_deg"] + 1e-9 for r in rows[1:]),
+        "mean_rmse_over_logs_no_worse_than_isam2_and_ifls": all(
+            mean["jaxpush"][k] <= mean[n][k] for n in ("ISAM2", "IncrementalFixedLagSmoother")
+            for k in ("trans_rmse_mm", "rot_rmse_deg")),
         # the incremental peers, which like jaxpush take about a millisecond a tick (the batch
         # fixed-lag smoother converges every tick, at 30-300 times the cost)
         "closer_to_the_filtered_map_than_isam2_and_ifls": all(
