@@ -16,6 +16,13 @@ tag channel synthesised from motion capture as in ``benchmarks/real.py``:
    window's translation RMSE on the fit half (even files, tag seeds 500+) and on the held-out
    half (odd files, seeds 900+), the split of ``benchmarks/calibration.py``. The point best on
    the fit half is reported with its held-out figures.
+4. **How far the sensed force tilts from the surface normal** at the true poses, over the
+   ticks in contact: the contact cost's ``B − A`` rows assume the force is along the normal
+   (B = p − r·f̂), so pusher–object friction, which tilts it by up to atan(μ), moves B along
+   the boundary by about r·sin(tilt), and the estimator turns the object to make up for it.
+   Per file: mean signed tilt, mean |tilt| (deg).
+5. **The window with the ``B − A`` rows off** (their square-root information zeroed, the
+   signed-distance row kept), on the runs of part 1, against the default.
 
 Usage: ``python benchmarks/real_floor.py [--quick] [--seeds K]``; writes
 ``benchmarks/results/real_floor.json`` and ``real_floor.png`` (``--quick``: hex only, a 2x2x2
@@ -31,6 +38,7 @@ import sys
 import time
 from pathlib import Path
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -70,6 +78,15 @@ def error_split(run, params, seed, tag):
     row["contact_fraction"] = float(contact.mean())
     if tag.bias_sigmas == (0.0, 0.0, 0.0) or not contact.any():
         return row
+    tilt = force_tilt_deg(run, contact)
+    row.update(force_tilt_mean_deg=float(tilt.mean()), force_tilt_abs_deg=float(np.abs(tilt).mean()))
+    window = jaxpush.WindowEstimator(run.shape, without_b_minus_a(params), size=200, iterations=2, num_fingers=1)
+    no_ba = np.asarray(window.run(meas, meas.vision_pose[int(np.argmax(np.asarray(meas.vision_valid)))]))[:T]
+    e = jaxpush.metrics.rmse(no_ba, run.truth)
+    row["window200_no_b_minus_a"] = e.trans_rmse_mm
+    row["window200_rot_deg"] = jaxpush.metrics.rmse(poses["window200"], run.truth).rot_rmse_deg
+    row["window200_no_b_minus_a_rot_deg"] = e.rot_rmse_deg
+    row["vision_rot_deg"] = jaxpush.metrics.rmse(poses["vision"], run.truth).rot_rmse_deg
     normal, tangent = contact_frame(run, contact)
     bias = 1e3 * np.asarray(run.settings["tag"]["bias"][:2])
     err = 1e3 * (poses["window200"][:, :2] - run.truth[:, :2])
@@ -78,6 +95,21 @@ def error_split(run, params, seed, tag):
                window_mean_tangent_mm=float(mean @ tangent), window_mean_normal_mm=float(mean @ normal),
                window_about_mean_mm=float(np.sqrt(np.mean(np.sum((err - mean) ** 2, 1)))))
     return row
+
+
+def force_tilt_deg(run, contact):
+    """Signed angle (deg) from the outward normal at the finger (true pose) to the sensed force
+    on the finger, at the ``contact`` ticks (T,) bool: zero for a frictionless contact."""
+    truth = jnp.asarray(run.truth)
+    normal = np.asarray(rotate(truth[:, 2], run.shape.outward_normal(
+        jax.vmap(to_object)(truth, run.measurements.finger_pos[:, 0]))))[contact]
+    force = np.asarray(run.measurements.finger_force[:, 0])[contact]
+    return np.degrees(np.arctan2(normal[:, 0] * force[:, 1] - normal[:, 1] * force[:, 0], np.sum(normal * force, 1)))
+
+
+def without_b_minus_a(params):
+    """``params`` with the contact cost's two ``B − A`` rows off (signed-distance row kept)."""
+    return eqx.tree_at(lambda p: p.contact_sqrt_info, params, params.contact_sqrt_info.at[:2].set(0.0))
 
 
 def rms(rows, key):
@@ -98,6 +130,11 @@ def split_summary(rows):
                 s[f"rms_{k}"] = rms(sel, k)
             s["tangent_same_sign"] = float(np.mean([r["bias_tangent_mm"] * r["window_mean_tangent_mm"] > 0
                                                     for r in sel]))
+            for k in ("force_tilt_abs_deg", "window200_no_b_minus_a", "window200_rot_deg",
+                      "window200_no_b_minus_a_rot_deg", "vision_rot_deg"):
+                s[k] = float(np.mean([r[k] for r in sel]))
+            s["force_tilt_file_mean_range_deg"] = [float(min(r["force_tilt_mean_deg"] for r in sel)),
+                                                   float(max(r["force_tilt_mean_deg"] for r in sel))]
             t = np.array([[r["bias_tangent_mm"], r["window_mean_tangent_mm"]] for r in sel])
             s["tangent_slope"] = float(np.sum(t[:, 0] * t[:, 1]) / np.sum(t[:, 0] ** 2))  # mean error per mm of bias
         out[shape] = s
@@ -194,6 +231,12 @@ def main(argv=None):
                          f"{100 * s['tangent_same_sign']:.0f} %, slope {s['tangent_slope']:.2f});"
                          f" about its mean {s['rms_window_about_mean_mm']:.2f}")
             print(line, flush=True)
+            if "force_tilt_abs_deg" in s:
+                lo, hi = s["force_tilt_file_mean_range_deg"]
+                print(f"          force tilt from the normal: mean |tilt| {s['force_tilt_abs_deg']:.1f} deg, per-file "
+                      f"mean {lo:+.1f}..{hi:+.1f} deg; window without the B - A rows {s['window200_no_b_minus_a']:.2f} mm "
+                      f"{s['window200_no_b_minus_a_rot_deg']:.2f} deg (default {s['window200']:.2f} mm "
+                      f"{s['window200_rot_deg']:.2f} deg, vision {s['vision_rot_deg']:.2f} deg)", flush=True)
 
     grids = {}
     for shape in shapes:
