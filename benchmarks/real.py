@@ -260,10 +260,12 @@ def plot(summary, residuals, out):
                    label=k.replace("touch_off/", "no touch: "), hatch="//" if "touch_off" in k else None)
         ax.set_xticks(np.arange(len(shapes)), shapes)
         ax.set_ylabel(label)
+        ax.set_ylim(bottom=0)  # an error bar longer than its mean would otherwise reach below zero
         ax.grid(axis="y", alpha=0.3)
-    axes[0].legend(fontsize=7, ncol=2)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(keys), fontsize=8, frameon=False)
     fig.suptitle("MIT pushing dataset, synthesised 30 Hz tag: mean ± std over pushes")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
     fig.savefig(out / "real_rmse.png", dpi=110)
     plt.close(fig)
 
