@@ -13,14 +13,14 @@ Figures (printed and written to benchmarks/results/gtsam_peer.json):
    hand: p50, p99, max, first call (jaxpush: compile), and RMSE against ground truth; and
    each estimator's RMS distance from the exact filtered MAP (the full-history problem
    solved to convergence at every tick), which tells a better estimate of the same
-   posterior from a lucky approximation.
-3. **RMSE over several logs** (``--accuracy-seeds``, default 5): jaxpush's window, ISAM2,
-   IncrementalFixedLagSmoother and the exact filtered MAP on streams of 5 standard-procedure
-   logs, per log and the mean, so that one log's luck does not decide the RMSE comparison. jaxpush runs with the hardware-loop set-up of
+   posterior from a lucky approximation. jaxpush runs with the hardware-loop set-up of
    :mod:`jaxpush.realtime` (one XLA worker thread, the caller beside it) unless
    ``--default-threads``; GTSAM runs on all CPUs.
    GTSAM's per-tick time includes building that tick's factors (``CustomFactor`` objects
    whose residuals and Jacobians run in Python), as jaxpush's includes preparing its tick.
+3. **RMSE over several logs** (``--accuracy-seeds``, default 5): jaxpush's window, ISAM2,
+   IncrementalFixedLagSmoother and the exact filtered MAP on streams of 5 standard-procedure
+   logs, per log and the mean, so that one log's luck does not decide the RMSE comparison.
 
 Usage: ``python benchmarks/gtsam_peer.py [--quick]`` (full: 2000 ticks of 2 logs for the optimum, a 1500-tick
 stream and 5 logs of 1500 ticks for the RMSE, about 13 min; ``--quick``: one 500-tick log, a
@@ -32,6 +32,7 @@ Needs the ``bench`` extra (``pip install -e ".[bench]"``) for gtsam.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import platform
@@ -89,6 +90,20 @@ def optimum_agreement(meas, shape, params) -> dict:
         "max_rot_diff_rad": float(np.abs(_wrapped(ours_poses[:, 2] - theirs[:, 2])).max()),
         "jaxpush_s_incl_compile": ours_s, "gtsam_s": gtsam_s,
     }
+
+
+ALL_CPUS = os.sched_getaffinity(0)  # before use_one_cpu_thread pins this thread
+
+
+@contextlib.contextmanager
+def gtsam_on_all_cpus():
+    """Let the calling thread (GTSAM) use every CPU, then give it back jaxpush's CPU set."""
+    jaxpush_cpus = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, ALL_CPUS)
+    try:
+        yield
+    finally:
+        os.sched_setaffinity(0, jaxpush_cpus)
 
 
 def _summary(name, times_s, estimates, truth, first_s) -> dict:
@@ -195,8 +210,9 @@ def accuracy_over_logs(seeds, ticks, lag) -> dict:
         est = jaxpush.WindowEstimator(run.shape, params, size=lag, iterations=2)
         poses = {"jaxpush": np.asarray(est.run(meas, jaxpush.vision_baseline(meas)[0])),
                  "filtered_map": filtered_map(meas, run.shape, params)}
-        for kind in ("ISAM2", "IncrementalFixedLagSmoother"):
-            poses[kind] = stream_gtsam(kind, meas, truth, t, run.shape, params, lag)["estimates"]
+        with gtsam_on_all_cpus():
+            for kind in ("ISAM2", "IncrementalFixedLagSmoother"):
+                poses[kind] = stream_gtsam(kind, meas, truth, t, run.shape, params, lag)["estimates"]
         row = {"seed": seed, "ticks": T}
         for name in names:
             e = jaxpush.metrics.rmse(poses[name], truth)
@@ -223,7 +239,6 @@ def main(argv=None) -> int:
     parser.add_argument("--isam2-relinearise-all", action="store_true",
                         help="also stream ISAM2 relinearising every variable at every update (~150 ms a tick)")
     args = parser.parse_args(argv)
-    all_cpus = os.sched_getaffinity(0)
     if not args.default_threads:
         jaxpush.realtime.use_one_cpu_thread()
     seeds = args.seeds or (1 if args.quick else 2)
@@ -255,13 +270,11 @@ def main(argv=None) -> int:
     meas, truth, t = run.measurements[:T], run.truth[:T], run.t[:T]
     print(f"\n2. latency and accuracy on one {T}-tick stream (100 Hz), per tick")
     rows = [stream_jaxpush(meas, truth, run.shape, params, lag)]
-    jaxpush_cpus = os.sched_getaffinity(0)
-    os.sched_setaffinity(0, all_cpus)  # GTSAM may use every CPU
     kinds = ["ISAM2", "IncrementalFixedLagSmoother", "BatchFixedLagSmoother"]
     kinds += ["ISAM2-relinearise-all"] if args.isam2_relinearise_all else []
-    for kind in kinds:
-        rows.append(stream_gtsam(kind, meas, truth, t, run.shape, params, lag))
-    os.sched_setaffinity(0, jaxpush_cpus)
+    with gtsam_on_all_cpus():
+        for kind in kinds:
+            rows.append(stream_gtsam(kind, meas, truth, t, run.shape, params, lag))
     reference = filtered_map(meas, run.shape, params)
     ref_err = jaxpush.metrics.rmse(reference, truth)
     results["filtered_map"] = {"trans_rmse_mm": ref_err.trans_rmse_mm, "rot_rmse_deg": ref_err.rot_rmse_deg}
@@ -286,9 +299,7 @@ def main(argv=None) -> int:
     accuracy_seeds = range(args.accuracy_seeds or (2 if args.quick else 5))
     print(f"\n3. RMSE on {len(accuracy_seeds)} logs ({stream_ticks}-tick streams, seeds {list(accuracy_seeds)}; "
           "seed 0 is the stream above)")
-    os.sched_setaffinity(0, all_cpus)
     results["accuracy_over_logs"] = accuracy_over_logs(accuracy_seeds, stream_ticks, lag)
-    os.sched_setaffinity(0, jaxpush_cpus)
     mean = results["accuracy_over_logs"]["mean"]
     worst = max(results["optimum"], key=lambda r: r["cost_rel_diff"])
     results["targets"] = {

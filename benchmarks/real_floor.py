@@ -57,12 +57,17 @@ GRID = {"pressure_constant": (0.5, 0.65, 0.8, 1.0), "motion": (0.05, 0.2, 1.0), 
 QUICK_GRID = {"pressure_constant": (0.65, 1.0), "motion": (0.2, 1.0), "contact": (0.5, 1.0)}
 
 
-def contact_frame(run, contact):
-    """Mean outward contact normal (2,) in the world frame over the ``contact`` ticks (T,), at the
-    true poses, and the tangent (2,) a quarter turn from it."""
+def normals_at_finger(run):
+    """Outward normal (T, 2) of the polygon at the finger, world frame, at the true poses."""
     truth = jnp.asarray(run.truth)
     local = jax.vmap(to_object)(truth, run.measurements.finger_pos[:, 0])
-    normal = np.asarray(rotate(truth[:, 2], run.shape.outward_normal(local)))[contact].mean(0)
+    return np.asarray(rotate(truth[:, 2], run.shape.outward_normal(local)))
+
+
+def contact_frame(normals, contact):
+    """Mean of ``normals`` (T, 2) over the ``contact`` ticks (T,) bool, normalised, and the
+    tangent (2,) a quarter turn from it."""
+    normal = normals[contact].mean(0)
     normal /= np.linalg.norm(normal)
     return normal, np.array([-normal[1], normal[0]])
 
@@ -78,7 +83,8 @@ def error_split(run, params, seed, tag):
     row["contact_fraction"] = float(contact.mean())
     if tag.bias_sigmas == (0.0, 0.0, 0.0) or not contact.any():
         return row
-    tilt = force_tilt_deg(run, contact)
+    normals = normals_at_finger(run)
+    tilt = force_tilt_deg(normals, run.measurements.finger_force[:, 0], contact)
     row.update(force_tilt_mean_deg=float(tilt.mean()), force_tilt_abs_deg=float(np.abs(tilt).mean()))
     window = jaxpush.WindowEstimator(run.shape, without_b_minus_a(params), size=200, iterations=2, num_fingers=1)
     no_ba = np.asarray(window.run(meas, meas.vision_pose[int(np.argmax(np.asarray(meas.vision_valid)))]))[:T]
@@ -87,7 +93,7 @@ def error_split(run, params, seed, tag):
     row["window200_rot_deg"] = jaxpush.metrics.rmse(poses["window200"], run.truth).rot_rmse_deg
     row["window200_no_b_minus_a_rot_deg"] = e.rot_rmse_deg
     row["vision_rot_deg"] = jaxpush.metrics.rmse(poses["vision"], run.truth).rot_rmse_deg
-    normal, tangent = contact_frame(run, contact)
+    normal, tangent = contact_frame(normals, contact)
     bias = 1e3 * np.asarray(run.settings["tag"]["bias"][:2])
     err = 1e3 * (poses["window200"][:, :2] - run.truth[:, :2])
     mean = err.mean(0)
@@ -97,14 +103,11 @@ def error_split(run, params, seed, tag):
     return row
 
 
-def force_tilt_deg(run, contact):
-    """Signed angle (deg) from the outward normal at the finger (true pose) to the sensed force
-    on the finger, at the ``contact`` ticks (T,) bool: zero for a frictionless contact."""
-    truth = jnp.asarray(run.truth)
-    normal = np.asarray(rotate(truth[:, 2], run.shape.outward_normal(
-        jax.vmap(to_object)(truth, run.measurements.finger_pos[:, 0]))))[contact]
-    force = np.asarray(run.measurements.finger_force[:, 0])[contact]
-    return np.degrees(np.arctan2(normal[:, 0] * force[:, 1] - normal[:, 1] * force[:, 0], np.sum(normal * force, 1)))
+def force_tilt_deg(normals, force, contact):
+    """Signed angle (deg) from the outward ``normals`` (T, 2) to the sensed ``force`` on the
+    finger (T, 2), at the ``contact`` ticks (T,) bool: zero for a frictionless contact."""
+    n, f = normals[contact], np.asarray(force)[contact]
+    return np.degrees(np.arctan2(n[:, 0] * f[:, 1] - n[:, 1] * f[:, 0], np.sum(n * f, 1)))
 
 
 def without_b_minus_a(params):
