@@ -13,6 +13,9 @@ SIZES = [1, 2, 3, 5, 8, 13, 200]
 
 # Module-level jitted functions: one compile per shape for the whole module.
 solve_lc = jax.jit(bt.solve_with_last_covariance)
+# both solver paths: the default (the native kernel on this CPU, where it builds) and the
+# JAX cyclic reduction used where it does not
+SOLVERS = {"default": solve_lc, "cyclic": jax.jit(bt.cyclic_reduction_solve)}
 solve = jax.jit(bt.solve)
 marginals = jax.jit(bt.marginal_covariances)
 matvec = jax.jit(bt.matvec)
@@ -114,10 +117,11 @@ def test_to_dense_matches_assembly(N):
     np.testing.assert_array_equal(np.asarray(bt.to_dense(D, B)), H)
 
 
+@pytest.mark.parametrize("path", SOLVERS)
 @pytest.mark.parametrize("N", SIZES)
-def test_solve_and_last_covariance(N):
+def test_solve_and_last_covariance(N, path):
     D, B, g, H = make_system(N, N)
-    x, cov = solve_lc(D, B, g)
+    x, cov = SOLVERS[path](D, B, g)
     assert x.shape == (N, 3) and cov.shape == (3, 3)
     assert x.dtype == jnp.float64 and cov.dtype == jnp.float64
     x_ref = np.linalg.solve(H, g.ravel()).reshape(N, 3)
@@ -153,9 +157,10 @@ def test_solve_equals_solve_with_last_covariance():
     np.testing.assert_array_equal(np.asarray(solve(D, B, g)), np.asarray(solve_lc(D, B, g)[0]))
 
 
+@pytest.mark.parametrize("path", SOLVERS)
 @pytest.mark.parametrize("kind", ["se2", "mixed"])
 @pytest.mark.parametrize("N", [13, 200])
-def test_badly_scaled(N, kind):
+def test_badly_scaled(N, kind, path):
     """Information spanning 1..1e10: residual at the level of np.linalg.solve.
 
     (An explicit adjugate inverse of the 3x3 pivots gave ~1e-7 on "mixed".)
@@ -163,7 +168,7 @@ def test_badly_scaled(N, kind):
     D, B, g, H = make_system(300 + N, N, kind)
     eig = np.linalg.eigvalsh(D)
     assert eig.max() / eig.min() > 1e5  # the case is really badly scaled
-    x, cov = solve_lc(D, B, g)
+    x, cov = SOLVERS[path](D, B, g)
     x = np.asarray(x).ravel()
     x_ref = np.linalg.solve(H, g.ravel())
     res = np.linalg.norm(H @ x - g.ravel()) / np.linalg.norm(g)
@@ -287,3 +292,66 @@ def test_bad_shapes_raise():
         bt.solve_with_last_covariance(D, B, g[:, :2])
     with pytest.raises(ValueError):
         bt.marginal_covariances(D[:, :2], B)
+
+
+# ---------------------------------------------------------------------------
+# The native CPU kernel (jaxpush.solvers.native) and its fallback.
+# ---------------------------------------------------------------------------
+
+
+def test_native_kernel_builds_where_a_compiler_exists():
+    from jaxpush.solvers import native
+
+    if native._compiler() is None:
+        assert not native.available() and "compiler" in native.reason()
+    else:  # a compiler is there: the kernel must build, register and be the default path
+        assert native.available(), native.reason()
+        assert "ffi_call" in str(jax.make_jaxpr(bt.solve)(*make_system(0, 4)[:3]))
+
+
+def test_native_matches_cyclic_reduction_under_vmap():
+    """Leading batch axes (vmap, and vmap of vmap) reach the kernel as one call."""
+    systems = [[make_system(500 + 3 * i + j, 7) for j in range(3)] for i in range(2)]
+    D, B, g = (np.stack([np.stack([s[k] for s in row]) for row in systems]) for k in range(3))
+    x, cov = jax.jit(jax.vmap(jax.vmap(bt.solve_with_last_covariance)))(D, B, g)
+    for i in range(2):
+        for j in range(3):
+            x_ref, cov_ref = SOLVERS["cyclic"](D[i, j], B[i, j], g[i, j])
+            np.testing.assert_allclose(x[i, j], x_ref, rtol=1e-12, atol=1e-14)
+            np.testing.assert_allclose(cov[i, j], cov_ref, rtol=1e-12, atol=1e-14)
+
+
+@pytest.mark.parametrize("path", SOLVERS)
+def test_indefinite_pivot_gives_nan(path):
+    """Not positive definite: NaN (which LM rejects), the same on both paths, never a finite
+    wrong answer."""
+    D, B, g, _ = make_system(9, 5)
+    D = np.array(D)
+    D[2] = -D[2]
+    x, cov = SOLVERS[path](D, B, g)
+    assert np.isnan(np.asarray(x)).any()
+
+
+def test_fallback_without_native_kernel(tmp_path):
+    """JAXPUSH_NATIVE=0: one warning, and the cyclic reduction gives the same solution."""
+    import subprocess
+    import sys
+
+    D, B, g, H = make_system(11, 6)
+    np.savez(tmp_path / "system.npz", D=D, B=B, g=g)
+    script = (
+        "import warnings, numpy as np, jax, jaxpush\n"
+        "from jaxpush.solvers import blocktri as bt\n"
+        f"s = np.load({str(tmp_path / 'system.npz')!r})\n"
+        "with warnings.catch_warnings(record=True) as w:\n"
+        "    warnings.simplefilter('always')\n"
+        "    x = bt.solve(s['D'], s['B'], s['g'])\n"
+        "    bt.solve(s['D'], s['B'], s['g'])\n"
+        "assert 'ffi_call' not in str(jax.make_jaxpr(bt.solve)(s['D'], s['B'], s['g']))\n"
+        "assert sum('unavailable' in str(m.message) for m in w) == 1, [str(m.message) for m in w]\n"
+        f"np.save({str(tmp_path / 'x.npy')!r}, np.asarray(x))\n"
+    )
+    env = dict(__import__("os").environ, JAXPUSH_NATIVE="0")
+    subprocess.run([sys.executable, "-c", script], check=True, env=env, timeout=300)
+    x = np.load(tmp_path / "x.npy")
+    assert rel(x, np.linalg.solve(H, np.asarray(g).ravel()).reshape(6, 3)) < 1e-10

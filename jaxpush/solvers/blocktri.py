@@ -35,9 +35,14 @@ cannot be fixed by a diagonal (Jacobi) scaling -- hence the Cholesky form.
 
 from __future__ import annotations
 
+import functools
+import warnings
+
 import jax
 import jax.numpy as jnp
 from jax import lax
+
+from jaxpush.solvers import native
 
 __all__ = [
     "solve",
@@ -407,9 +412,28 @@ def _cyclic_reduction(D, B, g, last_column=False):
     return out
 
 
+def _solve_primal(D, B, g):
+    """``(x, cov_last)`` by the native CPU kernel where it is available (see
+    :mod:`jaxpush.solvers.native`; the JAX cyclic reduction on other platforms), else by
+    the cyclic reduction."""
+    if D.dtype == jnp.float64 and native.available():
+        return lax.platform_dependent(D, B, g, cpu=native.solve_with_last_covariance,
+                                      default=lambda D, B, g: _cyclic_reduction(D, B, g))
+    _warn_no_native()
+    return _cyclic_reduction(D, B, g)
+
+
+@functools.cache
+def _warn_no_native():
+    if native.reason() is not None:
+        warnings.warn(f"jaxpush: the native block-tridiagonal solver is unavailable ({native.reason()}); "
+                      "using the JAX cyclic reduction (same results, ~0.2 ms slower per window step)",
+                      RuntimeWarning, stacklevel=3)
+
+
 @jax.custom_jvp
 def _solve_lc(D, B, g):
-    return _cyclic_reduction(D, B, g)
+    return _solve_primal(D, B, g)
 
 
 @_solve_lc.defjvp
@@ -430,7 +454,7 @@ def _solve_lc_jvp(primals, tangents):
     dx = lax.custom_linear_solve(
         lambda u: matvec(D, B, u),
         rhs,
-        lambda _, b: _cyclic_reduction(D, B, b)[0],
+        lambda _, b: _solve_primal(D, B, b)[0],
         symmetric=True,
     )
     dC = -jnp.einsum("kia,kib->ab", Z, _matmat(dD, dB, Z))
@@ -462,11 +486,18 @@ def solve_with_last_covariance(D, B, g):
       ``(x, cov_last)``: ``x`` ``(N, 3)`` with ``H x = g`` and ``cov_last``
       ``(3, 3)``, the ``(N-1, N-1)`` block of ``H^{-1}``.
 
-    Cyclic reduction, ``O(N)`` work in ``ceil(log2 N)`` unrolled levels.
-    Derivatives (forward and reverse) use the implicit-function rules
+    On the CPU, the native sequential block Cholesky of :mod:`jaxpush.solvers.native`
+    where it is available, else cyclic reduction, ``O(N)`` work in ``ceil(log2 N)``
+    unrolled levels. Derivatives (forward and reverse) use the implicit-function rules
     ``dx = H^{-1}(dg - dH x)`` and ``dC = -Z^T dH Z``.
     """
     return _solve_lc(*_prepare(D, B, g))
+
+
+def cyclic_reduction_solve(D, B, g):
+    """:func:`solve_with_last_covariance` by the JAX cyclic reduction always, never the native
+    kernel (for comparisons and tests; not differentiable by the implicit rules)."""
+    return _cyclic_reduction(*_prepare(D, B, g))
 
 
 def solve(D, B, g):

@@ -1,0 +1,141 @@
+// Block-tridiagonal SPD solve with 3x3 blocks on the CPU, as an XLA FFI custom call.
+//
+// The same system as jaxpush/solvers/blocktri.py: H has diagonal blocks D[k] (symmetric,
+// lower triangle read) and upper off-diagonal blocks B[k] = H[k, k+1]. Sequential block
+// Cholesky (the block Thomas algorithm), in float64:
+//
+//   S_0 = D_0,   S_k = D_k - G_k^T G_k,   L_k L_k^T = S_k,   G_k = L_{k-1}^{-1} B_{k-1}
+//   y_k = L_k^{-1} (g_k - G_k^T y_{k-1})                     (forward)
+//   x_k = L_k^{-T} (y_k - G_{k+1} x_{k+1})                   (backward)
+//
+// and the newest pose's marginal covariance (H^{-1})[N-1, N-1] = S_{N-1}^{-1}. The Schur
+// updates are Gram products G^T G, as in the JAX cyclic reduction, so every S_k stays
+// exactly symmetric. A pivot that is not positive definite gives NaN (sqrt of a negative
+// number), which the Levenberg-Marquardt caller rejects, as it does the JAX path's NaN.
+//
+// Why native: the JAX cyclic reduction is ~300 tiny XLA kernels per solve, and inside the
+// window step their launch overhead costs ~0.1 ms per solve on a 2-core CPU; this loop
+// does the ~60 flops per block in a few microseconds for N = 200.
+//
+// Shapes: D (..., N, 3, 3), B (..., N-1, 3, 3), g (..., N, 3) -> x (..., N, 3),
+// cov (..., 3, 3); leading (batch) dimensions must agree (vmap broadcasts them).
+
+#include <cmath>
+#include <cstdint>
+#include <vector>
+
+#include "xla/ffi/api/ffi.h"
+
+namespace ffi = xla::ffi;
+
+namespace {
+
+// Lower-triangular Cholesky factor L of a symmetric 3x3 matrix (row-major, lower triangle
+// read), stored as 1/l00, l10, 1/l11, l20, l21, 1/l22: the reciprocals of the diagonal
+// turn the substitutions' divisions (long latency, on the sequential path) into products.
+inline void Cholesky(const double* a, double* l) {
+  const double i00 = 1.0 / std::sqrt(a[0]);
+  const double l10 = a[3] * i00;
+  const double l20 = a[6] * i00;
+  const double i11 = 1.0 / std::sqrt(a[4] - l10 * l10);
+  const double l21 = (a[7] - l20 * l10) * i11;
+  const double i22 = 1.0 / std::sqrt(a[8] - l20 * l20 - l21 * l21);
+  l[0] = i00; l[1] = l10; l[2] = i11; l[3] = l20; l[4] = l21; l[5] = i22;
+}
+
+// v <- L^{-1} v for a 3-vector.
+inline void ForwardSubstitute(const double* l, double* v) {
+  v[0] = v[0] * l[0];
+  v[1] = (v[1] - l[1] * v[0]) * l[2];
+  v[2] = (v[2] - l[3] * v[0] - l[4] * v[1]) * l[5];
+}
+
+// v <- L^{-T} v for a 3-vector.
+inline void BackSubstitute(const double* l, double* v) {
+  v[2] = v[2] * l[5];
+  v[1] = (v[1] - l[4] * v[2]) * l[2];
+  v[0] = (v[0] - l[1] * v[1] - l[3] * v[2]) * l[0];
+}
+
+void SolveOne(const double* D, const double* B, const double* g, int64_t n, double* x, double* cov,
+              std::vector<double>& work) {
+  // per block: L (6 entries) and G (9 entries, row-major; G_0 unused)
+  work.resize(static_cast<size_t>(n) * 15);
+  double* Ls = work.data();
+  double* Gs = work.data() + 6 * n;
+  double s[9];
+  for (int64_t k = 0; k < n; ++k) {
+    const double* d = D + 9 * k;
+    double* y = x + 3 * k;
+    for (int i = 0; i < 9; ++i) s[i] = d[i];
+    y[0] = g[3 * k]; y[1] = g[3 * k + 1]; y[2] = g[3 * k + 2];
+    if (k > 0) {
+      const double* lp = Ls + 6 * (k - 1);
+      const double* b = B + 9 * (k - 1);
+      double* G = Gs + 9 * k;
+      for (int j = 0; j < 3; ++j) {  // column j of G = L_{k-1}^{-1} (column j of B)
+        double c[3] = {b[j], b[3 + j], b[6 + j]};
+        ForwardSubstitute(lp, c);
+        G[j] = c[0]; G[3 + j] = c[1]; G[6 + j] = c[2];
+      }
+      for (int i = 0; i < 3; ++i)
+        for (int j = 0; j <= i; ++j)  // s -= G^T G (lower triangle)
+          s[3 * i + j] -= G[i] * G[j] + G[3 + i] * G[3 + j] + G[6 + i] * G[6 + j];
+      const double* yp = x + 3 * (k - 1);
+      for (int i = 0; i < 3; ++i) y[i] -= G[i] * yp[0] + G[3 + i] * yp[1] + G[6 + i] * yp[2];
+    }
+    Cholesky(s, Ls + 6 * k);
+    ForwardSubstitute(Ls + 6 * k, y);
+  }
+  // covariance of the last block: S^{-1} = L^{-T} L^{-1}, from the columns of L^{-1}
+  const double* l = Ls + 6 * (n - 1);
+  double m[9];  // row-major L^{-1}
+  for (int j = 0; j < 3; ++j) {
+    double e[3] = {0.0, 0.0, 0.0};
+    e[j] = 1.0;
+    ForwardSubstitute(l, e);
+    m[j] = e[0]; m[3 + j] = e[1]; m[6 + j] = e[2];
+  }
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j <= i; ++j)
+      cov[3 * i + j] = cov[3 * j + i] = m[i] * m[j] + m[3 + i] * m[3 + j] + m[6 + i] * m[6 + j];
+  // backward
+  for (int64_t k = n - 1; k >= 0; --k) {
+    double* xk = x + 3 * k;
+    if (k < n - 1) {
+      const double* G = Gs + 9 * (k + 1);
+      const double* xn = x + 3 * (k + 1);
+      for (int i = 0; i < 3; ++i) xk[i] -= G[3 * i] * xn[0] + G[3 * i + 1] * xn[1] + G[3 * i + 2] * xn[2];
+    }
+    BackSubstitute(Ls + 6 * k, xk);
+  }
+}
+
+ffi::Error SolveImpl(ffi::Buffer<ffi::F64> D, ffi::Buffer<ffi::F64> B, ffi::Buffer<ffi::F64> g,
+                     ffi::ResultBuffer<ffi::F64> x, ffi::ResultBuffer<ffi::F64> cov) {
+  auto dims = D.dimensions();
+  if (dims.size() < 3 || dims[dims.size() - 1] != 3 || dims[dims.size() - 2] != 3)
+    return ffi::Error::InvalidArgument("blocktri_solve: D must have shape (..., N, 3, 3)");
+  const int64_t n = dims[dims.size() - 3];
+  if (n < 1) return ffi::Error::InvalidArgument("blocktri_solve: N must be at least 1");
+  int64_t batch = 1;
+  for (size_t i = 0; i + 3 < dims.size(); ++i) batch *= dims[i];
+  if (g.element_count() != static_cast<size_t>(batch * n * 3) ||
+      B.element_count() != static_cast<size_t>(batch * (n - 1) * 9))
+    return ffi::Error::InvalidArgument("blocktri_solve: B or g does not match D's shape");
+  std::vector<double> work;
+  for (int64_t i = 0; i < batch; ++i)
+    SolveOne(D.typed_data() + i * n * 9, B.typed_data() + i * (n - 1) * 9, g.typed_data() + i * n * 3, n,
+             x->typed_data() + i * n * 3, cov->typed_data() + i * 9, work);
+  return ffi::Error::Success();
+}
+
+}  // namespace
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxpushBlocktriSolve, SolveImpl,
+                              ffi::Ffi::Bind()
+                                  .Arg<ffi::Buffer<ffi::F64>>()
+                                  .Arg<ffi::Buffer<ffi::F64>>()
+                                  .Arg<ffi::Buffer<ffi::F64>>()
+                                  .Ret<ffi::Buffer<ffi::F64>>()
+                                  .Ret<ffi::Buffer<ffi::F64>>());
