@@ -8,6 +8,7 @@ import optimistix as optx
 import pytest
 
 import jaxpush
+from jaxpush.geometry import pose_difference
 from jaxpush.solvers import blocktri, lm
 from jaxpush.solvers.pushing_graph import GraphConstants, build_chain, prepare
 from jaxpush.solvers.robust import huber_sqrt_weight
@@ -29,8 +30,20 @@ def problem():
     return chain, poses, truth
 
 
+def _quadratic_rows(chain, poses):
+    """The pose prior and the anchor as whitened rows (N, 2, 3), written out independently of
+    ``unary_quadratic`` (which hands the solver their normal-equation terms instead)."""
+    slots, const = chain.unary_data, chain.shared
+    prior = (slots.prior_weight[:, None]
+             * (pose_difference(poses, const.prior_mean[None]) @ const.prior_sqrt_info.T))
+    anchor = (1.0 - slots.filled)[:, None] * (poses - slots.anchor)
+    return jnp.stack([prior, anchor], 1), jnp.full((poses.shape[0], 2), jnp.inf)
+
+
 def _flat_residuals(chain, poses):
     ru, ku = jax.vmap(chain.unary, (0, 0, None))(poses, chain.unary_data, chain.shared)
+    rq, kq = _quadratic_rows(chain, poses)
+    ru, ku = jnp.concatenate([ru, rq], 1), jnp.concatenate([ku, kq], 1)
     rb, kb = jax.vmap(chain.binary, (0, 0, 0, None))(poses[:-1], poses[1:], chain.binary_data, chain.shared)
     return ru, ku, rb, kb
 

@@ -6,7 +6,10 @@ A :class:`PoseChain` is defined by two residual functions, evaluated for every s
 - ``binary(x_{k−1}, x_k, data_k, shared) -> (residuals (Gb, 3), huber (Gb,))``, ``k = 1..N−1``.
 
 Residuals are whitened (unit covariance) and already multiplied by their masks; each row of
-3 is one factor with its own Huber threshold. Optionally ``unary_linearized`` and
+3 is one factor with its own Huber threshold. Quadratic unary factors whose Jacobian is a
+shared matrix (a Gaussian pose prior) may instead come from an optional
+``unary_quadratic(x_k, data_k, shared) -> (JᵀJ (3, 3), Jᵀr (3,), cost ())``, added to each
+slot's terms as they are: cheaper than rows, which pay for reweighting and products per slot. Optionally ``unary_linearized`` and
 ``binary_linearized`` return the same residuals together with closed-form Jacobians
 (``(r, k, J)`` and ``(r, k, J_prev, J_cur)``, each J (G, 3, 3)); without them the Jacobians
 come from ``jax.jacfwd``. Because every factor touches one pose or two neighbours, the
@@ -35,14 +38,20 @@ def _reweighted(residuals, thresholds, *jacobians):
     return (w[:, None] * residuals, *(w[:, None, None] * J for J in jacobians), cost)
 
 
+# The two products below are written out entry by entry: under ``vmap`` over the window the
+# sums are elementwise over (N,) arrays that XLA fuses with the reweighting, where an einsum
+# is a batch of N tiny matrix products (on the CPU ~10 % of a window step).
 def _gram(P, Q):
     """``Σ_g P_gᵀ Q_g`` for P, Q (G, 3, 3)."""
-    return jnp.einsum("gia,gib->ab", P, Q)
+    G = P.shape[0]
+    return jnp.stack([jnp.stack([sum(P[g, i, a] * Q[g, i, b] for g in range(G) for i in range(3))
+                                 for b in range(3)]) for a in range(3)])
 
 
 def _project(P, r):
     """``Σ_g P_gᵀ r_g`` for P (G, 3, 3), r (G, 3)."""
-    return jnp.einsum("gia,gi->a", P, r)
+    G = P.shape[0]
+    return jnp.stack([sum(P[g, i, a] * r[g, i] for g in range(G) for i in range(3)) for a in range(3)])
 
 
 class ChainTerms(eqx.Module):
@@ -90,6 +99,7 @@ class PoseChain(eqx.Module):
     shared: Any
     unary_linearized: Callable | None = eqx.field(static=True, default=None)
     binary_linearized: Callable | None = eqx.field(static=True, default=None)
+    unary_quadratic: Callable | None = eqx.field(static=True, default=None)
 
     def unary_terms(self, x, data):
         """Normal-equation terms of one slot's unary factors at pose x (3,): ``(JᵀJ (3,3), Jᵀr (3,), cost)``."""
@@ -101,7 +111,11 @@ class PoseChain(eqx.Module):
                 return r, (r, k)
             J, (r, k) = jax.jacfwd(f, has_aux=True)(x)
         r, J, cost = _reweighted(r, k, J)
-        return _gram(J, J), _project(J, r), cost
+        H, g = _gram(J, J), _project(J, r)
+        if self.unary_quadratic is not None:
+            Hq, gq, cq = self.unary_quadratic(x, data, self.shared)
+            H, g, cost = H + Hq, g + gq, cost + cq
+        return H, g, cost
 
     def binary_terms(self, xa, xb, data):
         """Terms of one link: ``(Haa, Hab, Hbb, ga, gb, cost)`` with ``Hab = J_aᵀ J_b``."""
@@ -130,7 +144,8 @@ class PoseChain(eqx.Module):
         """Total robust cost () at ``poses`` (N, 3)."""
         def unary_cost(x, d):
             r, k = self.unary(x, d, self.shared)
-            return jnp.sum(huber_cost(jnp.sum(r**2, -1), k))
+            cost = jnp.sum(huber_cost(jnp.sum(r**2, -1), k))
+            return cost if self.unary_quadratic is None else cost + self.unary_quadratic(x, d, self.shared)[2]
 
         def binary_cost(xa, xb, d):
             r, k = self.binary(xa, xb, d, self.shared)

@@ -20,8 +20,8 @@ from jaxpush.solvers.robust import huber_sqrt_weight
 
 
 def _measurement(pose, previous, tick, has_previous, const):
-    """Whitened update residuals (F + 4, 3), Huber thresholds and closed-form Jacobians
-    (F + 4, 3, 3) at ``pose``: the unary factors and, when there is a previous tick, the
+    """Whitened update residuals (F + 2, 3), Huber thresholds and closed-form Jacobians
+    (F + 2, 3, 3) at ``pose``: the unary factors and, when there is a previous tick, the
     motion factor (the stationary prior is the prediction step instead)."""
     ru, ku, Ju = unary_linearized(pose, SlotData(tick, jnp.asarray(1.0), jnp.asarray(0.0), pose), const)
     rb, kb, _, Jb = binary_linearized(previous, pose, LinkData(tick, has_previous), const)

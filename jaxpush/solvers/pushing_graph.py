@@ -1,7 +1,8 @@
 """The pushing factor graph: the four costs of DESIGN.md section 2 as a :class:`PoseChain`.
 
-Per slot k (unary, 3 rows each): vision, contact for each finger, the Gaussian pose prior
-(initial or from marginalisation; active on one slot), and an anchor that holds empty
+Per slot k (unary, 3 rows each): vision and contact for each finger; and two quadratic
+factors given directly as normal-equation terms (:func:`unary_quadratic`): the Gaussian pose
+prior (initial or from marginalisation; active on one slot) and an anchor that holds empty
 window slots in place. Per link (k−1, k) (binary): the stationary prior and the motion
 cost (active when a finger touches at tick k). Masks are multiplied into the residuals,
 so a log of any content has the same shapes.
@@ -59,30 +60,38 @@ def prepare(meas: Measurements, params: Params) -> Measurements:
 
 
 def unary_linearized(pose, slot: SlotData, const: GraphConstants):
-    """Whitened unary residuals (F + 3, 3), Huber thresholds (F + 3,) and closed-form
-    Jacobians (F + 3, 3, 3) w.r.t. the pose, at one slot: vision, contact per finger, pose
-    prior, anchor."""
+    """Whitened unary residuals (F + 1, 3), Huber thresholds (F + 1,) and closed-form
+    Jacobians (F + 1, 3, 3) w.r.t. the pose, at one slot: vision, contact per finger."""
     p, tick = const.params, slot.tick
     F = tick.finger_pos.shape[0]
-    eye = jnp.eye(3)
     vision_on = slot.filled * tick.vision_valid
     vision_r, vision_J = vision_residual_and_jacobian(pose, tick.vision_pose)
     contact_r, contact_J = jax.vmap(contact_residual_and_jacobian, (None, 0, 0, None, None))(
         pose, tick.finger_pos, tick.finger_force, const.shape, p.finger_radius)
     near = jnp.abs(jax.lax.stop_gradient(contact_r[:, 2])) <= p.contact_gate  # the gate (Params.contact_gate)
     contact_on = (slot.filled * tick.contact * near)[:, None]
-    prior_r, prior_J = pose_prior_residual_and_jacobian(pose, const.prior_mean)
-    whiten = [p.vision_sqrt_info * vision_on, p.contact_sqrt_info[None] * contact_on[..., None],
-              const.prior_sqrt_info * slot.prior_weight, eye * (1.0 - slot.filled)]
-    residuals = jnp.concatenate([
-        (whiten[0] @ vision_r)[None], jnp.einsum("fij,fj->fi", whiten[1], contact_r),
-        (whiten[2] @ prior_r)[None], (whiten[3] @ (pose - slot.anchor))[None]])
-    jacobians = jnp.concatenate([
-        (whiten[0] @ vision_J)[None], jnp.einsum("fij,fjk->fik", whiten[1], contact_J),
-        (whiten[2] @ prior_J)[None], whiten[3][None]])
-    thresholds = jnp.concatenate([p.vision_huber[None], jnp.broadcast_to(p.contact_huber, (F,)),
-                                  jnp.full((2,), jnp.inf)])
+    whiten = [p.vision_sqrt_info * vision_on, p.contact_sqrt_info[None] * contact_on[..., None]]
+    residuals = jnp.concatenate([(whiten[0] @ vision_r)[None], jnp.einsum("fij,fj->fi", whiten[1], contact_r)])
+    jacobians = jnp.concatenate([(whiten[0] @ vision_J)[None], jnp.einsum("fij,fjk->fik", whiten[1], contact_J)])
+    thresholds = jnp.concatenate([p.vision_huber[None], jnp.broadcast_to(p.contact_huber, (F,))])
     return residuals, thresholds, jacobians
+
+
+def unary_quadratic(pose, slot: SlotData, const: GraphConstants):
+    """Normal-equation terms ``(JᵀJ (3, 3), Jᵀr (3,), cost ())`` at one slot of the pose prior
+    ``w·R·wrap(x − μ)`` (R = ``const.prior_sqrt_info``, w = ``slot.prior_weight``) and the
+    anchor ``a·(x − anchor)`` (a = 1 − ``slot.filled``): ``JᵀJ = w²RᵀR + a²I``,
+    ``Jᵀr = w²RᵀR·wrap(x − μ) + a²(x − anchor)``, cost ½‖residuals‖²."""
+    R = const.prior_sqrt_info
+    information = R.T @ R  # shared by every slot: one product, not one per slot
+    prior_r, _ = pose_prior_residual_and_jacobian(pose, const.prior_mean)
+    anchor_r = pose - slot.anchor
+    w2, a2 = slot.prior_weight**2, (1.0 - slot.filled) ** 2
+    whitened = R @ prior_r
+    H = w2 * information + a2 * jnp.eye(3)
+    g = w2 * (information @ prior_r) + a2 * anchor_r
+    cost = 0.5 * (w2 * jnp.sum(whitened**2) + a2 * jnp.sum(anchor_r**2))
+    return H, g, cost
 
 
 def binary_linearized(previous, current, link: LinkData, const: GraphConstants):
@@ -114,7 +123,8 @@ def _near_circumcircle(pose, finger_pos, shape, params):
 
 
 def unary_residuals(pose, slot: SlotData, const: GraphConstants):
-    """Whitened unary residuals (F + 3, 3) and Huber thresholds (F + 3,) at one slot."""
+    """Whitened unary residuals (F + 1, 3) and Huber thresholds (F + 1,) at one slot (the
+    quadratic factors are in :func:`unary_quadratic`)."""
     return unary_linearized(pose, slot, const)[:2]
 
 
@@ -129,4 +139,5 @@ def build_chain(ticks: Measurements, filled, prior_weight, anchor, const: GraphC
     filled = jnp.asarray(filled, jnp.float64)
     slots = SlotData(ticks, filled, jnp.asarray(prior_weight, jnp.float64), anchor)
     links = LinkData(ticks[1:], filled[1:] * filled[:-1])
-    return PoseChain(unary_residuals, binary_residuals, slots, links, const, unary_linearized, binary_linearized)
+    return PoseChain(unary_residuals, binary_residuals, slots, links, const, unary_linearized, binary_linearized,
+                     unary_quadratic)
