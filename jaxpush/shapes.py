@@ -227,16 +227,20 @@ def _nearest_edge(v, p):
 
 
 def _contains(v, p):
-    """Crossing-parity point-in-polygon test ``(...)`` bool; no gradient flows through it."""
+    """Crossing-parity point-in-polygon test ``(...)`` bool; no gradient flows through it.
+
+    Edge i (from vertex i, vector e) counts when it straddles the horizontal through p and
+    crosses it to the right of p: ``p_x < x_i + (p_y − y_i)·e_x/e_y``, tested without the
+    division as ``(e × (p − v_i))·e_y > 0``.
+    """
     v = jax.lax.stop_gradient(v)
     p = jax.lax.stop_gradient(p)
     x0, y0 = v[:, 0], v[:, 1]
-    x1, y1 = jnp.roll(x0, -1), jnp.roll(y0, -1)
+    ex, ey = jnp.roll(x0, -1) - x0, jnp.roll(y0, -1) - y0
     px, py = p[..., 0, None], p[..., 1, None]
-    straddle = (y0 > py) != (y1 > py)
-    dy = jnp.where(straddle, y1 - y0, 1.0)
-    x_cross = x0 + (py - y0) * (x1 - x0) / dy
-    return jnp.sum(straddle & (px < x_cross), axis=-1) % 2 == 1
+    straddle = (y0 > py) != (y0 + ey > py)
+    cross = ex * (py - y0) - ey * (px - x0)
+    return jnp.sum(straddle & (cross * ey > 0.0), axis=-1) % 2 == 1
 
 
 @jax.jit

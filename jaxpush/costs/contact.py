@@ -73,7 +73,12 @@ def _chosen_edge(vertices, p_x, p_y):
     rx, ry = p_x - vx, p_y - vy
     t = jnp.clip((rx * ex + ry * ey) / jnp.where(ee_ok, ee, 1.0), 0.0, 1.0) * ee_ok
     dx, dy = rx - t * ex, ry - t * ey
-    chosen = (jnp.arange(vertices.shape[0]) == jnp.argmin(dx * dx + dy * dy)).astype(vertices.dtype)
+    d2 = dx * dx + dy * dy
+    index = jnp.arange(vertices.shape[0])
+    # argmin's rule (the lowest index among the nearest) from two plain min-reductions, which
+    # XLA fuses; argmin is a reduction over (value, index) pairs that it does not
+    nearest = jnp.min(jnp.where(d2 == jnp.min(d2), index, vertices.shape[0]))
+    chosen = (index == nearest).astype(vertices.dtype)
     # one-hot times (start, edge) rows: exact (one product by 1, the rest by 0), no gather, and
     # a matrix product is cheaper on the CPU than four masked sums over the edges
     wx, wy = vertices[:, 0], vertices[:, 1]
