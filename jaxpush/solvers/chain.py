@@ -103,6 +103,15 @@ class PoseChain(eqx.Module):
 
     def unary_terms(self, x, data):
         """Normal-equation terms of one slot's unary factors at pose x (3,): ``(JᵀJ (3,3), Jᵀr (3,), cost)``."""
+        H, g, cost = self.robust_unary_terms(x, data)
+        if self.unary_quadratic is None:
+            return H, g, cost
+        Hq, gq, cq = self.unary_quadratic(x, data, self.shared)
+        return H + Hq, g + gq, cost + cq
+
+    def robust_unary_terms(self, x, data):
+        """The part of :meth:`unary_terms` that comes from the residual rows (reweighted),
+        without ``unary_quadratic``."""
         if self.unary_linearized is not None:
             r, k, J = self.unary_linearized(x, data, self.shared)
         else:
@@ -111,11 +120,13 @@ class PoseChain(eqx.Module):
                 return r, (r, k)
             J, (r, k) = jax.jacfwd(f, has_aux=True)(x)
         r, J, cost = _reweighted(r, k, J)
-        H, g = _gram(J, J), _project(J, r)
-        if self.unary_quadratic is not None:
-            Hq, gq, cq = self.unary_quadratic(x, data, self.shared)
-            H, g, cost = H + Hq, g + gq, cost + cq
-        return H, g, cost
+        return _gram(J, J), _project(J, r), cost
+
+    def quadratic_unary_terms(self, x, data):
+        """The ``unary_quadratic`` part of :meth:`unary_terms` (zeros without one)."""
+        if self.unary_quadratic is None:
+            return jnp.zeros((3, 3), x.dtype), jnp.zeros((3,), x.dtype), jnp.zeros((), x.dtype)
+        return self.unary_quadratic(x, data, self.shared)
 
     def binary_terms(self, xa, xb, data):
         """Terms of one link: ``(Haa, Hab, Hbb, ga, gb, cost)`` with ``Hab = J_aᵀ J_b``."""

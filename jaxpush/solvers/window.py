@@ -162,25 +162,30 @@ def _chain(poses, ticks, filled, prior_slot, prior_mean, prior_sqrt_info, params
     return build_chain(ticks, filled, jnp.arange(poses.shape[0]) == prior_slot, poses, const)
 
 
-def marginalise_oldest(chain: PoseChain, poses, valid):
+def marginalise_oldest(unary, link, pose1, valid):
     """Gaussian prior (mean (3,), sqrt-information R (3, 3)) on pose 1 that replaces pose 0
-    and all factors touching it, linearised at ``poses`` (Schur complement).
+    and all factors touching it (Schur complement), from their normal-equation terms: the
+    unary terms ``(A0 (3, 3), g0 (3,))`` of pose 0 and the terms ``(Haa, Hab, Hbb, ga, gb)``
+    of the link from pose 0 to pose 1 (at its current estimate ``pose1`` (3,)).
 
-    With ``A, Hab, Hbb, g0, g1`` the terms of the leaving factors, the prior information is
-    ``H' = Hbb − Habᵀ A⁻¹ Hab`` and its gradient ``g' = g1 − Habᵀ A⁻¹ g0``; the quadratic
-    ``g'ᵀδ + ½δᵀH'δ`` equals ``½‖R (x1 − μ)‖²`` + const with ``μ = x̄1 − H'⁻¹ g'``, ``RᵀR = H'``.
+    With ``A = A0 + Haa``, the prior information is ``H' = Hbb − Habᵀ A⁻¹ Hab`` and its
+    gradient ``g' = gb − Habᵀ A⁻¹ (g0 + ga)``; the quadratic ``g'ᵀδ + ½δᵀH'δ`` equals
+    ``½‖R (x1 − μ)‖²`` + const with ``μ = x̄1 − H'⁻¹ g'``, ``RᵀR = H'``.
     Where ``valid`` is False (slot 0 empty) the result is a harmless identity prior, so
     neither the value nor its gradient is ever NaN; callers discard it.
     """
-    first = lambda tree: jax.tree.map(lambda a: a[0], tree)  # noqa: E731
-    Hu, gu, _ = chain.unary_terms(poses[0], first(chain.unary_data))
-    Haa, Hab, Hbb, ga, gb, _ = chain.binary_terms(poses[0], poses[1], first(chain.binary_data))
+    (Hu, gu), (Haa, Hab, Hbb, ga, gb) = unary, link
     A_inv = blocktri.inv_spd3(Hu + Haa)
     info = Hbb - Hab.T @ A_inv @ Hab
     info = jnp.where(valid, 0.5 * (info + info.T), jnp.eye(3))
     grad = gb - Hab.T @ (A_inv @ (gu + ga))
-    mean = poses[1] - blocktri.inv_spd3(info) @ grad
+    mean = pose1 - blocktri.inv_spd3(info) @ grad
     return mean, blocktri.cholesky3(info).T
+
+
+def _at(tree, indices):
+    """``tree``'s leaves at the static ``indices`` of their leading axis (stacked slices, no gather)."""
+    return jax.tree.map(lambda a: jnp.stack([a[i] for i in indices]), tree)
 
 
 def _append(window, new):
@@ -203,36 +208,54 @@ def window_step(params: Params, shape, state: WindowState, tick: Measurements, i
     ticks = _append(state.ticks, tick)
     filled = _append(state.filled, True)
     extended = _chain(poses, ticks, filled, N - jnp.minimum(count0, N), prior_mean0, prior_sqrt_info0, params, shape)
-    mean, sqrt_info = marginalise_oldest(extended, poses, filled[0])
+    # The factor groups this tick evaluates, in one batch of slots and one of links rather
+    # than five separate evaluations (each costs as many XLA kernels as the whole window's):
+    # the leaving slot 0 and its link (to marginalise); old slot 1, the new first slot (its
+    # prior changes), the new slot and the new link (everything else is the last tick's, see
+    # _shifted_terms). Residual rows do not involve the pose prior, so all come from the
+    # extended chain; the quadratic part (prior, anchor) is added for each chain.
+    slots = (0, 1, N) if N > 1 else (0,)
+    robust = jax.vmap(extended.robust_unary_terms)(_at(poses, slots), _at(extended.unary_data, slots))
+    link_ids = (0, N - 1) if N > 1 else (0,)
+    links = jax.vmap(extended.binary_terms)(_at(poses, link_ids), _at(poses, [i + 1 for i in link_ids]),
+                                            _at(extended.binary_data, link_ids))
+    at = lambda tree, i: jax.tree.map(lambda a: a[i], tree)  # noqa: E731
+    quadratic0 = extended.quadratic_unary_terms(poses[0], at(extended.unary_data, 0))
+    unary0 = (robust[0][0] + quadratic0[0], robust[1][0] + quadratic0[1])
+    mean, sqrt_info = marginalise_oldest(unary0, at(links[:5], 0), poses[1], filled[0])
     prior_mean = jnp.where(filled[0], mean, prior_mean0)
     prior_sqrt_info = jnp.where(filled[0], sqrt_info, prior_sqrt_info0)
     poses, ticks, filled = poses[1:], ticks[1:], filled[1:]
     count = count0 + 1
     chain = _chain(poses, ticks, filled, N - jnp.minimum(count, N), prior_mean, prior_sqrt_info, params, shape)
-    terms = _reuse_terms(chain, poses, state.terms)
+    if N > 1:
+        terms = _shifted_terms(chain, poses, state.terms, at(robust, 1), at(robust, 2), at(links, 1))
+    else:
+        terms = chain.terms(poses)
     result = solve_implicit(chain, poses, FixedIterations(iterations, state.damping, terms))
     new_state = WindowState.pack(result.poses, ticks, filled, prior_mean, prior_sqrt_info, count,
                                  jnp.clip(result.damping, 1e-10, INITIAL_DAMPING), result.terms)
     return new_state, result.poses[-1]
 
 
-def _reuse_terms(chain: PoseChain, poses, previous: ChainTerms) -> ChainTerms:
-    """``chain.terms(poses)`` from the previous tick's terms: every slot but the first (whose
-    prior may have changed) and the newest, and every link but the newest, are unchanged
-    by the shift, so only three factor groups are evaluated instead of the whole window."""
-    if poses.shape[0] == 1:
-        return chain.terms(poses)
+def _shifted_terms(chain: PoseChain, poses, previous: ChainTerms, first_robust, newest_robust, newest_link):
+    """``chain.terms(poses)`` (N ≥ 2 slots) from the previous tick's terms, shifted by one:
+    every slot but the first (whose prior may have changed) and the newest, and every link
+    but the newest, are unchanged by the shift. The caller supplies the robust unary terms
+    ``(H, g, cost)`` of the first and the newest slot and the newest link's terms; this adds
+    the quadratic part (prior, anchor) of those two slots."""
     at = lambda tree, i: jax.tree.map(lambda a: a[i], tree)  # noqa: E731
-    first = chain.unary_terms(poses[0], at(chain.unary_data, 0))
-    newest = chain.unary_terms(poses[-1], at(chain.unary_data, -1))
-    link = chain.binary_terms(poses[-2], poses[-1], at(chain.binary_data, -1))
+    first_q = chain.quadratic_unary_terms(poses[0], at(chain.unary_data, 0))
+    newest_q = chain.quadratic_unary_terms(poses[-1], at(chain.unary_data, -1))
+    first = [r + q for r, q in zip(first_robust, first_q)]
+    newest = [r + q for r, q in zip(newest_robust, newest_q)]
 
     def shifted(old, new):
         return jnp.concatenate([old[1:], new[None]])
 
     H, g, c = (shifted(o, n).at[0].set(f) for o, n, f in zip((previous.H, previous.g, previous.cost), newest, first))
     links = (previous.Haa, previous.Hab, previous.Hbb, previous.ga, previous.gb, previous.link_cost)
-    return ChainTerms(H, g, c, *(shifted(o, n) for o, n in zip(links, link)))
+    return ChainTerms(H, g, c, *(shifted(o, n) for o, n in zip(links, newest_link)))
 
 
 class WindowEstimator:
