@@ -13,6 +13,10 @@ Usage: ``python benchmarks/latency.py [--quick] [--one-thread]`` (``--quick``: f
 ticks, < 3 min; ``--one-thread``: start XLA's CPU backend with a single worker thread first,
 the calling thread beside it, see :mod:`jaxpush.realtime`, and write ``latency_one_thread.json``).
 
+The JSON also records whether the native block-tridiagonal kernel was in use
+(``native_solver``; see :mod:`jaxpush.solvers.native`) and the N = 200 targets (p50 ≤ 0.5 ms,
+p99 ≤ 1.5 ms; they are met with ``--one-thread``).
+
 Each size also reports the same log run inside one compiled ``scan`` (the step's own work,
 no Python call per tick) and the p50 of an empty jitted call with the same arguments.
 """
@@ -31,6 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxpush
+from jaxpush.solvers import native
 from jaxpush.solvers.window import window_step
 
 RESULTS = Path(__file__).parent / "results" / "latency.json"
@@ -125,6 +130,15 @@ def batch_figures(shape, params, ticks, batch, repeats=3):
     }
 
 
+def _targets(windows):
+    """The issue's per-step targets at N = 200: ``{name: (value ms, met)}``."""
+    row = next((r for r in windows if r["size"] == 200), None)
+    if row is None:
+        return {}
+    return {"N200_p50_at_most_0.5ms": (row["p50_ms"], row["p50_ms"] <= 0.5),
+            "N200_p99_at_most_1.5ms": (row["p99_ms"], row["p99_ms"] <= 1.5)}
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="fewer sizes and ticks (under 3 minutes)")
@@ -162,9 +176,13 @@ def main(argv=None):
           f"{v['loop_s'] * 1e3:.0f} ms (x{v['speedup']:.2f})")
     print(f"gradient through smooth (implicit), T={g['ticks']}: {g['grad_s'] * 1e3:.0f} ms = "
           f"{g['grad_over_forward']:.2f} x the forward solve ({g['forward_s'] * 1e3:.0f} ms)")
+    targets = _targets(windows)
+    for name, (value, ok) in targets.items():
+        print(f"target {name}: {'PASS' if ok else 'MISS'} ({value:.3f} ms)")
     out = {"quick": args.quick, "one_thread": args.one_thread, "machine": platform.platform(),
-           "cpus": len(os.sched_getaffinity(0)),
-           "jax": jax.__version__, "window": windows, **batch}
+           "cpus": len(os.sched_getaffinity(0)), "jax": jax.__version__,
+           "native_solver": native.available(), "window": windows, **batch,
+           "targets": {name: {"value_ms": value, "met": ok} for name, (value, ok) in targets.items()}}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=2))
     print(f"written to {args.out}")

@@ -3,13 +3,13 @@
 :func:`solve_with_last_covariance` computes what :func:`jaxpush.solvers.blocktri.solve_with_last_covariance`
 computes (``x`` (..., N, 3) with ``H x = g`` and the last block of ``H⁻¹`` (..., 3, 3)), by the
 sequential block Cholesky in ``blocktri_cpu.cc``, as one XLA custom call instead of the
-~300 small kernels of the JAX cyclic reduction: in the window step each JAX solve costs
-~0.1 ms of kernel launches on a 2-core CPU, the native one a few microseconds.
+~150 small kernels of the JAX cyclic reduction: in the window step (N = 200, on a 2-core
+CPU) a JAX solve costs ~0.1 ms, mostly kernel launches, the native one ~0.03 ms.
 
 The kernel is compiled with the system's C++ compiler (``$CXX``, else ``g++``, ``c++`` or
 ``clang++``) against the XLA FFI headers that ship with jaxlib, once per source and jaxlib
-version, into ``$JAXPUSH_CACHE_DIR`` (default ``~/.cache/jaxpush``). Where that is not
-possible, or with ``JAXPUSH_NATIVE=0``, :func:`available` is False, :func:`reason` says
+version, into ``$JAXPUSH_CACHE_DIR`` (default ``~/.cache/jaxpush``; see :func:`_cache_dir`).
+Where that is not possible, or with ``JAXPUSH_NATIVE=0``, :func:`available` is False, :func:`reason` says
 why, and the solvers use the JAX cyclic reduction (same results to ~1e-12; one warning).
 CPU only: on other platforms the JAX path is lowered.
 """
@@ -23,6 +23,7 @@ import os
 import shutil
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import jax
@@ -33,9 +34,16 @@ SOURCE = Path(__file__).with_name("blocktri_cpu.cc")
 
 
 def _cache_dir() -> Path:
+    """``$JAXPUSH_CACHE_DIR``, else ``$XDG_CACHE_HOME/jaxpush`` (``~/.cache/jaxpush``); where
+    that cannot be created, a per-user folder in the system's temporary directory."""
     if "JAXPUSH_CACHE_DIR" in os.environ:
         return Path(os.environ["JAXPUSH_CACHE_DIR"])
-    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "jaxpush"
+    folder = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "jaxpush"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        return folder
+    except OSError:
+        return Path(tempfile.gettempdir()) / f"jaxpush-{os.getuid() if hasattr(os, 'getuid') else 'user'}"
 
 
 def _compiler() -> str | None:

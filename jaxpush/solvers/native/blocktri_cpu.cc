@@ -13,9 +13,9 @@
 // exactly symmetric. A pivot that is not positive definite gives NaN (sqrt of a negative
 // number), which the Levenberg-Marquardt caller rejects, as it does the JAX path's NaN.
 //
-// Why native: the JAX cyclic reduction is ~300 tiny XLA kernels per solve, and inside the
-// window step their launch overhead costs ~0.1 ms per solve on a 2-core CPU; this loop
-// does the ~60 flops per block in a few microseconds for N = 200.
+// Why native: the JAX cyclic reduction is ~150 tiny XLA kernels per solve, and inside the
+// window step (N = 200, 2-core CPU) it costs ~0.1 ms per solve, mostly launch overhead; this
+// loop does ~150 flops per block, ~60 ns per block (the sqrt/divide chain is sequential).
 //
 // Shapes: D (..., N, 3, 3), B (..., N-1, 3, 3), g (..., N, 3) -> x (..., N, 3),
 // cov (..., 3, 3); leading (batch) dimensions must agree (vmap broadcasts them).
