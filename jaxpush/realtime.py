@@ -6,7 +6,7 @@ them. A window step is ~340 tiny kernels, so the hand-overs dominate: on this 2-
 wake-up of a thread on the *other* CPU costs ~75 µs (an idle virtual CPU must be woken),
 one on the same CPU ~7 µs. Hence :func:`use_one_cpu_thread`: one worker thread, and the
 calling thread on that worker's CPU. ``benchmarks/latency.py --one-thread`` measures it
-(N = 200: p50 ~0.66 ms and p99 ~1.2 ms with the default pool; ~0.46 ms and ~0.81 ms
+(N = 200: p50 ~0.61 ms and p99 ~0.88 ms with the default pool; ~0.46 ms and ~0.62 ms
 with one worker and the caller pinned beside it). Batch work (``smooth`` on long
 logs, ``vmap`` over many logs) can gain from the pool, so this is opt-in.
 """
