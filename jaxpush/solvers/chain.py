@@ -106,7 +106,7 @@ class PoseChain(eqx.Module):
         H, g, cost = self.robust_unary_terms(x, data)
         if self.unary_quadratic is None:
             return H, g, cost
-        Hq, gq, cq = self.unary_quadratic(x, data, self.shared)
+        Hq, gq, cq = self.quadratic_unary_terms(x, data)
         return H + Hq, g + gq, cost + cq
 
     def robust_unary_terms(self, x, data):
@@ -156,7 +156,7 @@ class PoseChain(eqx.Module):
         def unary_cost(x, d):
             r, k = self.unary(x, d, self.shared)
             cost = jnp.sum(huber_cost(jnp.sum(r**2, -1), k))
-            return cost if self.unary_quadratic is None else cost + self.unary_quadratic(x, d, self.shared)[2]
+            return cost if self.unary_quadratic is None else cost + self.quadratic_unary_terms(x, d)[2]
 
         def binary_cost(xa, xb, d):
             r, k = self.binary(xa, xb, d, self.shared)

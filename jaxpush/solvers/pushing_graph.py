@@ -16,7 +16,7 @@ import jax.numpy as jnp
 
 from jaxpush.costs.contact import contact_residual_and_jacobian
 from jaxpush.costs.motion import motion_residual_and_jacobians
-from jaxpush.costs.prior import pose_prior_residual_and_jacobian, stationary_residual_and_jacobians
+from jaxpush.costs.prior import pose_prior_residual, stationary_residual_and_jacobians
 from jaxpush.costs.vision import vision_residual_and_jacobian
 from jaxpush.measurements import Measurements
 from jaxpush.params import Params
@@ -84,7 +84,7 @@ def unary_quadratic(pose, slot: SlotData, const: GraphConstants):
     ``Jᵀr = w²RᵀR·wrap(x − μ) + a²(x − anchor)``, cost ½‖residuals‖²."""
     R = const.prior_sqrt_info
     information = R.T @ R  # shared by every slot: one product, not one per slot
-    prior_r, _ = pose_prior_residual_and_jacobian(pose, const.prior_mean)
+    prior_r = pose_prior_residual(pose, const.prior_mean)
     anchor_r = pose - slot.anchor
     w2, a2 = slot.prior_weight**2, (1.0 - slot.filled) ** 2
     whitened = R @ prior_r

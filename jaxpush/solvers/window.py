@@ -188,6 +188,11 @@ def _at(tree, indices):
     return jax.tree.map(lambda a: jnp.stack([a[i] for i in indices]), tree)
 
 
+def _index(tree, i):
+    """``tree``'s leaves at index ``i`` of their leading axis."""
+    return jax.tree.map(lambda a: a[i], tree)
+
+
 def _append(window, new):
     return jax.tree.map(lambda w, x: jnp.concatenate([w, jnp.asarray(x, w.dtype)[None]]), window, new)
 
@@ -219,17 +224,17 @@ def window_step(params: Params, shape, state: WindowState, tick: Measurements, i
     link_ids = (0, N - 1) if N > 1 else (0,)
     links = jax.vmap(extended.binary_terms)(_at(poses, link_ids), _at(poses, [i + 1 for i in link_ids]),
                                             _at(extended.binary_data, link_ids))
-    at = lambda tree, i: jax.tree.map(lambda a: a[i], tree)  # noqa: E731
-    quadratic0 = extended.quadratic_unary_terms(poses[0], at(extended.unary_data, 0))
+    quadratic0 = extended.quadratic_unary_terms(poses[0], _index(extended.unary_data, 0))
     unary0 = (robust[0][0] + quadratic0[0], robust[1][0] + quadratic0[1])
-    mean, sqrt_info = marginalise_oldest(unary0, at(links[:5], 0), poses[1], filled[0])
+    link0 = _index(links[:5], 0)  # (Haa, Hab, Hbb, ga, gb); its cost is not needed
+    mean, sqrt_info = marginalise_oldest(unary0, link0, poses[1], filled[0])
     prior_mean = jnp.where(filled[0], mean, prior_mean0)
     prior_sqrt_info = jnp.where(filled[0], sqrt_info, prior_sqrt_info0)
     poses, ticks, filled = poses[1:], ticks[1:], filled[1:]
     count = count0 + 1
     chain = _chain(poses, ticks, filled, N - jnp.minimum(count, N), prior_mean, prior_sqrt_info, params, shape)
     if N > 1:
-        terms = _shifted_terms(chain, poses, state.terms, at(robust, 1), at(robust, 2), at(links, 1))
+        terms = _shifted_terms(chain, poses, state.terms, _index(robust, 1), _index(robust, 2), _index(links, 1))
     else:
         terms = chain.terms(poses)
     result = solve_implicit(chain, poses, FixedIterations(iterations, state.damping, terms))
@@ -244,9 +249,8 @@ def _shifted_terms(chain: PoseChain, poses, previous: ChainTerms, first_robust, 
     but the newest, are unchanged by the shift. The caller supplies the robust unary terms
     ``(H, g, cost)`` of the first and the newest slot and the newest link's terms; this adds
     the quadratic part (prior, anchor) of those two slots."""
-    at = lambda tree, i: jax.tree.map(lambda a: a[i], tree)  # noqa: E731
-    first_q = chain.quadratic_unary_terms(poses[0], at(chain.unary_data, 0))
-    newest_q = chain.quadratic_unary_terms(poses[-1], at(chain.unary_data, -1))
+    first_q = chain.quadratic_unary_terms(poses[0], _index(chain.unary_data, 0))
+    newest_q = chain.quadratic_unary_terms(poses[-1], _index(chain.unary_data, -1))
     first = [r + q for r, q in zip(first_robust, first_q)]
     newest = [r + q for r, q in zip(newest_robust, newest_q)]
 
