@@ -141,6 +141,35 @@ def test_units_contact_distance_and_force_sign(hex_run):
     assert np.median(cos) > 0.9
 
 
+def test_force_tangential_part_is_friction_against_the_slip():
+    """The sensed force's component along the object's surface is friction, so it opposes the
+    pusher's sliding along the surface (relative to the object's contact point, from the Vicon
+    twist). A mirrored or rotated force mapping in the reader would break this; the normal-sign
+    test above cannot see it. On a push that slides throughout (yaw crosses ±π there, so the
+    twist also relies on the unwrapping)."""
+    run = jio.read_mitpush(data_file(ELLIP3_WRAP))
+    m = run.measurements
+    p, f, pose = np.asarray(m.finger_pos[:, 0]), np.asarray(m.finger_force[:, 0]), run.truth
+    c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
+    rel = p - pose[:, :2]
+    local = np.stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1]], -1)
+    n_local = np.asarray(run.shape.outward_normal(local))
+    n = np.stack([c * n_local[:, 0] - s * n_local[:, 1], s * n_local[:, 0] + c * n_local[:, 1]], -1)
+    tangent = np.stack([-n[:, 1], n[:, 0]], -1)
+    dt = np.gradient(run.t)
+    r = p - run.finger_radius * n - pose[:, :2]  # contact point relative to the object origin
+    omega = np.gradient(pose[:, 2]) / dt
+    v_contact = np.gradient(pose[:, :2], axis=0) / dt[:, None] + omega[:, None] * np.stack([-r[:, 1], r[:, 0]], -1)
+    slip = np.sum((np.gradient(p, axis=0) / dt[:, None] - v_contact) * tangent, axis=1)  # m/s
+    friction = np.sum(f * tangent, axis=1)
+    sliding = (np.linalg.norm(f, axis=1) > 1.0) & (np.abs(slip) > 5e-3)
+    assert sliding.sum() > 40
+    opposes = np.mean(np.sign(friction[sliding]) == -np.sign(slip[sliding]))
+    assert opposes > 0.9
+    # friction coefficient in a plausible range for steel on stainless steel
+    assert 0.1 < np.median(np.abs(friction[sliding]) / np.sum(f[sliding] * n[sliding], axis=1)) < 0.4
+
+
 def test_yaw_unwrapped():
     path = data_file(ELLIP3_WRAP)
     raw = jio.load_mitpush_arrays(path)
