@@ -8,9 +8,9 @@ solve for it with the poses. This script measures whether the real logs determin
 
 For every hex and ellip3 file (``real.py``'s first tag draw of each file), over a grid
 of offsets ``b`` (x, y in mm, yaw 0) the batch smoother runs on the tag poses minus ``b``
-(EKF initial guess; default parameters, and the same with a quadratic tag cost). Its final cost is the profile cost ``J(b)`` (the
-pose-optimal cost for that offset): the joint estimate of poses and offset is the grid point
-minimising ``J(b)`` (data alone) or ``J(b) + ½|b|²/σ²`` (with the bias prior the tag model
+(EKF initial guess; default parameters, and the same with a quadratic tag cost). Its final
+cost is the profile cost ``J(b)`` (the pose-optimal cost for that offset): the joint
+estimate of poses and offset is the grid point minimising ``J(b)`` (data alone) or ``J(b) + ½|b|²/σ²`` (with the bias prior the tag model
 draws from, σ = 4.5 mm). Per file: the true bias, both estimates, and the batch smoother's
 translation RMSE with no offset, with the estimated offset removed and with the true bias
 removed (an oracle). If touch determined the bias, the estimate would land near the truth
@@ -81,7 +81,8 @@ def analyse(run, params, grid_mm, bias_sigma_mm):
     gx, gy = np.meshgrid(grid_mm, grid_mm, indexing="ij")
     with_prior = cost + 0.5 * (gx**2 + gy**2) / bias_sigma_mm**2
     centre = len(grid_mm) // 2
-    row = {"file": run.name, "shape": run.shape.name, "true_bias_mm": (1e3 * np.asarray(run.settings["tag"]["bias"][:2])).tolist(),
+    true_bias_mm = 1e3 * np.asarray(run.settings["tag"]["bias"][:2])
+    row = {"file": run.name, "shape": run.shape.name, "true_bias_mm": true_bias_mm.tolist(),
            "rmse_no_offset_mm": float(rmse[centre, centre]), "rmse_true_bias_removed_mm": oracle_mm,
            "rmse_best_grid_point_mm": float(rmse.min())}
     for label, J in (("data_only", cost), ("with_prior", with_prior)):
@@ -172,7 +173,8 @@ def main(argv=None):
     stem = "real_bias_quick" if args.quick else "real_bias"
     out = {"quick": args.quick, "jax": jax.__version__, "elapsed_s": elapsed, "grid_mm": grid_mm.tolist(),
            "bias_prior_sigma_mm": bias_sigma_mm,
-           "vision": "synthesised 30 Hz tag, jaxpush.sim.sensors.TagSettings() defaults, vision_seed = the file's index in real.py (its first draw)",
+           "vision": "synthesised 30 Hz tag, jaxpush.sim.sensors.TagSettings() defaults, "
+                     "vision_seed = the file's index in real.py (its first draw)",
            "params": "run.default_params() ('default') and the same with vision_huber = inf ('quadratic_vision'); "
                      "batch smoother, EKF initial guess per offset",
            "summary": summary, "files": rows}
