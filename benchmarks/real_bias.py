@@ -9,12 +9,12 @@ solve for it with the poses. This script measures whether the real logs determin
 For every hex and ellip3 file (``real.py``'s first tag draw of each file), over a grid
 of offsets ``b`` (x, y in mm, yaw 0) the batch smoother runs on the tag poses minus ``b``
 (EKF initial guess; default parameters, and the same with a quadratic tag cost). Its final
-cost is the profile cost ``J(b)`` (the pose-optimal cost for that offset): the joint
-estimate of poses and offset is the grid point minimising ``J(b)`` (data alone) or ``J(b) + ½|b|²/σ²`` (with the bias prior the tag model
-draws from, σ = 4.5 mm). Per file: the true bias, both estimates, and the batch smoother's
-translation RMSE with no offset, with the estimated offset removed and with the true bias
-removed (an oracle). If touch determined the bias, the estimate would land near the truth
-and its RMSE near the oracle's.
+cost is the profile cost ``J(b)``, the pose-optimal cost for that offset. The joint
+estimate of poses and offset is the grid point minimising ``J(b)`` (data alone) or
+``J(b) + ½|b|²/σ²`` (with the bias prior the tag model draws from, σ = 4.5 mm). Per file:
+the true bias, both estimates, and the batch smoother's translation RMSE with no offset,
+with the estimated offset removed and with the true bias removed (an oracle). If touch
+determined the bias, the estimate would land near the truth and its RMSE near the oracle's.
 
 Usage: ``python benchmarks/real_bias.py [--quick]``; writes ``benchmarks/results/real_bias.json``
 and ``real_bias.png`` (``--quick``: 3 hex files, a 5 x 5 grid, ``real_bias_quick.*``).
