@@ -138,17 +138,16 @@ def main(argv=None):
     args = ap.parse_args(argv)
     if not args.data.is_dir():
         raise SystemExit(f"data folder not found: {args.data}")
-    files = jio.mitpush_files(args.data, SHAPES)
+    # (index in real.py's file list, which seeds its first tag draw; path) of the files to run
+    files = [(i, f) for i, f in enumerate(jio.mitpush_files(args.data, REAL_SHAPES))
+             if any(f"shape={shape}_" in f.name for shape in (("hex",) if args.quick else SHAPES))]
+    files = files[:3] if args.quick else files
     grid_mm = np.linspace(-HALF_WIDTH_MM, HALF_WIDTH_MM, 5 if args.quick else 11)
-    if args.quick:
-        files = [f for f in files if "shape=hex" in f.name][:3]
     bias_sigma_mm = TagSettings().bias_sigmas[0] / MM
     start = time.perf_counter()
     rows, examples = {v: [] for v in VARIANTS}, []
-    for i, path in enumerate(jio.mitpush_files(args.data, REAL_SHAPES)):  # i: real.py's file index
-        if path not in files:
-            continue
-        run = jio.read_mitpush(path, vision_seed=i)  # real.py's first tag draw of this file
+    for i, path in files:
+        run = jio.read_mitpush(path, vision_seed=i)
         for variant, change in VARIANTS.items():
             row, cost = analyse(run, change(run.default_params()), grid_mm, bias_sigma_mm)
             rows[variant].append(row)

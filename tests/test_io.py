@@ -121,23 +121,28 @@ def test_truth_interpolates_vicon(hex_run, hex_raw):
         assert np.all(hex_run.truth[k, :2] >= lo) and np.all(hex_run.truth[k, :2] <= hi)
 
 
+def finger_in_object_frame(run):
+    """The finger centre in the object frame (T, 2) and the polygon's outward normal there, in
+    the world frame (T, 2), at the true poses (written out here, independent of the library)."""
+    c, s = np.cos(run.truth[:, 2]), np.sin(run.truth[:, 2])
+    rel = np.asarray(run.measurements.finger_pos[:, 0]) - run.truth[:, :2]
+    local = np.stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1]], -1)
+    n = np.asarray(run.shape.outward_normal(local))
+    return local, np.stack([c * n[:, 0] - s * n[:, 1], s * n[:, 0] + c * n[:, 1]], -1)
+
+
 def test_units_contact_distance_and_force_sign(hex_run):
     """Metres and newtons: in contact the pusher centre sits about radius + 1 mm from the polygon,
     and the force on the pusher points out of the object (along the outward normal)."""
     run, m = hex_run, hex_run.measurements
     assert 0.1 < np.median(np.abs(run.truth[:, 0])) < 1.0  # metres, not mm
     f = np.asarray(m.finger_force[:, 0])
-    p = np.asarray(m.finger_pos[:, 0])
     on = np.linalg.norm(f, axis=1) > 1.5
     assert on.sum() > 50 and 2.0 < np.linalg.norm(f, axis=1).max() < 20.0
-    c, s = np.cos(run.truth[:, 2]), np.sin(run.truth[:, 2])
-    rel = p - run.truth[:, :2]
-    local = np.stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1]], -1)
+    local, normal_world = finger_in_object_frame(run)
     dist = np.asarray(run.shape.signed_distance(local))[on]
     assert run.finger_radius - 1.5e-3 < np.median(dist) < run.finger_radius + 2.5e-3
-    normal = np.asarray(run.shape.outward_normal(local))[on]
-    normal_world = np.stack([c[on] * normal[:, 0] - s[on] * normal[:, 1], s[on] * normal[:, 0] + c[on] * normal[:, 1]], -1)
-    cos = np.sum(f[on] * normal_world, axis=1) / np.linalg.norm(f[on], axis=1)
+    cos = np.sum(f[on] * normal_world[on], axis=1) / np.linalg.norm(f[on], axis=1)
     assert np.median(cos) > 0.9
 
 
@@ -150,11 +155,7 @@ def test_force_tangential_part_is_friction_against_the_slip():
     run = jio.read_mitpush(data_file(ELLIP3_WRAP))
     m = run.measurements
     p, f, pose = np.asarray(m.finger_pos[:, 0]), np.asarray(m.finger_force[:, 0]), run.truth
-    c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
-    rel = p - pose[:, :2]
-    local = np.stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1]], -1)
-    n_local = np.asarray(run.shape.outward_normal(local))
-    n = np.stack([c * n_local[:, 0] - s * n_local[:, 1], s * n_local[:, 0] + c * n_local[:, 1]], -1)
+    _, n = finger_in_object_frame(run)
     tangent = np.stack([-n[:, 1], n[:, 0]], -1)
     dt = np.gradient(run.t)
     r = p - run.finger_radius * n - pose[:, :2]  # contact point relative to the object origin
