@@ -94,6 +94,8 @@ def _demo(args) -> int:
 
 
 def main(argv=None) -> int:
+    from jaxpush.costs.motion import MOTION_FORMS
+
     parser = argparse.ArgumentParser(prog="jaxpush", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     demo = sub.add_parser("demo", help="simulate the paper's standard procedure, run all estimators, print RMSE "
@@ -104,7 +106,7 @@ def main(argv=None) -> int:
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--window", type=int, default=200, help="window size N (default: %(default)s)")
     demo.add_argument("--iterations", type=int, default=2, help="LM iterations per tick (default: %(default)s)")
-    demo.add_argument("--motion-form", default="paper", choices=["paper", "safe"])
+    demo.add_argument("--motion-form", default="paper", choices=MOTION_FORMS)
     args = parser.parse_args(argv)
     if args.command == "demo":
         return _demo(args)

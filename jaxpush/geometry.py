@@ -51,6 +51,19 @@ def to_object(pose, points):
     return unrotate(pose[..., 2], points - pose[..., :2])
 
 
+def safe_norm(v, axis=-1):
+    """Euclidean norm over ``axis``, with a gradient of 0 (not NaN) at the zero vector."""
+    sq = jnp.sum(v * v, axis=axis)
+    nonzero = sq > 0.0
+    return jnp.where(nonzero, jnp.sqrt(jnp.where(nonzero, sq, 1.0)), 0.0)
+
+
+def safe_unit(v, axis=-1):
+    """``v / ‖v‖`` over ``axis``; the zero vector maps to zero (finite derivatives)."""
+    n = safe_norm(v, axis)
+    return v / jnp.expand_dims(jnp.where(n > 0.0, n, 1.0), axis)
+
+
 def pose_difference(a, b):
     """World-frame difference ``a − b`` with the angle wrapped; shapes ``(..., 3)``."""
     return jnp.concatenate([a[..., :2] - b[..., :2], wrap(a[..., 2] - b[..., 2])[..., None]], -1)

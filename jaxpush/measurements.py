@@ -12,9 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-
-def _is_concrete(x) -> bool:
-    return not isinstance(x, jax.core.Tracer)
+from jaxpush._tracing import is_concrete
 
 
 class Measurements(eqx.Module):
@@ -62,7 +60,7 @@ class Measurements(eqx.Module):
             raise ValueError(f"Measurements.contact must have shape {fp.shape[:-1]}; got {self.contact.shape}")
         checks = [("vision_pose", vp, vv[..., None]), ("finger_pos", fp, None), ("finger_force", ff, None)]
         for name, arr, used in checks:
-            if not (_is_concrete(arr) and (used is None or _is_concrete(used))):
+            if not (is_concrete(arr) and (used is None or is_concrete(used))):
                 continue
             a = np.asarray(arr)
             bad = ~np.isfinite(a)

@@ -12,10 +12,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxpush.costs.motion import MOTION_FORMS
+
 MM = 1e-3
 DEG = np.pi / 180.0
-
-MOTION_FORMS = ("paper", "safe")
 
 PAPER_STATIONARY_SIGMAS = (0.114 * MM, 0.128 * MM, 1.29 * DEG)  # per tick, the authors' values
 PUSHING_STATIONARY_SIGMAS = (1.0 * MM, 1.12 * MM, 0.5 * DEG)  # per tick, jaxpush's default

@@ -18,6 +18,22 @@ import os
 import jax
 
 
+def _backend_started() -> bool:
+    """Whether XLA's backends have been started in this process.
+
+    JAX has no public query for this: ``jax.extend.backend.backends()`` and ``get_backend()``
+    *start* the backends, which is what the caller must avoid. So this asks JAX's private
+    ``xla_bridge.backends_are_initialized`` (present in jax 0.4 to 0.10); should a later jax
+    move it, the check is skipped (returns False) rather than breaking the call.
+    """
+    try:
+        from jax._src import xla_bridge
+
+        return bool(xla_bridge.backends_are_initialized())
+    except (ImportError, AttributeError):  # pragma: no cover - depends on the jax version
+        return False
+
+
 def use_one_cpu_thread(pin_caller: bool = True) -> int:
     """Give XLA's CPU backend a single worker thread; returns the CPU that thread runs on.
 
@@ -29,9 +45,7 @@ def use_one_cpu_thread(pin_caller: bool = True) -> int:
     later inherit its CPU set. Call it before the first JAX computation (``import jaxpush`` is
     fine); afterwards it raises ``RuntimeError``. Linux only (``os.sched_setaffinity``).
     """
-    from jax._src import xla_bridge
-
-    if xla_bridge.backends_are_initialized():
+    if _backend_started():
         raise RuntimeError("use_one_cpu_thread() must run before the first JAX computation "
                            "(the CPU backend's thread pool is already started)")
     if not hasattr(os, "sched_setaffinity"):

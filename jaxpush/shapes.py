@@ -27,6 +27,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxpush._tracing import is_concrete
+from jaxpush.geometry import safe_norm
+
 __all__ = ["Shape", "get", "names", "ellipse", "rectangle", "polygon"]
 
 # ellip2 in the paper is 105 x 130.9 mm; get("ellip2") builds it analytically instead.
@@ -34,22 +37,11 @@ ELLIP2_SEMI_AXES = (0.0525, 0.06545)
 ELLIP2_VERTICES = 128
 
 
-def _is_concrete(x) -> bool:
-    return not isinstance(x, jax.core.Tracer)
-
-
 def _shoelace(v):
     """Signed area (m^2) of vertices ``v (V, 2)``; positive for counter-clockwise."""
     x, y = v[:, 0], v[:, 1]
     xn, yn = jnp.roll(x, -1), jnp.roll(y, -1)
     return 0.5 * jnp.sum(x * yn - xn * y)
-
-
-def _safe_norm(d):
-    """Euclidean norm over the last axis whose gradient is finite (zero) at ``d = 0``."""
-    sq = jnp.sum(d * d, axis=-1)
-    pos = sq > 0.0
-    return jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
 
 
 def _fan_integral(p1, p2):
@@ -75,8 +67,8 @@ def _fan_integral(p1, p2):
     h_signed = cross / length  # sign(cross) * h
     h = jnp.where(nondeg, jnp.abs(h_signed), 1.0)
     s1, s2 = jnp.sum(p1 * d, -1), jnp.sum(p2 * d, -1)
-    r1 = jnp.where(nondeg, _safe_norm(p1), 1.0)
-    r2 = jnp.where(nondeg, _safe_norm(p2), 1.0)
+    r1 = jnp.where(nondeg, safe_norm(p1), 1.0)
+    r2 = jnp.where(nondeg, safe_norm(p2), 1.0)
     # h^2 [asinh(s2/h) - asinh(s1/h)], stable for small h.
     log_term = (
         jnp.sign(s2) * jnp.log(jnp.abs(s2) + r2)
@@ -111,7 +103,7 @@ class Shape(eqx.Module):
         v = jnp.asarray(vertices, dtype=jnp.float64)
         if v.ndim != 2 or v.shape[1] != 2 or v.shape[0] < 3:
             raise ValueError(f"Shape {name!r}: vertices must have shape (V, 2) with V >= 3, got {v.shape}")
-        if _is_concrete(v):
+        if is_concrete(v):
             vn = np.asarray(v)
             if not np.all(np.isfinite(vn)):
                 raise ValueError(f"Shape {name!r}: vertices must be finite, got NaN/inf")
@@ -249,9 +241,9 @@ def _queries(v, p):
     q, idx = _nearest_edge(v, p)
     inside = _contains(v, p)
     diff = p - q
-    dist = _safe_norm(diff)
+    dist = safe_norm(diff)
     e = (jnp.roll(v, -1, axis=0) - v)[idx]
-    e_len = _safe_norm(e)
+    e_len = safe_norm(e)
     edge_n = jnp.stack([e[..., 1], -e[..., 0]], -1) / jnp.where(e_len > 0.0, e_len, 1.0)[..., None]
     far = dist > 1e-12
     sign = jnp.where(inside, -1.0, 1.0)

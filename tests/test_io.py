@@ -212,7 +212,7 @@ def test_every_rect1_file_flagged_and_every_other_passes():
     files = jio.mitpush_files(DATA)
     assert len(files) == 50
     for f in files:
-        faults = jio.check_streams(f)
+        faults = jio.check_streams(jio.load_mitpush_arrays(f))
         if jio.parse_name(f)["shape"] == "rect1":
             assert any(x.stream == "ft_wrench" and x.kind == "frozen" for x in faults), f.name
         else:
@@ -238,7 +238,7 @@ def test_nan_in_force_raises_and_masks_its_ticks(tmp_path, hex_raw):
     path = modified(tmp_path, hex_raw, fmt="json", ft_wrench=ft)
     with pytest.raises(SensorFault, match=r"ft_wrench.*non-finite"):
         jio.read_mitpush(path)
-    assert [f.kind for f in jio.check_streams(path)] == ["non-finite"]
+    assert [f.kind for f in jio.check_streams(jio.load_mitpush_arrays(path))] == ["non-finite"]
     with pytest.warns(SensorFaultWarning):
         run = jio.read_mitpush(path, on_fault="mask")
     m = run.measurements
@@ -262,7 +262,7 @@ def test_small_timestamp_jitter_is_repaired_not_a_fault(tmp_path, hex_raw):
     ob = hex_raw["object_pose"].copy()
     ob[150, 0] = ob[149, 0] - 0.001
     path = modified(tmp_path, hex_raw, object_pose=ob)
-    assert jio.check_streams(path) == []
+    assert jio.check_streams(jio.load_mitpush_arrays(path)) == []
     run = jio.read_mitpush(path)
     assert 150 in run.settings["health"]["repairs"][0]["rows"]  # (row 280 is late in the recording itself)
 
@@ -279,7 +279,7 @@ def test_saturated_force_raises(tmp_path, hex_raw):
     ft = hex_raw["ft_wrench"].copy()
     ft[:, 1] = np.minimum(ft[:, 1], np.percentile(ft[:, 1], 80))  # fx pinned at a limit
     path = modified(tmp_path, hex_raw, ft_wrench=ft)
-    faults = jio.check_streams(path)
+    faults = jio.check_streams(jio.load_mitpush_arrays(path))
     assert [(f.stream, f.kind) for f in faults] == [("ft_wrench", "saturated")]
     with pytest.raises(SensorFault, match=r"ft_wrench.*saturated"):
         jio.read_mitpush(path)

@@ -25,6 +25,8 @@ import jax.numpy as jnp
 from jaxpush.costs._safe import computed_once, safe_unit2
 from jaxpush.geometry import wrap
 
+MOTION_FORMS = ("paper", "safe")  # the two forms of the residual, see the module docstring
+
 
 def _wrench(cos, sin, pose, finger_pos, finger_force, contact, centroid, finger_radius):
     """Force (F_x, F_y) (N) and moment m (N·m) on the object about its centroid, frame of ``pose``.
@@ -113,7 +115,7 @@ def _motion_terms(previous, current, finger_pos, finger_force, contact, centroid
         dr_dv = tuple((row[0], row[1], c * row[2]) for row in proj)  # V' = diag(1, 1, c) V
         dr_dw = tuple((row[0] * c, row[1] * c, row[2]) for row in dr_dg)  # g = diag(c, c, 1) (F, m)
     else:
-        raise ValueError(f"motion form must be 'paper' or 'safe'; got {form!r}")
+        raise ValueError(f"motion form must be one of {MOTION_FORMS}; got {form!r}")
     return (residual, dr_dv, dr_dw, cos_a, sin_a, (v_x, v_y, v_w), (rel_x, rel_y), (force_x, force_y, moment))
 
 

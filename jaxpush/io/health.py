@@ -41,7 +41,6 @@ use them (``scope == "ticks"``); duplicated samples are dropped (``scope == "sam
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -221,19 +220,15 @@ def _force_faults(name, a, keep, speed, s: HealthSettings) -> list[Fault]:
     return faults
 
 
-def check_streams(streams, settings: HealthSettings | None = None, *, path=None) -> list[Fault]:
+def check_streams(streams, settings: HealthSettings | None = None) -> list[Fault]:
     """Faults found in a recording, without raising.
 
-    ``streams`` is a mapping from stream name to an ``N x 4`` array (the MIT pushing
-    dataset's ``tip_pose``, ``ft_wrench``, ``object_pose``; other names get the generic
-    checks only), or the path of an HDF5/JSON file (read with
-    :func:`jaxpush.io.load_mitpush_arrays`). Returns a list of :class:`Fault`, empty for a
-    healthy recording. Malformed arrays raise ``ValueError``.
+    ``streams`` maps stream names to ``N x 4`` arrays (the MIT pushing dataset's
+    ``tip_pose``, ``ft_wrench``, ``object_pose``, as :func:`jaxpush.io.load_mitpush_arrays`
+    returns them; other names get the generic checks only). Returns a list of
+    :class:`Fault`, empty for a healthy recording. Malformed arrays raise ``ValueError``.
     """
     s = HealthSettings() if settings is None else settings
-    if isinstance(streams, (str, Path)):
-        from jaxpush.io.mitpush import load_mitpush_arrays
-        streams = load_mitpush_arrays(streams)
     arrays = {name: _as_stream(name, a) for name, a in streams.items()}
     faults: list[Fault] = []
     kept = {}

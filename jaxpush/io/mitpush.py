@@ -46,11 +46,13 @@ from pathlib import Path
 import numpy as np
 
 from jaxpush import shapes as _shapes
+from jaxpush._json import jsonable
 from jaxpush.io.health import (STREAMS, Fault, HealthSettings, SensorFault, SensorFaultWarning, check_streams,
                                clean_stream)
 from jaxpush.measurements import Measurements
 from jaxpush.run import Run
-from jaxpush.sim.sensors import TagSettings, tag_at_ticks, zero_order_hold_index
+from jaxpush.resample import interpolate_poses, zero_order_hold_index
+from jaxpush.sim.sensors import TagSettings, tag_at_ticks
 
 __all__ = ["FINGER_RADIUS", "read_mitpush", "load_mitpush_arrays", "write_mitpush_json", "parse_name",
            "mitpush_files"]
@@ -114,20 +116,6 @@ def mitpush_files(root, shapes=None) -> list[Path]:
     if shapes is not None:
         files = [f for f in files if parse_name(f).get("shape") in set(shapes)]
     return files
-
-
-def _json_safe(x):
-    if isinstance(x, dict):
-        return {str(k): _json_safe(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_json_safe(v) for v in x]
-    if isinstance(x, (np.floating, float)):
-        return float(x) if math.isfinite(x) else str(float(x))
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, np.ndarray):
-        return _json_safe(x.tolist())
-    return x
 
 
 def _ticks_after_bad_samples(t_ticks, a, keep, bad_rows):
@@ -232,7 +220,7 @@ def read_mitpush(path, vision_seed: int = 0, on_fault: str = "raise", tick_hz: f
     t_ob = rel["object_pose"][ob_keep]
     pose_ob = raw["object_pose"][ob_keep, 1:4].copy()
     pose_ob[:, 2] = np.unwrap(pose_ob[:, 2])
-    truth = np.stack([np.interp(t, t_ob, pose_ob[:, k]) for k in range(3)], axis=-1)
+    truth = interpolate_poses(t, t_ob, pose_ob)
 
     # masks
     by_stream = {n: [f for f in faults if f.stream == n] for n in STREAMS}
@@ -320,4 +308,4 @@ def read_mitpush(path, vision_seed: int = 0, on_fault: str = "raise", tick_hz: f
     }
     name = " ".join([shape.name] + [f"{k}={fields[k]}" for k in ("v", "i", "s", "t") if k in fields])
     return Run(measurements=meas, truth=truth, t=t, shape=shape, finger_radius=FINGER_RADIUS,
-               settings=_json_safe(settings), name=name)
+               settings=jsonable(settings), name=name)

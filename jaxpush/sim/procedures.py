@@ -50,13 +50,15 @@ from typing import Any
 import numpy as np
 
 from jaxpush import shapes as _shapes
+from jaxpush._json import jsonable
 from jaxpush.measurements import Measurements
 from jaxpush.params import MM
 from jaxpush.run import Run
 from jaxpush.sim import physics
 from jaxpush.sim.objects import ModelSettings, object_mass, surface_friction
+from jaxpush.resample import interpolate_poses
 from jaxpush.sim.sensors import (FingerSensorSettings, OcclusionSettings, TagSettings, fingers_at_ticks,
-                                 interpolate_poses, occluded_by_gripper, tag_at_ticks)
+                                 occluded_by_gripper, tag_at_ticks)
 
 TICK = 0.01  # s, the estimator's 100 Hz
 
@@ -168,20 +170,6 @@ def _parse_settings(settings: dict) -> dict:
     return out
 
 
-def _jsonable(x):
-    if dataclasses.is_dataclass(x):
-        return {f.name: _jsonable(getattr(x, f.name)) for f in dataclasses.fields(x)}
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, np.generic):
-        return x.item()
-    return x
-
-
 # ---------------------------------------------------------------------- finger paths
 class _Path:
     """Finger positions (F=2) sampled every ``dt``, built leg by leg."""
@@ -291,14 +279,14 @@ def _finish(name, shape, surface, seed, groups, traj: physics.Trajectory, extra)
     mode_steps = {m: int(np.sum(traj.mode == k)) for k, m in enumerate(physics.MODES)}
     settings = {
         "procedure_name": name, "shape": shape.name, "surface": surface, "seed": int(seed),
-        **{group: _jsonable(obj) for group, obj in groups.items()},
+        **{group: jsonable(obj) for group, obj in groups.items()},
         **extra,
         "drawn": {"tag": tag_info, "tag_bias": tag_info["bias"], "fingers": finger_info},
         "summary": {"duration_s": float(t_end), "mode_steps": mode_steps,
                     "two_finger_contact_steps": int(np.sum(touching.sum(1) == 2)),
                     "occluded_fraction": float(occluded.mean()), "fallback_steps": int(traj.fallbacks)},
     }
-    return Run(meas, truth, t_ticks, shape, float(model.finger_radius), _jsonable(settings), name)
+    return Run(meas, truth, t_ticks, shape, float(model.finger_radius), jsonable(settings), name)
 
 
 def _setup(shape, surface, settings):

@@ -19,6 +19,7 @@ import dataclasses
 import numpy as np
 
 from jaxpush.params import DEG, MM, covariance_from_sigmas
+from jaxpush.resample import interpolate_poses, zero_order_hold_index
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,23 +49,6 @@ class TagSettings:
     def covariance(self) -> np.ndarray:
         """Per-frame noise covariance (3, 3)."""
         return covariance_from_sigmas(self.sigmas, {(i, j): rho for i, j, rho in self.correlations})
-
-
-def interpolate_poses(t_query, t, poses) -> np.ndarray:
-    """Poses (Q, 3) at times ``t_query`` (Q,) by linear interpolation of ``poses`` (M, 3) at ``t`` (M,).
-
-    The yaw must be unwrapped (continuous); queries outside ``t`` clamp to the ends.
-    """
-    t_query = np.asarray(t_query, np.float64)
-    return np.stack([np.interp(t_query, t, poses[:, k]) for k in range(3)], axis=-1)
-
-
-def zero_order_hold_index(t_ticks, t_samples) -> np.ndarray:
-    """Index (T,) of the newest sample with ``t_samples <= t_ticks``, or -1 before the first sample.
-
-    ``t_samples`` (M,) must be non-decreasing.
-    """
-    return np.searchsorted(np.asarray(t_samples), np.asarray(t_ticks), side="right") - 1
 
 
 def tag_at_ticks(t_ticks, t_true, pose_true, rng: np.random.Generator, settings: TagSettings = TagSettings(),

@@ -26,9 +26,7 @@ import numpy as np
 
 from jaxpush.measurements import Measurements
 from jaxpush.params import DEG, MM, covariance_from_sigmas
-from jaxpush.sim.physics import exp_se2, limit_surface_wrench, rot
-
-GRAVITY = 9.81
+from jaxpush.sim.physics import GRAVITY, exp_se2, limit_surface_wrench, rot
 
 
 class SyntheticLog(NamedTuple):

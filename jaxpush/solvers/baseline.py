@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxpush._tracing import is_concrete
 from jaxpush.measurements import Measurements
 
 
@@ -14,7 +15,7 @@ def vision_baseline(meas: Measurements) -> jax.Array:
     Raises ``ValueError`` if the log has no valid tag pose at all (when concrete).
     """
     valid = meas.vision_valid
-    if not isinstance(valid, jax.core.Tracer) and not bool(np.any(np.asarray(valid))):
+    if is_concrete(valid) and not bool(np.any(np.asarray(valid))):
         raise ValueError("vision_baseline: the log has no valid tag pose")
     T = valid.shape[0]
     latest = jax.lax.cummax(jnp.where(valid, jnp.arange(T), -1))
