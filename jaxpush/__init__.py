@@ -10,6 +10,7 @@ jax.config.update("jax_enable_x64", True)
 
 from jaxpush import geometry, metrics, realtime, shapes  # noqa: E402
 from jaxpush.measurements import Measurements  # noqa: E402
+from jaxpush.noise import NoiseModel  # noqa: E402
 from jaxpush.params import Params  # noqa: E402
 from jaxpush.shapes import Shape  # noqa: E402
 from jaxpush.solvers.baseline import vision_baseline  # noqa: E402
@@ -18,9 +19,10 @@ from jaxpush.solvers.ekf import ekf  # noqa: E402
 from jaxpush.solvers.window import WindowEstimator, WindowState  # noqa: E402
 from jaxpush.run import Run  # noqa: E402
 from jaxpush.io.health import SensorFault  # noqa: E402
-from jaxpush import io, sim  # noqa: E402
+from jaxpush import calibration, costs, io, sim  # noqa: E402
 
 __all__ = [
-    "Measurements", "Params", "Run", "SensorFault", "Shape", "SmoothResult", "WindowEstimator", "WindowState",
-    "ekf", "geometry", "io", "metrics", "realtime", "shapes", "sim", "smooth", "vision_baseline",
+    "Measurements", "NoiseModel", "Params", "Run", "SensorFault", "Shape", "SmoothResult", "WindowEstimator",
+    "WindowState", "calibration", "costs", "ekf", "geometry", "io", "metrics", "realtime", "shapes", "sim", "smooth",
+    "vision_baseline",
 ]

@@ -38,18 +38,15 @@ def linear_gaussian_log(T=40, seed=0):
     valid = np.ones(T, bool)
     valid[T // 3: T // 2] = False  # an outage
     meas = jaxpush.Measurements(vision, valid, np.zeros((T, 1, 2)), np.zeros((T, 1, 2)))
-    p = jaxpush.Params.default()
-    p = _replace(p, vision_sqrt_info=jnp.diag(1 / jnp.array([3e-3, 3e-3, 0.03])),
-                 stationary_sqrt_info=jnp.diag(1 / jnp.array([1e-3, 1e-3, 0.01])),
-                 vision_huber=jnp.asarray(jnp.inf))
+    p = jaxpush.Params.default().replace(
+        vision=jaxpush.NoiseModel.from_sigmas([3e-3, 3e-3, 0.03], name="vision"),
+        stationary=jaxpush.NoiseModel.from_sigmas([1e-3, 1e-3, 0.01], name="stationary"))
     return meas, p
 
 
-def _replace(module, **fields):
+def replace(module, **fields):
+    """``module`` (an equinox Module) with ``fields`` replaced, without its constructor's checks."""
     import equinox as eqx
     for name, value in fields.items():
         module = eqx.tree_at(lambda m: getattr(m, name), module, value)
     return module
-
-
-replace = _replace

@@ -42,32 +42,38 @@ def test_zero_scales_leave_the_parameters_unchanged(logs):
 
 def test_scales_multiply_whole_costs(logs):
     params = logs[1]
-    s = NoiseScales(*map(jnp.asarray, (0.5, -1.0, 0.25, 0.1)))
+    s = NoiseScales({"contact": 0.5, "motion": -1.0, "stationary": 0.25}, 0.1)
     p = s.apply(params)
-    np.testing.assert_allclose(p.contact_sqrt_info, params.contact_sqrt_info * np.exp(0.5), rtol=1e-15)
-    np.testing.assert_allclose(p.motion_sqrt_info, params.motion_sqrt_info * np.exp(-1.0), rtol=1e-15)
-    np.testing.assert_allclose(p.stationary_sqrt_info, params.stationary_sqrt_info * np.exp(0.25), rtol=1e-15)
+    np.testing.assert_allclose(p.contact.sqrt_info, params.contact.sqrt_info * np.exp(0.5), rtol=1e-15)
+    np.testing.assert_allclose(p.motion.sqrt_info, params.motion.sqrt_info * np.exp(-1.0), rtol=1e-15)
+    np.testing.assert_allclose(p.stationary.sqrt_info, params.stationary.sqrt_info * np.exp(0.25), rtol=1e-15)
     np.testing.assert_allclose(p.pressure_constant, params.pressure_constant * np.exp(0.1), rtol=1e-15)
-    np.testing.assert_array_equal(p.vision_sqrt_info, params.vision_sqrt_info)
+    np.testing.assert_array_equal(p.vision.sqrt_info, params.vision.sqrt_info)
+    assert p.contact.huber == params.contact.huber and p.vision.huber == params.vision.huber
+    with pytest.raises(ValueError, match="not factor kinds"):
+        NoiseScales({"tag": 0.1})
     assert s.as_dict()["motion"] == pytest.approx(np.exp(-1.0))
 
 
 def test_tracking_loss_gradient_matches_finite_differences(logs, loss_of_scales):
     truth = logs[3][0]
-    s0 = NoiseScales(*map(jnp.asarray, (0.3, -0.2, 0.1, 0.05)))
+    s0 = NoiseScales({"contact": 0.3, "motion": -0.2, "stationary": 0.1}, 0.05)
     value, grad = loss_of_scales(s0, truth)
     assert np.isfinite(float(value)) and float(value) > 0
     eps = 1e-4
-    names = ("contact", "motion", "stationary", "pressure_constant")
-
     def at(name, v):
-        return NoiseScales(**{n: (jnp.asarray(v) if n == name else getattr(s0, n)) for n in names})
+        if name == "pressure_constant":
+            return NoiseScales(s0.weights, v)
+        return NoiseScales({**s0.weights, name: v}, s0.pressure_constant)
 
-    for name in names:
-        x = float(getattr(s0, name))
+    def value(scales, name):
+        return scales.pressure_constant if name == "pressure_constant" else scales.weights[name]
+
+    for name in ("contact", "motion", "stationary", "pressure_constant"):
+        x = float(value(s0, name))
         fd = (float(loss_of_scales(at(name, x + eps), truth)[0])
               - float(loss_of_scales(at(name, x - eps), truth)[0])) / (2 * eps)
-        np.testing.assert_allclose(float(getattr(grad, name)), fd, rtol=3e-3, atol=1e-6, err_msg=name)
+        np.testing.assert_allclose(float(value(grad, name)), fd, rtol=3e-3, atol=1e-6, err_msg=name)
 
 
 def test_tracking_loss_ignores_padding(logs):
@@ -82,11 +88,11 @@ def test_tracking_loss_ignores_padding(logs):
 
 def test_fit_lowers_the_loss_from_a_bad_start(logs):
     shape, params, meas, truth, valid = logs
-    start = NoiseScales(*map(jnp.asarray, (-2.0, 0.0, 1.5, 0.0)))  # touch nearly ignored, prior too stiff
+    start = NoiseScales({"contact": -2.0, "motion": 0.0, "stationary": 1.5})  # touch nearly ignored, prior too stiff
     scales, history = fit_noise_scales(meas, truth, valid, shape, params, steps=6, learning_rate=0.3, scales=start)
     assert len(history) == 7 and all(np.isfinite(history))
     assert min(history) < 0.8 * history[0]
-    assert scales.contact > start.contact  # it learned to trust contact more
+    assert scales.weights["contact"] > start.weights["contact"]  # it learned to trust contact more
 
 
 def test_fit_rejects_bad_shapes(logs):

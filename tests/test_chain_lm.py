@@ -11,7 +11,7 @@ import jaxpush
 from jaxpush.geometry import pose_difference
 from jaxpush.solvers import blocktri, lm
 from jaxpush.solvers.pushing_graph import GraphConstants, build_chain, prepare
-from jaxpush.solvers.robust import huber_sqrt_weight
+from jaxpush.noise import huber_sqrt_weight
 from helpers import replace, short_log
 
 T = 30
@@ -20,10 +20,11 @@ T = 30
 @pytest.fixture(scope="module")
 def problem():
     shape, log = short_log(num_pushes=1, push_ticks=14, gap_ticks=2)
-    params = replace(jaxpush.Params.default(shape, motion_form="safe"), contact_huber=jnp.asarray(3.0))
+    params = jaxpush.Params.default(shape, motion_form="safe")
+    params = params.replace(contact=params.contact.with_huber(3.0))
     meas = prepare(log.measurements[:T], params)
     truth = jnp.asarray(log.truth[:T])
-    const = GraphConstants(params, shape, truth[0], params.initial_sqrt_info)
+    const = GraphConstants(params, shape, truth[0], params.initial.sqrt_info)
     chain = build_chain(meas, jnp.ones(T), jnp.arange(T) == 0, truth, const)
     rng = np.random.default_rng(0)
     poses = truth + jnp.asarray(rng.normal(0, [2e-3, 2e-3, 0.02], (T, 3)))
@@ -70,7 +71,9 @@ def test_linearize_matches_dense_jacobian(problem):
 def test_lm_matches_optimistix_dense_reference(problem):
     chain, poses, _ = problem
     chain = jax.tree.map(lambda x: x, chain)
-    quadratic = replace(chain, shared=replace(chain.shared, params=replace(chain.shared.params, contact_huber=jnp.asarray(jnp.inf), vision_huber=jnp.asarray(jnp.inf))))
+    p = chain.shared.params
+    quadratic = replace(chain, shared=replace(chain.shared, params=p.replace(
+        contact=p.contact.with_huber(jnp.inf), vision=p.vision.with_huber(jnp.inf))))
 
     def residuals(x, _):
         ru, _, rb, _ = _flat_residuals(quadratic, x)

@@ -1,7 +1,11 @@
-"""Closed-form residual Jacobians against ``jax.jacfwd`` of the value functions and central differences.
+"""The fused kernels the solvers run against the reference cost functions (the paper's equations).
 
-Each check runs ~50 random cases through one jitted ``vmap`` (value, closed form, autodiff
-and finite differences together) to keep the number of compilations small.
+For every cost, the fused kernel's residual against the reference residual, and its
+closed-form Jacobian against ``jax.jacfwd`` of the reference and against central
+differences, both to 1e-10 relative to the entries' scale. Each check runs ~50 random cases
+(for contact: finger centres whose closest boundary point lies inside an edge and at a
+vertex, inside and outside the object, on convex, curved and non-convex shapes) through one
+jitted ``vmap`` to keep the number of compilations small.
 """
 
 import jax
@@ -10,10 +14,10 @@ import numpy as np
 import pytest
 
 import jaxpush
-from jaxpush.costs.contact import contact_residual, contact_residual_and_jacobian
-from jaxpush.costs.motion import motion_residual, motion_residual_and_jacobians
-from jaxpush.costs.prior import (pose_prior_residual, pose_prior_residual_and_jacobian, stationary_residual,
-                                 stationary_residual_and_jacobians)
+from jaxpush.costs.contact import _contact_linearized, contact_residual
+from jaxpush.costs.motion import _motion_linearized, motion_residual
+from jaxpush.costs.prior import _stationary_linearized, stationary_residual
+from jaxpush.costs.vision import _vision_linearized, vision_residual
 from jaxpush.geometry import rotate
 
 RADIUS = 3.125e-3
@@ -27,8 +31,9 @@ def _central_difference(f, x):
 
 
 def _derivatives(value, closed, args, pose_argnums):
-    """One jitted vmap over the leading axis of every array in ``args``: the closed form's outputs,
-    the value function's residual, and per pose argument its jacfwd and central-difference Jacobians."""
+    """One jitted vmap over the leading axis of every array in ``args``: the fused kernel's
+    (``closed``) outputs, the reference (``value``) residual, and per pose argument the
+    reference's jacfwd and central-difference Jacobians."""
     def one(*a):
         def at(k):
             return lambda x: value(*a[:k], x, *a[k + 1:])
@@ -40,12 +45,13 @@ def _derivatives(value, closed, args, pose_argnums):
 
 def _assert_jacobians(closed_out, r_value, ad, fd, fd_scale=1.0):
     r, *jacs = closed_out
-    np.testing.assert_array_equal(r, r_value)  # same residual bits as the value function
+    r_scale = max(float(np.abs(r_value).max()), 1e-300)
+    np.testing.assert_allclose(r, r_value, rtol=1e-10, atol=1e-10 * r_scale)  # fused value = reference
     assert len(jacs) == len(ad)
     for J, J_ad, J_fd in zip(jacs, ad, fd):
         assert np.all(np.isfinite(J))
         scale = max(float(np.abs(J_ad).max()), 1e-300)
-        np.testing.assert_allclose(J, J_ad, rtol=1e-9, atol=1e-11 * scale)
+        np.testing.assert_allclose(J, J_ad, rtol=1e-10, atol=1e-10 * scale)
         np.testing.assert_allclose(J, J_fd, rtol=0, atol=1e-6 * max(scale, fd_scale))
 
 
@@ -121,7 +127,7 @@ def _contact_check(shape, points):
     n = len(points)
     args = (jnp.asarray(poses), jnp.asarray(fingers), jnp.asarray(forces), jnp.full(n, RADIUS))
     value = lambda pose, p, f, r: contact_residual(pose, p, f, shape, r)  # noqa: E731
-    closed = lambda pose, p, f, r: contact_residual_and_jacobian(pose, p, f, shape, r)  # noqa: E731
+    closed = lambda pose, p, f, r: _contact_linearized(pose, p, f, shape, r)  # noqa: E731
     return _derivatives(value, closed, args, (0,)), poses
 
 
@@ -154,7 +160,7 @@ def test_contact_jacobian_on_the_boundary_uses_the_edge_normal():
     rect = jaxpush.shapes.get("rect1")
     pose = jnp.array([0.1, -0.2, 0.7])
     finger = pose[:2] + rotate(pose[2], jnp.array([0.045, 0.01]))
-    r, J = jax.jit(lambda p, f: contact_residual_and_jacobian(pose, p, f, rect, RADIUS))(finger, jnp.array([1.0, 0.3]))
+    r, J = jax.jit(lambda p, f: _contact_linearized(pose, p, f, rect, RADIUS))(finger, jnp.array([1.0, 0.3]))
     assert abs(float(r[2]) + RADIUS) < 1e-12
     c, s = np.cos(0.7), np.sin(0.7)
     np.testing.assert_allclose(J[2], [-c, -s, 0.01], atol=1e-12)  # n = (1, 0): −nᵀRᵀ and n_x p_y − n_y p_x
@@ -186,10 +192,10 @@ def test_motion_jacobians(form):
     args = tuple(jnp.asarray(a) for a in (prev, cur, fingers, forces, on))
 
     def value(a, b, p, f, o):
-        return motion_residual(a, b, p, f, o, centroid, c, RADIUS, form)
+        return motion_residual(a, b, p, f, o, tri, c, RADIUS, form)
 
     def closed(a, b, p, f, o):
-        return motion_residual_and_jacobians(a, b, p, f, o, centroid, c, RADIUS, form)
+        return _motion_linearized(a, b, p, f, o, centroid, c, RADIUS, form)
 
     closed_out, r_value, ad, fd = _derivatives(value, closed, args, (0, 1))
     # FD of the paper form's N·m² rows: compare on the scale of its typical Jacobian entry
@@ -215,7 +221,7 @@ def test_motion_value_autodiff_finite_without_contact(form):
     off = jnp.array([False, False])
 
     def cost(a, b, f):
-        return jnp.sum(motion_residual(a, b, fingers, f, off, tri.centroid, tri.pressure_constant, RADIUS, form) ** 2)
+        return jnp.sum(motion_residual(a, b, fingers, f, off, tri, tri.pressure_constant, RADIUS, form) ** 2)
 
     grads = jax.jit(jax.grad(cost, (0, 1, 2)))(prev, cur, forces)
     hess = jax.jit(jax.hessian(cost, 0))(prev, cur, forces)
@@ -229,16 +235,16 @@ def test_stationary_jacobians():
     rng = np.random.default_rng(3)
     prev = _random_poses(rng, 50)
     cur = prev + np.column_stack([rng.normal(0, 0.01, (50, 2)), rng.normal(0, 0.3, 50)])
-    closed_out, r_value, ad, fd = _derivatives(stationary_residual, stationary_residual_and_jacobians,
+    closed_out, r_value, ad, fd = _derivatives(stationary_residual, _stationary_linearized,
                                                (jnp.asarray(prev), jnp.asarray(cur)), (0, 1))
     _assert_jacobians(closed_out, r_value, ad, fd)
 
 
-def test_pose_prior_jacobian():
+def test_vision_jacobian():
     rng = np.random.default_rng(4)
     pose = _random_poses(rng, 50)
-    mean = pose + rng.normal(0, [0.01, 0.01, 1.0], (50, 3))
-    closed_out, r_value, ad, fd = _derivatives(pose_prior_residual, pose_prior_residual_and_jacobian,
-                                               (jnp.asarray(pose), jnp.asarray(mean)), (0,))
+    tag = pose + rng.normal(0, [0.01, 0.01, 1.0], (50, 3))
+    closed_out, r_value, ad, fd = _derivatives(vision_residual, _vision_linearized,
+                                               (jnp.asarray(pose), jnp.asarray(tag)), (0,))
     _assert_jacobians(closed_out, r_value, ad, fd)
     np.testing.assert_array_equal(closed_out[1], np.broadcast_to(np.eye(3), (50, 3, 3)))

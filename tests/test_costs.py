@@ -72,13 +72,13 @@ def test_motion_residual_zero_for_sticking_push(form):
     finger = prev[:2] + rotate(prev[2], jnp.asarray(contact_point)) + RADIUS * force / jnp.linalg.norm(force)
     fp, ff = jnp.stack([finger, finger]), jnp.stack([force, force])
     on = jnp.array([True, False])
-    r = motion_residual(prev, cur, fp, ff, on, RECT.centroid, c, RADIUS, form)
+    r = motion_residual(prev, cur, fp, ff, on, RECT, c, RADIUS, form)
     np.testing.assert_allclose(r, 0.0, atol=1e-13)
     wrong = compose(prev, jnp.asarray(twist * np.array([0.01, -0.01, 0.01])))
-    assert np.linalg.norm(motion_residual(prev, wrong, fp, ff, on, RECT.centroid, c, RADIUS, form)) > 1e-7
+    assert np.linalg.norm(motion_residual(prev, wrong, fp, ff, on, RECT, c, RADIUS, form)) > 1e-7
     # homogeneous in the force: sign and gain errors cancel (paper form scales, safe form is invariant)
-    r2 = motion_residual(prev, wrong, fp, -3.0 * ff, on, RECT.centroid, c, RADIUS, form)
-    r1 = motion_residual(prev, wrong, fp, ff, on, RECT.centroid, c, RADIUS, form)
+    r2 = motion_residual(prev, wrong, fp, -3.0 * ff, on, RECT, c, RADIUS, form)
+    r1 = motion_residual(prev, wrong, fp, ff, on, RECT, c, RADIUS, form)
     expected = -3.0 * r1 if form == "paper" else r1
     np.testing.assert_allclose(r2, expected, rtol=1e-9, atol=1e-15)
 
@@ -91,8 +91,8 @@ def test_safe_form_constrains_direction_of_a_centred_push():
     fp = jnp.array([[-0.045 - RADIUS, 0.0], [-0.045 - RADIUS, 0.0]])
     ff = jnp.array([[-2.0, 0.0], [0.0, 0.0]])
     on = jnp.array([True, False])
-    paper = motion_residual(prev, sideways, fp, ff, on, RECT.centroid, c, RADIUS, "paper")
-    safe = motion_residual(prev, sideways, fp, ff, on, RECT.centroid, c, RADIUS, "safe")
+    paper = motion_residual(prev, sideways, fp, ff, on, RECT, c, RADIUS, "paper")
+    safe = motion_residual(prev, sideways, fp, ff, on, RECT, c, RADIUS, "safe")
     np.testing.assert_allclose(paper, 0.0, atol=1e-15)
     np.testing.assert_allclose(safe, [0.0, 6e-4, 0.0], atol=1e-12)
 
@@ -119,7 +119,7 @@ def test_cost_jacobians_match_finite_differences(random_inputs):
         "contact": (lambda x: contact_residual(x, jnp.asarray(fingers[0]), jnp.asarray(forces[0]), RECT, RADIUS), pose),
     }
     for form in ("paper", "safe"):
-        args = (jnp.asarray(fingers), jnp.asarray(forces), jnp.array([True, True]), RECT.centroid, c, RADIUS, form)
+        args = (jnp.asarray(fingers), jnp.asarray(forces), jnp.array([True, True]), RECT, c, RADIUS, form)
         cases[f"motion_{form}_cur"] = (lambda x, a=args: motion_residual(jnp.asarray(prev), x, *a), pose)
         cases[f"motion_{form}_prev"] = (lambda x, a=args: motion_residual(x, jnp.asarray(pose), *a), prev)
     for name, (f, x) in cases.items():
@@ -127,3 +127,35 @@ def test_cost_jacobians_match_finite_differences(random_inputs):
         J_fd = finite_difference(f, x, eps=1e-7)
         scale = np.abs(J_fd).max()
         np.testing.assert_allclose(J, J_fd, atol=1e-6 * scale, err_msg=name)
+
+
+@pytest.mark.parametrize("form", ["paper", "safe"])
+def test_total_cost_reference_equals_the_solvers_graph(form):
+    """Eq. 1 from the reference residuals (jaxpush.costs.total_cost) equals the cost of the graph
+    the smoothers solve (fused kernels, masks, noise models) at perturbed poses of a pushing
+    log with contact, Huber-downweighted tags and a gated false contact."""
+    from jaxpush.solvers.pushing_graph import GraphConstants, build_chain, prepare
+    from helpers import short_log
+
+    shape, log = short_log(num_pushes=1, push_ticks=14, gap_ticks=2)
+    T = 30
+    params = jaxpush.Params.default(shape, motion_form=form)
+    meas = prepare(log.measurements[:T], params)
+    force = np.asarray(meas.finger_force).copy()
+    pos = np.asarray(meas.finger_pos).copy()
+    pos[5, 1] += 0.2  # a finger far from the object, pressed: the contact gate removes it
+    force[5, 1] = [0.0, 3.0]
+    meas = jaxpush.Measurements(meas.vision_pose, meas.vision_valid, pos, force).with_contact(
+        params.contact_threshold)
+    rng = np.random.default_rng(0)
+    poses = jnp.asarray(log.truth[:T]) + jnp.asarray(rng.normal(0, [3e-3, 3e-3, 0.03], (T, 3)))
+    prior_mean = jnp.asarray(log.truth[0])
+    chain = build_chain(meas, jnp.ones(T), jnp.arange(T) == 0, poses,
+                        GraphConstants(params, shape, prior_mean, params.initial.sqrt_info))
+    graph = float(jax.jit(lambda c, x: c.cost(x))(chain, poses))
+    reference = float(jax.jit(jaxpush.costs.total_cost)(poses, meas, shape, params, prior_mean))
+    assert np.isfinite(graph) and graph > 0
+    np.testing.assert_allclose(reference, graph, rtol=1e-10)
+    evaluated = jaxpush.costs.factors.evaluate(poses, meas, shape, params)
+    assert np.asarray(evaluated["contact"][1]).sum() >= 1 and not np.asarray(evaluated["contact"][1])[5, 1]
+    assert np.asarray(evaluated["motion"][1]).any() and np.asarray(evaluated["vision"][1]).any()

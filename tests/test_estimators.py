@@ -1,5 +1,6 @@
 """Window smoother, batch smoother, EKF and vision baseline against each other and closed forms."""
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -9,7 +10,7 @@ import jaxpush
 from jaxpush.solvers import blocktri
 from jaxpush.solvers.pushing_graph import GraphConstants, build_chain, prepare
 from jaxpush.solvers.window import window_step
-from helpers import linear_gaussian_log, replace, short_log
+from helpers import linear_gaussian_log, short_log
 
 
 @pytest.fixture(scope="module")
@@ -41,7 +42,7 @@ def test_marginalisation_is_exact_on_a_linear_gaussian_chain(linear):
     meas, params = linear
     shape = jaxpush.shapes.get("rect1")
     pose0 = jnp.array([0.0, 0.0, 0.0])
-    est = jaxpush.WindowEstimator(shape, params, size=8, iterations=3, num_fingers=1)
+    est = jaxpush.WindowEstimator(shape, params, size=8, iterations=3)
     online = np.asarray(est.run(meas, pose0))
     state = est.init(pose0)
     for t in range(30):
@@ -55,7 +56,7 @@ def test_marginalisation_is_exact_on_a_linear_gaussian_chain(linear):
     # ... and its covariance the batch marginal at the last pose
     m = prepare(meas[:T], params)
     chain = build_chain(m, jnp.ones(T), jnp.arange(T) == 0, batch.poses,
-                        GraphConstants(params, shape, pose0, params.initial_sqrt_info))
+                        GraphConstants(params, shape, pose0, params.initial.sqrt_info))
     D, B, _, _ = chain.linearize(batch.poses)
     np.testing.assert_allclose(state.newest_covariance, blocktri.marginal_covariances(D, B)[-1], rtol=1e-8, atol=1e-18)
 
@@ -64,7 +65,7 @@ def test_window_of_one_equals_ekf_on_linear_gaussian_chain(linear):
     meas, params = linear
     shape = jaxpush.shapes.get("rect1")
     pose0 = jnp.zeros(3)
-    window = jaxpush.WindowEstimator(shape, params, size=1, iterations=3, num_fingers=1).run(meas, pose0)
+    window = jaxpush.WindowEstimator(shape, params, size=1, iterations=3).run(meas, pose0)
     filtered = jaxpush.ekf(meas, shape, params, pose0=pose0)
     np.testing.assert_allclose(window, filtered, atol=1e-10)
 
@@ -81,13 +82,44 @@ def test_step_compiles_once(pushing):
     assert np.all(np.isfinite(np.asarray(pose)))
 
 
-def test_step_rejects_wrong_finger_count(pushing):
+def test_finger_count_comes_from_the_first_tick_and_is_then_fixed(pushing):
     shape, log, params = pushing
-    est = jaxpush.WindowEstimator(shape, params, size=16, num_fingers=1)
-    with pytest.raises(ValueError, match="1 fingers"):
-        est.step(est.init(jnp.zeros(3)), log.measurements[0])
+    est = jaxpush.WindowEstimator(shape, params, size=16)
+    state = est.init(log.measurements.vision_pose[0])
+    assert state.num_fingers is None
+    state, _ = est.step(state, log.measurements[0])
+    assert state.num_fingers == 2
+    one_finger = jax.tree.map(lambda a: a[:1] if a.ndim >= 1 and a.shape[0] == 2 else a, log.measurements[1])
+    assert one_finger.finger_pos.shape == (1, 2)
+    with pytest.raises(ValueError, match="holds 2 finger"):
+        est.step(state, one_finger)
+    with pytest.raises(ValueError, match="holds 1 finger"):
+        est.step(est.init(jnp.zeros(3), num_fingers=1), log.measurements[0])
+    with pytest.raises(ValueError, match="one tick"):
+        est.step(state, log.measurements[:2])
     with pytest.raises(ValueError, match="pose0"):
         est.init(jnp.zeros(2))
+
+
+def test_window_started_without_a_pose_waits_for_the_first_tag(pushing):
+    """``init()`` (no pose0): ticks before the first tag are not taken in, the state says it has
+    not started, and from the first tag on the estimates are those of a window started there."""
+    shape, log, params = pushing
+    meas = log.measurements[:40]
+    k0 = 6
+    blind = eqx.tree_at(lambda m: m.vision_valid, meas, meas.vision_valid.at[:k0].set(False))
+    k0 = int(np.argmax(np.asarray(blind.vision_valid)))
+    est = jaxpush.WindowEstimator(shape, params, size=16)
+    state, live = est.init(), []
+    for t in range(len(meas)):
+        state, pose = est.step(state, blind[t])
+        assert bool(state.started) == (t >= k0) and int(state.count) == max(0, t - k0 + 1)
+        live.append(np.asarray(pose))
+    assert np.all(np.array(live[:k0]) == 0.0)  # the placeholder until the first tag
+    reference = np.asarray(est.run(blind[k0:], blind.vision_pose[k0]))
+    np.testing.assert_allclose(np.array(live[k0:]), reference, atol=1e-12)
+    # run() without pose0 starts at the log's first valid tag pose
+    np.testing.assert_array_equal(est.run(blind), est.run(blind, blind.vision_pose[k0]))
 
 
 def test_estimators_beat_vision_on_pushing_log(pushing):
@@ -140,5 +172,5 @@ def test_contact_gate_ignores_force_on_a_finger_far_from_the_object(pushing):
     clean = np.asarray(jaxpush.smooth(meas, shape, params).poses)
     gated = np.asarray(jaxpush.smooth(noisy, shape, params).poses)
     np.testing.assert_allclose(gated, clean, atol=1e-9)
-    ungated = np.asarray(jaxpush.smooth(noisy, shape, replace(params, contact_gate=jnp.asarray(jnp.inf))).poses)
+    ungated = np.asarray(jaxpush.smooth(noisy, shape, params.replace(contact_gate=jnp.inf)).poses)
     assert np.abs(ungated[burst, :2] - clean[burst, :2]).max() > 0.02  # dragged by more than 20 mm

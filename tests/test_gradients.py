@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import jaxpush
-from helpers import replace, short_log
+from helpers import short_log
 
 T = 60
 
@@ -15,7 +15,8 @@ T = 60
 @pytest.fixture(scope="module")
 def setup():
     shape, log = short_log(num_pushes=1, push_ticks=30, gap_ticks=5)
-    params = replace(jaxpush.Params.default(shape, motion_form="safe"), contact_huber=jnp.asarray(3.0))
+    params = jaxpush.Params.default(shape, motion_form="safe")
+    params = params.replace(contact=params.contact.with_huber(3.0))
     meas = log.measurements[:T]
     weights = jnp.asarray(np.random.default_rng(1).normal(size=(T, 3)))
     return shape, meas, params, weights
@@ -50,9 +51,9 @@ def test_smooth_gradient_matches_finite_differences(setup):
     t = int(np.argmax(np.asarray(meas.vision_valid)[10:])) + 10
     checks = [
         ("pressure_constant", lambda p: p.pressure_constant, ()),
-        ("stationary_sqrt_info", lambda p: p.stationary_sqrt_info, (0, 0)),
-        ("vision_sqrt_info", lambda p: p.vision_sqrt_info, (2, 0)),
-        ("contact_sqrt_info", lambda p: p.contact_sqrt_info, (0, 0)),
+        ("stationary.sqrt_info", lambda p: p.stationary.sqrt_info, (0, 0)),
+        ("vision.sqrt_info", lambda p: p.vision.sqrt_info, (2, 0)),
+        ("contact.sqrt_info", lambda p: p.contact.sqrt_info, (0, 0)),
     ]
     for name, field, index in checks:
         eps = 1e-3 * abs(float(field(params)[index]))  # large enough to rise above the solver tolerance

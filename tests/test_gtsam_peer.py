@@ -1,19 +1,23 @@
-"""The GTSAM peer graph (benchmarks/peers/gtsam_graph.py) is the same problem as jaxpush's."""
+"""The GTSAM twin (jaxpush.peers) is the same problem as jaxpush's: every factor kind's NumPy
+residual against jaxpush's, the Jacobians in GTSAM's coordinates, and the same batch optimum."""
 
 import math
 
 import gtsam
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import jaxpush
-from benchmarks.peers import gtsam_graph as G
-from jaxpush.costs.contact import contact_residual_and_jacobian
-from jaxpush.costs.motion import motion_residual_and_jacobians
-from jaxpush.costs.prior import stationary_residual_and_jacobians
+from jaxpush.costs.contact import contact_residual
+from jaxpush.costs.factors import FACTORS
+from jaxpush.costs.motion import motion_residual
+from jaxpush.costs.prior import stationary_residual
+from jaxpush.peers import gtsam_graph as G
+from jaxpush.peers import numpy_factors as N
 from jaxpush.solvers.batch import initial_trajectory
-from tests.helpers import short_log
+from helpers import short_log
 
 
 def _random_case(rng):
@@ -24,6 +28,12 @@ def _random_case(rng):
     return a, b, fingers, forces, rng.random(2) < 0.7
 
 
+def _with_jacobians(f, *poses):
+    """``f(*poses)`` and its jacfwd with respect to each pose (jaxpush's reference residuals)."""
+    args = [jnp.asarray(p) for p in poses]
+    return (f(*args), *(jax.jacfwd(f, k)(*args) for k in range(len(args))))
+
+
 @pytest.mark.parametrize("shape_name", ["hex", "butter"])
 def test_numpy_residuals_and_jacobians_match_jaxpush(shape_name):
     shape = jaxpush.shapes.get(shape_name)
@@ -31,28 +41,33 @@ def test_numpy_residuals_and_jacobians_match_jaxpush(shape_name):
     rng = np.random.default_rng(1)
     for _ in range(30):
         a, b, fingers, forces, on = _random_case(rng)
-        ours = contact_residual_and_jacobian(jnp.asarray(a), jnp.asarray(fingers[0]), jnp.asarray(forces[0]),
-                                             shape, 0.005)
-        for x, y in zip(ours, G.contact(a, fingers[0], forces[0], vertices, 0.005)):
+        ours = _with_jacobians(lambda x: contact_residual(x, jnp.asarray(fingers[0]), jnp.asarray(forces[0]),
+                                                          shape, 0.005), a)
+        for x, y in zip(ours, N.contact(a, fingers[0], forces[0], vertices, 0.005)):
             np.testing.assert_allclose(y, x, atol=1e-12)
-        for x, y in zip(stationary_residual_and_jacobians(jnp.asarray(a), jnp.asarray(b)), G.stationary(a, b)):
+        for x, y in zip(_with_jacobians(stationary_residual, a, b), N.stationary(a, b)):
             np.testing.assert_allclose(y, x, atol=1e-12)
         for form in ("paper", "safe"):
-            ours = motion_residual_and_jacobians(jnp.asarray(a), jnp.asarray(b), jnp.asarray(fingers),
-                                                 jnp.asarray(forces), jnp.asarray(on), shape.centroid,
-                                                 shape.pressure_constant, 0.005, form)
-            theirs = G.motion(a, b, fingers, forces, on, centroid, c, 0.005, form)
+            ours = _with_jacobians(lambda p, q: motion_residual(p, q, jnp.asarray(fingers), jnp.asarray(forces),
+                                                                jnp.asarray(on), shape, c, 0.005, form), a, b)
+            theirs = N.motion(a, b, fingers, forces, on, centroid, c, 0.005, form)
             for x, y in zip(ours, theirs):
                 np.testing.assert_allclose(y, x, rtol=1e-9, atol=1e-12 * max(1.0, float(np.abs(x).max())))
+
+
+def test_every_factor_kind_has_a_twin():
+    assert {kind.name for kind in FACTORS} <= set(N.TWINS)
+    with pytest.raises(KeyError, match="no factor kind 'tag'"):
+        N.twin("tag")
 
 
 def test_factor_jacobians_are_in_gtsam_local_coordinates():
     """H from a CustomFactor equals the finite difference of its error along Pose2.retract."""
     shape = jaxpush.shapes.get("rect1")
-    w = G.Weights.from_params(jaxpush.Params.default(shape))
+    w = N.Weights.from_params(jaxpush.Params.default(shape))
     a, b = np.array([0.01, -0.02, 0.7]), np.array([0.012, -0.019, 0.73])
     fingers, forces, on = np.array([[0.06, 0.0], [0.0, 0.07]]), np.array([[1.0, 0.2], [0.1, 1.5]]), np.array([True, True])
-    factor = G.binary_factor(0, 1, w.motion, math.inf, lambda p, q: G.motion(
+    factor = G.factor((0, 1), w.sqrt_info["motion"], math.inf, lambda p, q: N.motion(
         p, q, fingers, forces, on, np.asarray(shape.centroid), w.pressure_constant, w.finger_radius, "safe"))
     values = G.values_from([a, b])
     linear = factor.linearize(values)
@@ -77,9 +92,8 @@ def test_gtsam_batch_lm_reaches_the_jaxpush_optimum(form):
     params = jaxpush.Params.default(shape, motion_form=form)
     ours = jaxpush.smooth(meas, shape, params)
     init, prior_mean = initial_trajectory(meas, shape, params)
-    data = G.LogArrays.from_measurements(meas, params.contact_threshold)
-    graph = G.batch_graph(data, G.Weights.from_params(params), np.asarray(shape.vertices),
-                          np.asarray(shape.centroid), np.asarray(prior_mean))
+    data = N.LogArrays.from_measurements(meas, shape, params.contact_threshold)
+    graph = G.batch_graph(data, N.Weights.from_params(params), np.asarray(prior_mean))
     assert np.any(data.contact) and np.any(data.vision_valid)
     solution = G.batch_lm(graph, G.values_from(init))
     theirs = G.poses_from(solution, len(meas))

@@ -68,27 +68,29 @@ def test_measurements_pass_through_jit():
 
 def test_default_params_reference_values():
     p = jaxpush.Params.default(jaxpush.shapes.get("rect1"))
-    cov = np.linalg.inv(np.asarray(p.vision_sqrt_info.T @ p.vision_sqrt_info))
+    cov = np.asarray(p.vision.covariance)
     sig = np.sqrt(np.diag(cov))
     np.testing.assert_allclose(sig, [4.80 * MM, 2.69 * MM, 2.95 * DEG], rtol=1e-10)
     np.testing.assert_allclose(cov[0, 2] / (sig[0] * sig[2]), 0.30, rtol=1e-10)
     np.testing.assert_allclose(cov[1, 2] / (sig[1] * sig[2]), 0.21, rtol=1e-10)
-    np.testing.assert_allclose(1 / np.diag(np.asarray(p.stationary_sqrt_info)), [1.0 * MM, 1.12 * MM, 0.5 * DEG])
+    np.testing.assert_allclose(1 / np.diag(np.asarray(p.stationary.sqrt_info)), [1.0 * MM, 1.12 * MM, 0.5 * DEG])
     np.testing.assert_allclose(p.contact_gate, 30 * MM)
     paper = jaxpush.Params.paper(jaxpush.shapes.get("rect1"))
-    np.testing.assert_allclose(1 / np.diag(np.asarray(paper.stationary_sqrt_info)), [0.114 * MM, 0.128 * MM, 1.29 * DEG])
-    np.testing.assert_allclose(1 / np.diag(np.asarray(paper.motion_sqrt_info))[:2], 4.47e-6)
-    np.testing.assert_allclose(1 / np.diag(np.asarray(paper.initial_sqrt_info)), [10 * MM, 10 * MM, 0.38])
-    np.testing.assert_allclose(1 / np.diag(np.asarray(paper.contact_sqrt_info))[:2], 0.707 * MM)
+    np.testing.assert_allclose(1 / np.diag(np.asarray(paper.stationary.sqrt_info)), [0.114 * MM, 0.128 * MM, 1.29 * DEG])
+    np.testing.assert_allclose(1 / np.diag(np.asarray(paper.motion.sqrt_info))[:2], 4.47e-6)
+    np.testing.assert_allclose(1 / np.diag(np.asarray(paper.initial.sqrt_info)), [10 * MM, 10 * MM, 0.38])
+    np.testing.assert_allclose(1 / np.diag(np.asarray(paper.contact.sqrt_info))[:2], 0.707 * MM)
+    assert float(p.vision.huber) == 2.0 and all(np.isinf(float(getattr(p, c).huber))
+                                                for c in ("contact", "motion", "stationary", "initial"))
     np.testing.assert_allclose(float(p.pressure_constant), 0.3826 * 0.09, rtol=1e-3)
-    assert p.vision_sqrt_info.dtype == jnp.float64
+    assert p.vision.sqrt_info.dtype == jnp.float64
 
 
 def test_params_are_differentiable_leaves():
     p = jaxpush.Params.default()
-    g = jax.grad(lambda q: q.pressure_constant**2 + jnp.sum(q.vision_sqrt_info))(p)
+    g = jax.grad(lambda q: q.pressure_constant**2 + jnp.sum(q.vision.sqrt_info))(p)
     np.testing.assert_allclose(g.pressure_constant, 2 * 0.0383)
-    np.testing.assert_allclose(g.vision_sqrt_info, 1.0)
+    np.testing.assert_allclose(g.vision.sqrt_info, 1.0)
 
 
 def test_bad_motion_form_raises():

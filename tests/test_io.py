@@ -343,3 +343,16 @@ def test_smoother_beats_vision_on_a_real_push(hex_run):
     vision = jaxpush.metrics.rmse(jaxpush.vision_baseline(m), hex_run.truth)
     assert np.all(np.isfinite(np.asarray(est)))
     assert fused.trans_rmse_mm < 0.8 * vision.trans_rmse_mm, (fused, vision)
+
+
+def test_window_runs_a_one_finger_log_without_a_finger_count_or_pose0(hex_run):
+    """A one-finger recording through ``WindowEstimator(shape, params).run(meas)``: the finger
+    count comes from the log, the start from its first valid tag pose."""
+    params = hex_run.default_params()
+    m = hex_run.measurements
+    assert m.num_fingers == 1
+    poses = np.asarray(jaxpush.WindowEstimator(hex_run.shape, params).run(m))
+    assert poses.shape == (len(m), 3) and np.all(np.isfinite(poses))
+    window = jaxpush.metrics.rmse(poses, hex_run.truth)
+    vision = jaxpush.metrics.rmse(jaxpush.vision_baseline(m), hex_run.truth)
+    assert window.trans_rmse_mm < 0.8 * vision.trans_rmse_mm, (window, vision)

@@ -21,40 +21,45 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxpush.costs import factors
 from jaxpush.geometry import pose_difference
 from jaxpush.measurements import Measurements
 from jaxpush.params import DEG, MM, Params
 from jaxpush.solvers.batch import smooth
 
-FIELDS = ("contact", "motion", "stationary", "pressure_constant")
+FITTED_COSTS = ("contact", "motion", "stationary")  # the costs whose weights are fitted by default
 
 
 class NoiseScales(eqx.Module):
-    """Log multipliers (each ``()``): ``contact``, ``motion`` and ``stationary`` scale their
-    square-root information matrices (``+log 2`` halves that cost's σ), ``pressure_constant``
-    scales ``c``. All zeros leave the parameters unchanged."""
+    """Log multipliers (each ``()``): ``weights[cost]`` scales that cost's square-root
+    information (``+log 2`` halves its σ; the costs are factor kinds of
+    :data:`jaxpush.costs.factors.FACTORS`), ``pressure_constant`` scales ``c``. All zeros
+    leave the parameters unchanged."""
 
-    contact: jax.Array
-    motion: jax.Array
-    stationary: jax.Array
+    weights: dict
     pressure_constant: jax.Array
 
+    def __init__(self, weights, pressure_constant=0.0):
+        unknown = set(weights) - set(factors.names())
+        if unknown:
+            raise ValueError(f"NoiseScales: {sorted(unknown)} are not factor kinds; kinds are {factors.names()}")
+        self.weights = {name: jnp.asarray(v, jnp.float64) for name, v in weights.items()}
+        self.pressure_constant = jnp.asarray(pressure_constant, jnp.float64)
+
     @classmethod
-    def zeros(cls) -> "NoiseScales":
-        return cls(*(jnp.zeros((), jnp.float64) for _ in FIELDS))
+    def zeros(cls, costs=FITTED_COSTS) -> "NoiseScales":
+        return cls({name: 0.0 for name in costs}, 0.0)
 
     def apply(self, params: Params) -> Params:
         """``params`` with the scaled weights and pressure constant."""
-        return eqx.tree_at(
-            lambda p: (p.contact_sqrt_info, p.motion_sqrt_info, p.stationary_sqrt_info, p.pressure_constant),
-            params,
-            (params.contact_sqrt_info * jnp.exp(self.contact), params.motion_sqrt_info * jnp.exp(self.motion),
-             params.stationary_sqrt_info * jnp.exp(self.stationary),
-             params.pressure_constant * jnp.exp(self.pressure_constant)))
+        scaled = {name: params.noise_model(name).scaled(jnp.exp(s)) for name, s in self.weights.items()}
+        return params.replace(**scaled, pressure_constant=params.pressure_constant * jnp.exp(self.pressure_constant))
 
     def as_dict(self) -> dict:
-        """The multipliers ``exp(scale)`` by field, as floats."""
-        return {name: float(jnp.exp(getattr(self, name))) for name in FIELDS}
+        """The multipliers ``exp(scale)`` by cost (and ``pressure_constant``), as floats."""
+        out = {name: float(jnp.exp(s)) for name, s in self.weights.items()}
+        out["pressure_constant"] = float(jnp.exp(self.pressure_constant))
+        return out
 
 
 def tracking_loss(params: Params, meas: Measurements, truth, valid, shape, *, units=(1.0 * MM, 1.0 * DEG)):

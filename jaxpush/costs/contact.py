@@ -1,15 +1,21 @@
 """Contact cost C (paper eq. 3), with a signed-distance row.
 
-In the object frame of ``x_t``: A is the boundary point closest to the finger centre p,
-B = p − r·f̂ the sensed contact point (r the finger radius, f̂ the unit force the object
-exerts on the finger, so −f̂ points into the object). Residual ``[B − A, sd(p) − r]``:
-the last row is negative when the finger penetrates the object and positive when it is
-separated, which ``B − A`` alone cannot tell apart.
+:func:`contact_residual` is the reference: eq. 3 written from :mod:`jaxpush.geometry` and
+:class:`jaxpush.Shape` primitives, a few lines. In the object frame of ``x_t``: A is the
+boundary point closest to the finger centre p, B = p − r·f̂ the sensed contact point (r the
+finger radius, f̂ the unit force the object exerts on the finger, so −f̂ points into the
+object). Residual ``[B − A, sd(p) − r]`` (m). Departures from the paper:
 
-:func:`contact_residual` gives the residual, :func:`contact_residual_and_jacobian` the
-residual and its closed-form Jacobian with respect to the pose. Both are per-finger
-functions (one pose, one finger) that callers ``jax.vmap``, and both are built on
-:func:`_contact_terms`, so they compute the residual with the same code.
+- the sign, B − A rather than the paper's A − B: kept from the first implementation (and
+  the GTSAM twin); the squared cost, so every estimate, does not depend on it;
+- the third row, the signed distance of the finger centre minus its radius: negative when
+  the finger penetrates the object and positive when it is separated, which B − A alone
+  cannot tell apart.
+
+:func:`_contact_linearized` is the fused kernel the solvers run: the same residual and its
+closed-form Jacobian with respect to the pose, for one finger (callers ``jax.vmap`` it).
+``tests/test_cost_jacobians.py`` checks its value and Jacobian against the reference and
+its autodiff Jacobian.
 
 Implementation notes (speed under ``vmap`` on the CPU): the per-finger quantities are
 scalars rather than ``(2,)`` vectors, so that under ``vmap`` they are ``(N,)`` arrays that
@@ -31,11 +37,29 @@ import jax
 import jax.numpy as jnp
 
 from jaxpush.costs._safe import computed_once, safe_unit2
+from jaxpush.geometry import safe_unit, to_object, unrotate
 from jaxpush.shapes import _contains
 
 # Within this distance (m) of the boundary, ∂sd/∂p is the chosen edge's outward normal
 # (as in :meth:`jaxpush.Shape.outward_normal`) rather than the ill-conditioned radial direction.
 _ON_BOUNDARY = 1e-12
+
+
+def contact_residual(pose, finger_pos, finger_force, shape, finger_radius):
+    """C of eq. 3 for one finger: ``[B − A, sd(p) − r]`` (3,) in metres, in the object frame.
+
+    Args:
+        pose: object pose x_t (3,) (m, m, rad), world frame.
+        finger_pos: finger centre (2,) (m), world frame.
+        finger_force: force the object exerts on the finger (2,) (N), world frame.
+        shape: the object's :class:`jaxpush.Shape`.
+        finger_radius: finger radius r (m).
+    """
+    p = to_object(pose, finger_pos)  # finger centre, object frame
+    f_hat = safe_unit(unrotate(pose[2], finger_force))  # unit force on the finger, object frame
+    b = p - finger_radius * f_hat  # B, the sensed contact point
+    a = shape.closest_point(p)  # A, the closest boundary point
+    return jnp.concatenate([b - a, (shape.signed_distance(p) - finger_radius)[None]])
 
 
 class _ContactTerms(NamedTuple):
@@ -117,27 +141,14 @@ def _contact_terms(pose, finger_pos, finger_force, shape, finger_radius):
                          length2, t_raw)
 
 
-def contact_residual(pose, finger_pos, finger_force, shape, finger_radius):
-    """Contact residual (3,) in metres.
-
-    Args:
-        pose: object pose (3,) (m, m, rad), world frame.
-        finger_pos: finger centre (2,) (m), world frame.
-        finger_force: force the object exerts on the finger (2,) (N), world frame.
-        shape: the object's :class:`jaxpush.Shape`.
-        finger_radius: finger radius r (m).
-    """
-    return _contact_terms(pose, finger_pos, finger_force, shape, finger_radius).residual
-
-
-def contact_residual_and_jacobian(pose, finger_pos, finger_force, shape, finger_radius):
-    """Contact residual and its closed-form Jacobian with respect to the pose, for one finger.
+def _contact_linearized(pose, finger_pos, finger_force, shape, finger_radius):
+    """:func:`contact_residual` and its closed-form Jacobian with respect to the pose (fused).
 
     Args: as :func:`contact_residual`: ``pose`` (3,) (m, m, rad), ``finger_pos`` (2,) (m) and
     ``finger_force`` (2,) (N) in the world frame, ``shape``, ``finger_radius`` (m).
 
     Returns:
-        ``(r, J)``: ``r`` (3,) (m), the residual of :func:`contact_residual` (same code); ``J``
+        ``(r, J)``: ``r`` (3,) (m), the residual of :func:`contact_residual`; ``J``
         (3, 3) = ∂r/∂pose, columns (x, y, θ) in m/m, m/m and m/rad.
 
     With Rᵀ the world-to-object rotation and Jrot = [[0, −1], [1, 0]]: ∂p/∂t = −Rᵀ,

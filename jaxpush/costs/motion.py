@@ -1,37 +1,90 @@
-"""Motion cost M: Lynch's quasi-static pushing model with an ellipsoidal limit surface.
+"""Motion cost M (paper eq. 2): Lynch's quasi-static pushing model, ellipsoidal limit surface.
 
 Let V = (v_x, v_y, ω) be the displacement of the object's centre of pressure (the
 polygon centroid, uniform pressure) from ``x_{t−1}`` to ``x_t``, in the frame of
 ``x_{t−1}``; F = Σ f_i the total force on the object and m = Σ r_i × f_i its moment about
 the centroid, from the fingers in contact at tick t, in the same frame (r_i the sensed
-contact points). The limit surface makes the twist parallel to (F_x, F_y, m/c²). The
-paper's ratio form divides by ω and m; neither form here divides:
+contact points B_i = p_i − r·f̂_i). The limit surface makes the twist parallel to
+(F_x, F_y, m/c²). Departures from the paper's eq. 2, ``[v_x/ω − c²F_x/m, v_y/ω − c²F_y/m]``:
 
-- ``"paper"``: ``[v_x·m − c²F_x·ω, v_y·m − c²F_y·ω, 0]`` (N·m², last row always 0);
-- ``"safe"``: with V' = (v_x, v_y, c·ω) and ĝ = (cF_x, cF_y, m)/‖·‖, the part of V'
-  orthogonal to ĝ, ``V' − (ĝ·V')ĝ`` (m). Also constrains the direction of travel of
-  pushes through the centre (m → 0), where the paper form only says ω = 0.
+- it is multiplied through by ω·m, because it divides by zero whenever the object does
+  not turn or the push goes through the centre. ``"paper"`` form:
+  ``[v_x·m − c²F_x·ω, v_y·m − c²F_y·ω, 0]`` (N·m², last row always 0), what the authors'
+  code used;
+- ``"safe"`` form: with V' = (v_x, v_y, c·ω) and ĝ = (cF_x, cF_y, m)/‖·‖, the part of V'
+  orthogonal to ĝ, ``V' − (ĝ·V')ĝ`` (m). It also constrains the direction of travel of
+  pushes through the centre (m → 0), where the paper form only says ω = 0;
+- V, F and m are in the frame of x_{t−1} (the paper: the current frame), about the
+  centroid (the paper: the object's origin): the pose the force acted on, and the point
+  the limit surface is centred at.
 
-Both are homogeneous in (F, m): force sign and gain errors cancel.
+Both forms are homogeneous in (F, m): force sign and gain errors cancel.
 
-:func:`motion_residual` gives the residual, :func:`motion_residual_and_jacobians` the
-residual and its closed-form Jacobians with respect to both poses; both are built on
-:func:`_motion_terms`. Like the contact cost, the per-link quantities are computed as
-scalars (``(N,)`` arrays under ``vmap``) with the fingers unrolled, which XLA fuses well.
+:func:`motion_residual` is the reference, from :mod:`jaxpush.geometry` primitives;
+:func:`_motion_linearized` the fused kernel the solvers run: the same residual with its
+closed-form Jacobians with respect to both poses. Like the contact kernel, it computes the
+per-link quantities as scalars (``(N,)`` arrays under ``vmap``) with the fingers unrolled,
+which XLA fuses well.
 """
 
 import jax.numpy as jnp
 
 from jaxpush.costs._safe import computed_once, safe_unit2
-from jaxpush.geometry import wrap
+from jaxpush.geometry import compose, relative, safe_unit, to_object, unrotate, wrap
 
 MOTION_FORMS = ("paper", "safe")  # the two forms of the residual, see the module docstring
+
+
+def centroid_displacement(previous, current, centroid):
+    """V = (v_x, v_y, ω) (3,): the centroid's displacement from ``previous`` to ``current``
+    (poses (3,)), in the frame of ``previous`` (m, m, rad); ``centroid`` (2,) object frame."""
+    offset = jnp.concatenate([centroid, jnp.zeros(1, centroid.dtype)])
+    return relative(compose(previous, offset), compose(current, offset))
+
+
+def object_wrench(pose, finger_pos, finger_force, contact, centroid, finger_radius):
+    """F (2,) (N) and m () (N·m): total force and moment about the centroid on the object, in
+    the frame of ``pose``, from the fingers with ``contact`` (F,) True.
+
+    ``finger_pos``, ``finger_force`` (F, 2), world frame: finger centres (m) and the force
+    the object exerts on each finger (N), whose opposite acts on the object at the sensed
+    contact point B = p − r·f̂; ``centroid`` (2,) object frame (m).
+    """
+    on = contact[:, None].astype(finger_force.dtype)
+    points = to_object(pose, finger_pos - finger_radius * safe_unit(finger_force)) - centroid  # B_i − centroid
+    forces = -unrotate(pose[..., None, 2], finger_force) * on  # on the object, object frame
+    moment = jnp.sum(points[:, 0] * forces[:, 1] - points[:, 1] * forces[:, 0])
+    return jnp.sum(forces, axis=0), moment
+
+
+def motion_residual(previous, current, finger_pos, finger_force, contact, shape, c, finger_radius, form="paper"):
+    """M of eq. 2 between x_{t−1} = ``previous`` and x_t = ``current`` (3,): (3,) residual.
+
+    Args:
+        finger_pos, finger_force: (F, 2) at tick t, world frame (m, N).
+        contact: (F,) bool, the fingers in contact at tick t.
+        shape: the object's :class:`jaxpush.Shape` (its centroid is the centre of pressure).
+        c: limit-surface pressure constant (m).
+        finger_radius: (m).
+        form: ``"paper"`` (N·m²) or ``"safe"`` (m), static; see the module docstring.
+    """
+    v_x, v_y, omega = centroid_displacement(previous, current, shape.centroid)
+    force, moment = object_wrench(previous, finger_pos, finger_force, contact, shape.centroid, finger_radius)
+    if form == "paper":
+        return jnp.stack([v_x * moment - c**2 * force[0] * omega, v_y * moment - c**2 * force[1] * omega,
+                          jnp.zeros_like(moment)])
+    if form == "safe":
+        twist = jnp.stack([v_x, v_y, c * omega])  # V'
+        g_hat = safe_unit(jnp.stack([c * force[0], c * force[1], moment]))
+        return twist - jnp.dot(g_hat, twist) * g_hat
+    raise ValueError(f"motion form must be one of {MOTION_FORMS}; got {form!r}")
 
 
 def _wrench(cos, sin, pose, finger_pos, finger_force, contact, centroid, finger_radius):
     """Force (F_x, F_y) (N) and moment m (N·m) on the object about its centroid, frame of ``pose``.
 
-    Scalars; ``cos``, ``sin`` of the pose angle; fingers as in :func:`object_wrench`.
+    Scalars; ``cos``, ``sin`` of the pose angle; fingers as in :func:`object_wrench`
+    (which computes the same from geometry primitives).
     """
     on = contact.astype(finger_force.dtype)
     force_x = force_y = moment = jnp.zeros((), finger_force.dtype)
@@ -48,18 +101,6 @@ def _wrench(cos, sin, pose, finger_pos, finger_force, contact, centroid, finger_
     return force_x, force_y, moment
 
 
-def object_wrench(pose, finger_pos, finger_force, contact, centroid, finger_radius):
-    """Total force (2,) and moment () on the object about its centroid, in the frame of ``pose``.
-
-    ``finger_pos``/``finger_force`` (F, 2) world frame, force the object exerts on each
-    finger (N); ``contact`` (F,) selects the fingers that count; ``centroid`` (2,) object
-    frame (m). The force on the object is the opposite of the sensed one.
-    """
-    force_x, force_y, moment = _wrench(jnp.cos(pose[2]), jnp.sin(pose[2]), pose, finger_pos, finger_force,
-                                       contact, centroid, finger_radius)
-    return jnp.stack([force_x, force_y]), jnp.asarray(moment, finger_force.dtype)
-
-
 def _displacement(cos_a, sin_a, cos_b, sin_b, previous, current, centroid):
     """Centroid displacement (v_x, v_y, ω) from ``previous`` to ``current`` in the frame of ``previous``,
     and R(θ_b − θ_a)·centroid (2 scalars, m), the current centroid offset seen from ``previous``."""
@@ -73,15 +114,8 @@ def _displacement(cos_a, sin_a, cos_b, sin_b, previous, current, centroid):
     return v_x, v_y, wrap(current[2] - previous[2]), rel_x, rel_y
 
 
-def centroid_displacement(previous, current, centroid):
-    """Displacement (v_x, v_y, ω) of the centroid from ``previous`` to ``current`` in the frame of ``previous``."""
-    v_x, v_y, v_w, _, _ = _displacement(jnp.cos(previous[2]), jnp.sin(previous[2]), jnp.cos(current[2]),
-                                        jnp.sin(current[2]), previous, current, centroid)
-    return jnp.stack([v_x, v_y, v_w])
-
-
 def _motion_terms(previous, current, finger_pos, finger_force, contact, centroid, c, finger_radius, form):
-    """Residual (3,) of :func:`motion_residual` and, as nested tuples of scalars, its partial
+    """Residual (3,) of :func:`motion_residual` (fused) and, as nested tuples of scalars, its partial
     derivatives ∂r/∂V (3×3) and ∂r/∂(F_x, F_y, m) (3×3), plus the scalars the pose
     derivatives of V, F and m need: (residual, dr_dv, dr_dw, cos_a, sin_a, v, rel, wrench)."""
     cos_a, sin_a, cos_b, sin_b = computed_once(jnp.cos(previous[2]), jnp.sin(previous[2]),
@@ -119,22 +153,6 @@ def _motion_terms(previous, current, finger_pos, finger_force, contact, centroid
     return (residual, dr_dv, dr_dw, cos_a, sin_a, (v_x, v_y, v_w), (rel_x, rel_y), (force_x, force_y, moment))
 
 
-def motion_residual(previous, current, finger_pos, finger_force, contact, centroid, c, finger_radius,
-                    form="paper"):
-    """Motion residual (3,) between poses ``previous`` and ``current`` (3,).
-
-    Args:
-        finger_pos, finger_force: (F, 2) at tick t, world frame (m, N).
-        contact: (F,) bool, fingers in contact at tick t.
-        centroid: (2,) centre of pressure in the object frame (m).
-        c: limit-surface pressure constant (m).
-        finger_radius: (m).
-        form: ``"paper"`` or ``"safe"`` (static).
-    """
-    return _motion_terms(previous, current, finger_pos, finger_force, contact, centroid, c, finger_radius,
-                         form)[0]
-
-
 def _matmul(a, b):
     """Product of 3×3 matrices given as nested tuples of scalars (Python 0.0 entries are skipped)."""
     def dot(row, col):
@@ -156,13 +174,14 @@ def _as_array(m, like):
                       for row in m])
 
 
-def motion_residual_and_jacobians(previous, current, finger_pos, finger_force, contact, centroid, c,
-                                  finger_radius, form="paper"):
-    """Motion residual and its closed-form Jacobians with respect to both poses, for one link.
+def _motion_linearized(previous, current, finger_pos, finger_force, contact, centroid, c, finger_radius,
+                       form="paper"):
+    """:func:`motion_residual` and its closed-form Jacobians with respect to both poses (fused).
 
-    Same arguments as :func:`motion_residual`: poses ``previous`` = x_{t−1} and ``current`` =
-    x_t (3,) (m, m, rad); fingers (F, 2) at tick t (m, N, world frame), ``contact`` (F,),
-    ``centroid`` (2,) (m, object frame), ``c`` (m), ``finger_radius`` (m), ``form`` (static).
+    Arguments as :func:`motion_residual`, with the shape's ``centroid`` (2,) (m, object frame)
+    instead of the shape: poses ``previous`` = x_{t−1} and ``current`` = x_t (3,) (m, m, rad);
+    fingers (F, 2) at tick t (m, N, world frame), ``contact`` (F,), ``c`` (m),
+    ``finger_radius`` (m), ``form`` (static).
 
     Returns:
         ``(r, J_prev, J_cur)``: ``r`` (3,) as :func:`motion_residual` (N·m² for ``"paper"``, m for

@@ -1,8 +1,9 @@
-"""Stationary prior S and the Gaussian pose prior used for initialisation and marginalisation.
+"""Stationary prior S (paper eq. 4) and the Gaussian pose prior used for initialisation and marginalisation.
 
-Each residual has a ``*_and_jacobian(s)`` twin that returns the same residual and its
-closed-form Jacobians with respect to the poses (columns x, y, θ), for one factor; callers
-``jax.vmap`` them.
+:func:`stationary_residual` and :func:`pose_prior_residual` are the references; the
+``_*_linearized`` kernels the solvers run return the same residual with its closed-form
+Jacobians with respect to the poses (columns x, y, θ), for one factor (callers
+``jax.vmap`` them).
 """
 
 import jax.numpy as jnp
@@ -11,15 +12,16 @@ from jaxpush.geometry import pose_difference, relative
 
 
 def stationary_residual(previous, current):
-    """S: the pose ``x_t`` in the frame of ``x_{t−1}`` (poses (3,)) -> (3,) (m, m, rad).
+    """S of eq. 4: the pose ``x_t`` in the frame of ``x_{t−1}`` (poses (3,)) -> (3,) (m, m, rad).
 
-    Zero when the object did not move; expressed in the previous object frame rather
-    than as a world-frame subtraction, so it is independent of where the object is.
+    Departure from the paper's world-frame ``x_t − x_{t−1}``: expressed in the previous
+    object frame, so that it does not depend on where the object is or which way it faces
+    (its σ are along and across the object's own axes). Zero when the object did not move.
     """
     return relative(previous, current)
 
 
-def stationary_residual_and_jacobians(previous, current):
+def _stationary_linearized(previous, current):
     """:func:`stationary_residual` and its Jacobians, for poses ``previous``, ``current`` (3,) (m, m, rad).
 
     Returns ``(r, J_prev, J_cur)``: ``r`` (3,) (m, m, rad); ``J_prev`` = ∂r/∂previous and
@@ -37,12 +39,6 @@ def stationary_residual_and_jacobians(previous, current):
 
 
 def pose_prior_residual(pose, mean):
-    """Residual ``wrap(x − μ)`` of a Gaussian prior with mean ``mean`` (3,) -> (3,)."""
+    """Residual ``wrap(x − μ)`` (3,) of a Gaussian prior with mean ``mean`` (3,) (not a paper
+    equation: the prior on the first pose, and the window's marginalisation prior)."""
     return pose_difference(pose, mean)
-
-
-def pose_prior_residual_and_jacobian(pose, mean):
-    """:func:`pose_prior_residual` (3,) (m, m, rad) and its Jacobian ∂r/∂pose (3, 3), the identity
-    (the angle wrap has derivative 1 almost everywhere)."""
-    r = pose_prior_residual(pose, mean)
-    return r, jnp.eye(3, dtype=r.dtype)

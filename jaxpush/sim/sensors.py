@@ -18,7 +18,8 @@ import dataclasses
 
 import numpy as np
 
-from jaxpush.params import DEG, MM, covariance_from_sigmas
+from jaxpush.noise import covariance_from_sigmas
+from jaxpush.params import DEG, MM
 from jaxpush.resample import interpolate_poses, zero_order_hold_index
 
 

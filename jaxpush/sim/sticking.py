@@ -25,7 +25,8 @@ from typing import NamedTuple
 import numpy as np
 
 from jaxpush.measurements import Measurements
-from jaxpush.params import DEG, MM, covariance_from_sigmas
+from jaxpush.noise import covariance_from_sigmas
+from jaxpush.params import DEG, MM
 from jaxpush.sim.physics import GRAVITY, exp_se2, limit_surface_wrench, rot
 
 

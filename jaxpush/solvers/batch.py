@@ -5,22 +5,36 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxpush.measurements import Measurements
 from jaxpush.params import Params
 from jaxpush.solvers.baseline import vision_baseline
 from jaxpush.solvers.ekf import ekf
 from jaxpush.solvers.implicit import solve_implicit
-from jaxpush.solvers.lm import ToConvergence
+from jaxpush.solvers.lm import CONVERGED, REASONS, ToConvergence
 from jaxpush.solvers.pushing_graph import GraphConstants, build_chain, prepare
 
 
 class SmoothResult(eqx.Module):
-    """``poses`` (T, 3) (m, m, rad), final robust ``cost`` () and LM ``iterations`` ()."""
+    """``poses`` (T, 3) (m, m, rad), final robust ``cost`` (), LM ``iterations`` (), and the
+    solver's status: ``converged`` () bool and ``reason`` () int32, an index into
+    ``jaxpush.solvers.lm.REASONS`` ("converged", "iteration cap", "damping saturated",
+    "non-finite"); :attr:`status` gives it as a string."""
 
     poses: jax.Array
     cost: jax.Array
     iterations: jax.Array
+    converged: jax.Array
+    reason: jax.Array
+
+    @property
+    def status(self) -> str:
+        """Why the solver stopped, in words (needs concrete values: not inside ``jit``)."""
+        reason = np.asarray(self.reason)
+        if reason.ndim == 0:
+            return REASONS[int(reason)]
+        return ", ".join(f"{n}: {REASONS[k]}" for k, n in zip(*np.unique(reason, return_counts=True)))
 
 
 def initial_trajectory(meas: Measurements, shape, params: Params, init=None):
@@ -46,26 +60,37 @@ def initial_trajectory(meas: Measurements, shape, params: Params, init=None):
 def _smooth(meas, shape, params, init, pose0, solver):
     meas = prepare(meas, params)
     T = init.shape[0]
-    const = GraphConstants(params, shape, pose0, params.initial_sqrt_info)
+    const = GraphConstants(params, shape, pose0, params.initial.sqrt_info)
     chain = build_chain(meas, jnp.ones(T), jnp.arange(T) == 0, init, const)
     result = solve_implicit(chain, init, solver)
-    return SmoothResult(result.poses, chain.cost(result.poses), result.iterations)
+    return SmoothResult(result.poses, chain.cost(result.poses), result.iterations, result.converged, result.reason)
 
 
-def smooth(meas: Measurements, shape, params: Params, init=None, *, max_iterations: int = 100) -> SmoothResult:
+def smooth(meas: Measurements, shape, params: Params, *, init=None, max_iterations: int = 100,
+           throw: bool = False) -> SmoothResult:
     """Batch smoother over a log of T ticks.
 
     Args:
         meas: the log (T ticks).
         shape: the object's :class:`jaxpush.Shape`.
         params: :class:`jaxpush.Params`.
-        init: initial trajectory (T, 3), a single pose (3,), or None for the EKF estimate.
-            Its first pose is also the mean of the initial prior on pose 0 (for None: the
-            first tag pose).
+        init: initial trajectory (T, 3), a single pose (3,), or None for the EKF estimate
+            from the first valid tag pose. Its first pose is also the mean of the initial
+            prior on pose 0 (for None: the first valid tag pose).
         max_iterations: LM iteration limit.
+        throw: raise unless the solver converged (also under ``jit``, through
+            ``equinox``'s runtime errors: an ``EqxRuntimeError`` naming the reason).
 
-    Differentiable w.r.t. ``params``, ``shape`` and ``meas`` (implicit function theorem at
-    the solution) and ``vmap``-able over a batch of logs of equal length.
+    Returns a :class:`SmoothResult`; read ``converged``/``status`` rather than looking for
+    NaN. Differentiable w.r.t. ``params``, ``shape`` and ``meas`` (implicit function
+    theorem at the solution) and ``vmap``-able over a batch of logs of equal length.
     """
     init, pose0 = initial_trajectory(meas, shape, params, init)
-    return _smooth(meas, shape, params, init, pose0, ToConvergence(max_iterations))
+    result = _smooth(meas, shape, params, init, pose0, ToConvergence(max_iterations))
+    if throw:
+        messages = tuple(f"jaxpush.smooth did not converge: {reason}"
+                         + (f" (max_iterations={max_iterations})" if reason == "iteration cap" else "")
+                         for reason in REASONS)
+        poses = eqx.branched_error_if(result.poses, result.reason != CONVERGED, result.reason, messages)
+        result = eqx.tree_at(lambda r: r.poses, result, poses)
+    return result

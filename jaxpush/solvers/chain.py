@@ -27,14 +27,14 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from jaxpush.solvers.robust import huber_cost, huber_sqrt_weight
+from jaxpush.noise import huber_loss, huber_sqrt_weight
 
 
 def _reweighted(residuals, thresholds, *jacobians):
     """IRLS: scale each factor's residual (G, 3) and Jacobians (G, 3, 3) by √w; also its cost."""
     sq = jnp.sum(residuals**2, axis=-1)
     w = huber_sqrt_weight(sq, thresholds)
-    cost = jnp.sum(huber_cost(sq, thresholds))
+    cost = jnp.sum(huber_loss(sq, thresholds))
     return (w[:, None] * residuals, *(w[:, None, None] * J for J in jacobians), cost)
 
 
@@ -155,12 +155,12 @@ class PoseChain(eqx.Module):
         """Total robust cost () at ``poses`` (N, 3)."""
         def unary_cost(x, d):
             r, k = self.unary(x, d, self.shared)
-            cost = jnp.sum(huber_cost(jnp.sum(r**2, -1), k))
+            cost = jnp.sum(huber_loss(jnp.sum(r**2, -1), k))
             return cost if self.unary_quadratic is None else cost + self.quadratic_unary_terms(x, d)[2]
 
         def binary_cost(xa, xb, d):
             r, k = self.binary(xa, xb, d, self.shared)
-            return jnp.sum(huber_cost(jnp.sum(r**2, -1), k))
+            return jnp.sum(huber_loss(jnp.sum(r**2, -1), k))
 
         return (jnp.sum(jax.vmap(unary_cost)(poses, self.unary_data))
                 + jnp.sum(jax.vmap(binary_cost)(poses[:-1], poses[1:], self.binary_data)))

@@ -1,9 +1,11 @@
-"""Extended Kalman filter baseline (DESIGN.md section 3).
+"""Extended Kalman filter baseline (``docs/design.md``, "Estimators").
 
-Random-walk prediction (the covariance grows by the stationary-prior covariance, rotated
-into the world frame), then one update with the same whitened residuals as the smoother:
-vision, contact per finger, and motion against the previous estimate. Huber factors are
-reweighted at the predicted mean. Joseph-form covariance update.
+Random-walk prediction: the covariance grows by the covariance of the factor kind whose
+role is ``"process"`` (the stationary prior), rotated into the world frame. Then one update
+with the same whitened residuals as the smoother, from every kind whose role is
+``"measurement"`` (:data:`jaxpush.costs.factors.FACTORS`: vision, contact per finger, and
+motion against the previous estimate). Huber factors are reweighted at the predicted mean.
+Joseph-form covariance update.
 """
 
 from __future__ import annotations
@@ -11,26 +13,32 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from jaxpush.costs.factors import kinds
 from jaxpush.geometry import rotation
 from jaxpush.measurements import Measurements
+from jaxpush.noise import huber_sqrt_weight
 from jaxpush.params import Params
 from jaxpush.solvers.baseline import vision_baseline
-from jaxpush.solvers.pushing_graph import GraphConstants, LinkData, SlotData, binary_linearized, prepare, unary_linearized
-from jaxpush.solvers.robust import huber_sqrt_weight
+from jaxpush.solvers.pushing_graph import GraphConstants, prepare, whitened_rows
 
 
 def _measurement(pose, previous, tick, has_previous, const):
-    """Whitened update residuals (F + 2, 3), Huber thresholds and closed-form Jacobians
-    (F + 2, 3, 3) at ``pose``: the unary factors and, when there is a previous tick, the
-    motion factor (the stationary prior is the prediction step instead)."""
-    ru, ku, Ju = unary_linearized(pose, SlotData(tick, jnp.asarray(1.0), jnp.asarray(0.0), pose), const)
-    rb, kb, _, Jb = binary_linearized(previous, pose, LinkData(tick, has_previous), const)
-    return jnp.concatenate([ru, rb[1:]]), jnp.concatenate([ku, kb[1:]]), jnp.concatenate([Ju, Jb[1:]])
+    """Whitened update residuals (G, 3), Huber thresholds (G,) and closed-form Jacobians
+    (G, 3, 3) w.r.t. ``pose``, from every measurement kind: those on one pose at ``pose``,
+    those on a link between ``previous`` and ``pose`` (weighted by ``has_previous``)."""
+    parts = []
+    for kind in kinds(role="measurement"):
+        if kind.connects == "pose":
+            r, k, (J,) = whitened_rows(kind, (pose,), tick, const, jnp.asarray(1.0))
+        else:
+            r, k, (_, J) = whitened_rows(kind, (previous, pose), tick, const, has_previous)
+        parts.append((r, k, J))
+    return tuple(jnp.concatenate(a) for a in zip(*parts))
 
 
 def _ekf_tick(carry, tick, const, Q):
     """Update with tick t (``carry`` holds the prediction for it), then predict tick t + 1
-    with the stationary-prior covariance ``Q`` (3, 3) (object frame)."""
+    with the process covariance ``Q`` (3, 3) (object frame)."""
     mean, cov, has_previous = carry
     previous = mean  # random walk: the prediction is the previous posterior mean
     r, k, J = _measurement(mean, previous, tick, has_previous, const)
@@ -50,13 +58,14 @@ def _ekf_tick(carry, tick, const, Q):
 @jax.jit
 def _ekf(meas, shape, params, pose0):
     meas = prepare(meas, params)
-    const = GraphConstants(params, shape, pose0, params.initial_sqrt_info)
-    cov0 = jnp.linalg.inv(params.initial_sqrt_info.T @ params.initial_sqrt_info)
-    Q = jnp.linalg.inv(params.stationary_sqrt_info.T @ params.stationary_sqrt_info)
+    const = GraphConstants(params, shape, pose0, params.initial.sqrt_info)
+    cov0 = params.initial.covariance
+    (process,) = kinds(role="process")
+    Q = params.noise_model(process.name).covariance
     return jax.lax.scan(lambda c, t: _ekf_tick(c, t, const, Q), (pose0, cov0, jnp.asarray(0.0)), meas)[1]
 
 
-def ekf(meas: Measurements, shape, params: Params, pose0=None) -> jax.Array:
+def ekf(meas: Measurements, shape, params: Params, *, pose0=None) -> jax.Array:
     """EKF estimates (T, 3). ``pose0`` (3,) defaults to the first valid tag pose."""
     if pose0 is None:
         pose0 = vision_baseline(meas)[0]

@@ -20,17 +20,32 @@ from jaxpush.solvers.chain import ChainTerms, PoseChain
 
 MIN_DAMPING = 1e-12
 MAX_DAMPING = 1e8
+XTOL = 1e-10  # m or rad: a kept step that moves no coordinate more than this has converged
+
+# Why a run stopped (``LMResult.reason``, an int32 index into REASONS)
+CONVERGED, ITERATION_CAP, DAMPING_SATURATED, NON_FINITE = range(4)
+REASONS = ("converged", "iteration cap", "damping saturated", "non-finite")
 
 
 class LMResult(eqx.Module):
     """Outcome of a Levenberg–Marquardt run: ``poses`` (N, 3), final ``cost`` (), ``damping``
-    λ (), ``iterations`` () performed, and the :class:`ChainTerms` at the returned poses."""
+    λ (), ``iterations`` () performed, the :class:`ChainTerms` at the returned poses, and the
+    status: ``converged`` () bool and ``reason`` () int32, an index into :data:`REASONS`:
+
+    - ``converged``: the last step was kept and moved no coordinate more than ``xtol``;
+    - ``iteration cap``: the iterations ran out first (always the case for a fixed number
+      of iterations that has not reached ``xtol``);
+    - ``damping saturated``: λ reached its maximum, no step lowered the cost any more;
+    - ``non-finite``: the cost or the poses are not finite (NaN or inf in the inputs).
+    """
 
     poses: jax.Array
     cost: jax.Array
     damping: jax.Array
     iterations: jax.Array
     terms: ChainTerms
+    converged: jax.Array
+    reason: jax.Array
 
 
 def damp(D, damping):
@@ -63,37 +78,49 @@ def _start(chain, poses, damping, terms):
     return _Carry(poses, terms, jnp.asarray(damping, jnp.float64), jnp.asarray(jnp.inf), jnp.asarray(True))
 
 
-def _result(carry: _Carry, iterations) -> LMResult:
-    return LMResult(carry.poses, carry.terms.total_cost(), carry.damping, jnp.asarray(iterations), carry.terms)
+def _converged(carry: _Carry, xtol) -> jax.Array:
+    return carry.kept & (carry.step <= xtol)
 
 
-def fixed_iterations(chain: PoseChain, poses, damping, iterations: int, terms: ChainTerms | None = None) -> LMResult:
+def _result(carry: _Carry, iterations, xtol) -> LMResult:
+    cost = carry.terms.total_cost()
+    finite = jnp.isfinite(cost) & jnp.all(jnp.isfinite(carry.poses))
+    converged = finite & _converged(carry, xtol)
+    reason = jnp.where(~finite, NON_FINITE, jnp.where(
+        converged, CONVERGED, jnp.where(carry.damping >= MAX_DAMPING, DAMPING_SATURATED, ITERATION_CAP)))
+    return LMResult(carry.poses, cost, carry.damping, jnp.asarray(iterations), carry.terms, converged,
+                    reason.astype(jnp.int32))
+
+
+def fixed_iterations(chain: PoseChain, poses, damping, iterations: int, terms: ChainTerms | None = None,
+                     xtol: float = XTOL) -> LMResult:
     """Exactly ``iterations`` LM iterations (for real time: a fixed cost per call).
 
     ``terms``, if given, must be ``chain.terms(poses)`` (it saves one linearisation).
     """
     carry = _start(chain, poses, damping, terms)
     carry = jax.lax.fori_loop(0, iterations, lambda _, c: _iteration(chain, c), carry, unroll=iterations <= 4)
-    return _result(carry, iterations)
+    return _result(carry, iterations, xtol)
 
 
 def to_convergence(chain: PoseChain, poses, damping=1e-4, max_iterations: int = 100,
-                   xtol: float = 1e-10) -> LMResult:
+                   xtol: float = XTOL) -> LMResult:
     """Iterate until a kept step moves no coordinate by more than ``xtol`` (m or rad), no step
-    lowers the cost any more (λ saturates), or ``max_iterations`` is reached (batch smoothing)."""
+    lowers the cost any more (λ saturates), the cost is not finite, or ``max_iterations`` is
+    reached (batch smoothing). ``LMResult.reason`` says which."""
 
     def cond(state):
         carry, it = state
-        converged = carry.kept & (carry.step <= xtol)
         stuck = carry.damping >= MAX_DAMPING
-        return (it < max_iterations) & ~converged & ~stuck
+        finite = jnp.isfinite(carry.terms.total_cost())
+        return (it < max_iterations) & ~_converged(carry, xtol) & ~stuck & finite
 
     def body(state):
         carry, it = state
         return _iteration(chain, carry), it + 1
 
     carry, it = jax.lax.while_loop(cond, body, (_start(chain, poses, damping, None), jnp.asarray(0)))
-    return _result(carry, it)
+    return _result(carry, it, xtol)
 
 
 class FixedIterations(eqx.Module):
@@ -112,7 +139,7 @@ class ToConvergence(eqx.Module):
     """Solver callable: LM to convergence (see :func:`to_convergence`)."""
 
     max_iterations: int = eqx.field(static=True, default=100)
-    xtol: float = eqx.field(static=True, default=1e-10)
+    xtol: float = eqx.field(static=True, default=XTOL)
 
     def __call__(self, chain: PoseChain, poses) -> LMResult:
         return to_convergence(chain, poses, max_iterations=self.max_iterations, xtol=self.xtol)

@@ -1,11 +1,12 @@
-"""The pushing factor graph: the four costs of DESIGN.md section 2 as a :class:`PoseChain`.
+"""The pushing factor graph (:data:`jaxpush.costs.factors.FACTORS`) as a :class:`PoseChain`.
 
-Per slot k (unary, 3 rows each): vision and contact for each finger; and two quadratic
-factors given directly as normal-equation terms (:func:`unary_quadratic`): the Gaussian pose
-prior (initial or from marginalisation; active on one slot) and an anchor that holds empty
-window slots in place. Per link (k−1, k) (binary): the stationary prior and the motion
-cost (active when a finger touches at tick k). Masks are multiplied into the residuals,
-so a log of any content has the same shapes.
+Per slot k (unary, 3 rows each): the factor kinds that connect one pose (vision, contact
+for each finger); and two quadratic factors given directly as normal-equation terms
+(:func:`unary_quadratic`): the Gaussian pose prior (initial or from marginalisation; active
+on one slot) and an anchor that holds empty window slots in place. Per link (k−1, k)
+(binary): the kinds that connect two poses (the stationary prior, the motion cost). Each
+kind's fused kernel gives its residuals and Jacobians, its mask and noise model whiten
+them; masks are multiplied into the rows, so a log of any content has the same shapes.
 """
 
 from __future__ import annotations
@@ -14,10 +15,8 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from jaxpush.costs.contact import contact_residual_and_jacobian
-from jaxpush.costs.motion import motion_residual_and_jacobians
-from jaxpush.costs.prior import pose_prior_residual, stationary_residual_and_jacobians
-from jaxpush.costs.vision import vision_residual_and_jacobian
+from jaxpush.costs.factors import FactorKind, kinds
+from jaxpush.costs.prior import pose_prior_residual
 from jaxpush.measurements import Measurements
 from jaxpush.params import Params
 from jaxpush.solvers.chain import PoseChain
@@ -59,22 +58,35 @@ def prepare(meas: Measurements, params: Params) -> Measurements:
     return eqx.tree_at(lambda m: m.vision_pose, meas, jnp.where(valid, meas.vision_pose, 0.0))
 
 
+def whitened_rows(kind: FactorKind, poses, tick: Measurements, const: GraphConstants, weight):
+    """One factor kind at ``poses`` (a tuple of one or two poses (3,)): whitened residuals
+    (G, 3), Huber thresholds (G,) and one whitened Jacobian (G, 3, 3) per pose, each row
+    multiplied by ``weight`` () times the kind's mask (0 where the factor is absent)."""
+    p = const.params
+    r, jacobians = kind.linearize(poses, tick, const.shape, p)
+    on = weight * kind.active(r, poses, tick, const.shape, p)
+    noise = p.noise_model(kind.name)
+    whiten = noise.sqrt_info[None] * on[:, None, None]
+    rows = jnp.einsum("gij,gj->gi", whiten, r)
+    return rows, jnp.broadcast_to(noise.huber, on.shape), tuple(jnp.einsum("gij,gjk->gik", whiten, J)
+                                                                 for J in jacobians)
+
+
+def _concatenated(kinds_, poses, tick, const, weight):
+    """:func:`whitened_rows` of several kinds, stacked: rows, thresholds and per-pose Jacobians."""
+    parts = [whitened_rows(kind, poses, tick, const, weight) for kind in kinds_]
+    rows = jnp.concatenate([r for r, _, _ in parts])
+    thresholds = jnp.concatenate([k for _, k, _ in parts])
+    jacobians = tuple(jnp.concatenate([J[i] for _, _, J in parts]) for i in range(len(poses)))
+    return rows, thresholds, jacobians
+
+
 def unary_linearized(pose, slot: SlotData, const: GraphConstants):
-    """Whitened unary residuals (F + 1, 3), Huber thresholds (F + 1,) and closed-form
-    Jacobians (F + 1, 3, 3) w.r.t. the pose, at one slot: vision, contact per finger."""
-    p, tick = const.params, slot.tick
-    F = tick.finger_pos.shape[0]
-    vision_on = slot.filled * tick.vision_valid
-    vision_r, vision_J = vision_residual_and_jacobian(pose, tick.vision_pose)
-    contact_r, contact_J = jax.vmap(contact_residual_and_jacobian, (None, 0, 0, None, None))(
-        pose, tick.finger_pos, tick.finger_force, const.shape, p.finger_radius)
-    near = jnp.abs(jax.lax.stop_gradient(contact_r[:, 2])) <= p.contact_gate  # the gate (Params.contact_gate)
-    contact_on = (slot.filled * tick.contact * near)[:, None]
-    whiten = [p.vision_sqrt_info * vision_on, p.contact_sqrt_info[None] * contact_on[..., None]]
-    residuals = jnp.concatenate([(whiten[0] @ vision_r)[None], jnp.einsum("fij,fj->fi", whiten[1], contact_r)])
-    jacobians = jnp.concatenate([(whiten[0] @ vision_J)[None], jnp.einsum("fij,fjk->fik", whiten[1], contact_J)])
-    thresholds = jnp.concatenate([p.vision_huber[None], jnp.broadcast_to(p.contact_huber, (F,))])
-    return residuals, thresholds, jacobians
+    """Whitened unary residuals (G, 3), Huber thresholds (G,) and closed-form Jacobians
+    (G, 3, 3) w.r.t. the pose, at one slot: every kind that connects one pose, in
+    :data:`jaxpush.costs.factors.FACTORS` order (vision, then contact per finger)."""
+    rows, thresholds, (J,) = _concatenated(kinds("pose"), (pose,), slot.tick, const, slot.filled)
+    return rows, thresholds, J
 
 
 def unary_quadratic(pose, slot: SlotData, const: GraphConstants):
@@ -95,41 +107,21 @@ def unary_quadratic(pose, slot: SlotData, const: GraphConstants):
 
 
 def binary_linearized(previous, current, link: LinkData, const: GraphConstants):
-    """Whitened binary residuals (2, 3) (stationary prior, motion), Huber thresholds (2,) and
-    closed-form Jacobians (2, 3, 3) w.r.t. the previous and the current pose."""
-    p, tick = const.params, link.tick
-    stationary = stationary_residual_and_jacobians(previous, current)
-    contact = tick.contact & _near_circumcircle(current, tick.finger_pos, const.shape, p)
-    motion = motion_residual_and_jacobians(previous, current, tick.finger_pos, tick.finger_force, contact,
-                                           const.shape.centroid, p.pressure_constant, p.finger_radius,
-                                           p.motion_form)
-    ws = p.stationary_sqrt_info * link.active
-    wm = p.motion_sqrt_info * (link.active * jnp.any(contact))
-    residuals, J_prev, J_cur = (jnp.stack([ws @ a, wm @ b]) for a, b in zip(stationary, motion))
-    return residuals, jnp.stack([jnp.inf, p.motion_huber]), J_prev, J_cur
-
-
-def _near_circumcircle(pose, finger_pos, shape, params):
-    """(F,) bool: fingers within ``contact_gate`` of the object's circumscribed circle about its
-    centroid at ``pose`` (no gradient) — the motion cost's cheap version of the contact gate."""
-    pose, finger_pos = jax.lax.stop_gradient(pose), jax.lax.stop_gradient(finger_pos)
-    vertices = jax.lax.stop_gradient(shape.vertices)
-    centroid = jax.lax.stop_gradient(shape.centroid)
-    radius = jnp.sqrt(jnp.max(jnp.sum((vertices - centroid) ** 2, axis=-1)))
-    cos, sin = jnp.cos(pose[2]), jnp.sin(pose[2])
-    centre = pose[:2] + jnp.stack([cos * centroid[0] - sin * centroid[1], sin * centroid[0] + cos * centroid[1]])
-    distance = jnp.sqrt(jnp.sum((finger_pos - centre) ** 2, axis=-1))
-    return distance <= radius + params.finger_radius + params.contact_gate
+    """Whitened binary residuals (G, 3) (the stationary prior, motion), Huber thresholds (G,)
+    and closed-form Jacobians (G, 3, 3) w.r.t. the previous and the current pose."""
+    rows, thresholds, (J_prev, J_cur) = _concatenated(kinds("link"), (previous, current), link.tick, const,
+                                                      link.active)
+    return rows, thresholds, J_prev, J_cur
 
 
 def unary_residuals(pose, slot: SlotData, const: GraphConstants):
-    """Whitened unary residuals (F + 1, 3) and Huber thresholds (F + 1,) at one slot (the
-    quadratic factors are in :func:`unary_quadratic`)."""
+    """Whitened unary residuals (G, 3) and Huber thresholds (G,) at one slot (the quadratic
+    factors are in :func:`unary_quadratic`)."""
     return unary_linearized(pose, slot, const)[:2]
 
 
 def binary_residuals(previous, current, link: LinkData, const: GraphConstants):
-    """Whitened binary residuals (2, 3) and Huber thresholds (2,) of one link."""
+    """Whitened binary residuals (G, 3) and Huber thresholds (G,) of one link."""
     return binary_linearized(previous, current, link, const)[:2]
 
 

@@ -22,6 +22,7 @@ import numpy as np
 from jaxpush.measurements import Measurements
 from jaxpush.params import Params
 from jaxpush.solvers import blocktri
+from jaxpush.solvers.baseline import vision_baseline
 from jaxpush.solvers.chain import ChainTerms, PoseChain
 from jaxpush.solvers.implicit import solve_implicit
 from jaxpush.solvers.lm import FixedIterations
@@ -42,7 +43,8 @@ def _slot_fields(num_fingers: int):
             ("link_cost", ()))
 
 
-_SCALAR_FIELDS = (("prior_mean", (3,)), ("prior_sqrt_info", (3, 3)), ("count", ()), ("damping", ()))
+_SCALAR_FIELDS = (("prior_mean", (3,)), ("prior_sqrt_info", (3, 3)), ("count", ()), ("damping", ()),
+                  ("waiting", ()))
 
 
 def _pack(fields, values: dict, rows: int) -> jax.Array:
@@ -66,21 +68,24 @@ class WindowState(eqx.Module):
 
     ``slots`` (N, K) holds, per slot (oldest first), the pose, the tick's measurements, the
     filled flag and the normal-equation terms at the pose (reused by the next tick);
-    ``scalars`` (14,) the pose prior on the oldest filled slot (mean (3,), square-root
-    information (3, 3)), the number of ticks seen and the LM damping. Read them through the
+    ``scalars`` (15,) the pose prior on the oldest filled slot (mean (3,), square-root
+    information (3, 3)), the number of ticks in the window so far, the LM damping and
+    whether the window still waits for its first tag pose. Read them through the
     properties: ``poses`` (N, 3), ``ticks`` (N ticks), ``filled`` (N,) bool, ``prior_mean``
-    (3,), ``prior_sqrt_info`` (3, 3), ``count`` (), ``damping`` (), ``terms``
-    (:class:`ChainTerms`), ``newest_pose`` (3,) and ``newest_covariance`` (3, 3).
+    (3,), ``prior_sqrt_info`` (3, 3), ``count`` (), ``damping`` (), ``started`` () bool,
+    ``terms`` (:class:`ChainTerms`), ``newest_pose`` (3,) and ``newest_covariance`` (3, 3).
+    ``num_fingers`` (static) is None until the first tick has fixed it.
     """
 
     slots: jax.Array
     scalars: jax.Array
-    num_fingers: int = eqx.field(static=True)
+    num_fingers: int | None = eqx.field(static=True)
 
     @classmethod
     def pack(cls, poses, ticks: Measurements, filled, prior_mean, prior_sqrt_info, count, damping,
-             terms: ChainTerms) -> "WindowState":
-        """Build the buffers from the parts (shapes as the properties'); ``ticks`` must carry ``contact``."""
+             terms: ChainTerms, waiting=False, num_fingers: int | None = -1) -> "WindowState":
+        """Build the buffers from the parts (shapes as the properties'); ``ticks`` must carry
+        ``contact``. ``num_fingers`` defaults to the ticks' finger count."""
         N, F = poses.shape[0], ticks.finger_pos.shape[-2]
         link = lambda a: jnp.concatenate([jnp.zeros((1,) + a.shape[1:], a.dtype), a])  # noqa: E731
         slots = _pack(_slot_fields(F), {
@@ -90,11 +95,11 @@ class WindowState(eqx.Module):
             "Hab": link(terms.Hab), "Hbb": link(terms.Hbb), "ga": link(terms.ga), "gb": link(terms.gb),
             "link_cost": link(terms.link_cost)}, N)
         scalars = _pack(_SCALAR_FIELDS, {"prior_mean": prior_mean, "prior_sqrt_info": prior_sqrt_info,
-                                         "count": count, "damping": damping}, 1)[0]
-        return cls(slots, scalars, F)
+                                         "count": count, "damping": damping, "waiting": waiting}, 1)[0]
+        return cls(slots, scalars, F if num_fingers == -1 else num_fingers)
 
     def _slots(self) -> dict:
-        return _unpack(_slot_fields(self.num_fingers), self.slots)
+        return _unpack(_slot_fields(self.num_fingers or 0), self.slots)
 
     def _scalars(self) -> dict:
         return {k: v[0] for k, v in _unpack(_SCALAR_FIELDS, self.scalars[None]).items()}
@@ -126,8 +131,13 @@ class WindowState(eqx.Module):
 
     @property
     def count(self) -> jax.Array:
-        """Ticks seen so far () (int32)."""
+        """Ticks taken into the window so far () (int32)."""
         return self._scalars()["count"].astype(jnp.int32)
+
+    @property
+    def started(self) -> jax.Array:
+        """() bool: the window has its first pose (False while ``init(pose0=None)`` waits for a tag)."""
+        return self._scalars()["waiting"] < 0.5
 
     @property
     def damping(self) -> jax.Array:
@@ -208,10 +218,16 @@ def window_step(params: Params, shape, state: WindowState, tick: Measurements, i
     tick = prepare(tick, params)
     N = state.slots.shape[0]
     count0 = state.count
-    prior_mean0, prior_sqrt_info0 = state.prior_mean, state.prior_sqrt_info
-    poses = _append(state.poses, state.poses[-1])
+    # a window started without a pose waits for the first tag pose: its ticks until then are
+    # not taken in (empty slots), and the first tag starts it (prior mean and warm start)
+    waiting0 = ~state.started
+    start_now = waiting0 & tick.vision_valid
+    taken = ~(waiting0 & ~tick.vision_valid)
+    prior_mean0 = jnp.where(start_now, tick.vision_pose, state.prior_mean)
+    prior_sqrt_info0 = state.prior_sqrt_info
+    poses = _append(state.poses, jnp.where(start_now, tick.vision_pose, state.poses[-1]))
     ticks = _append(state.ticks, tick)
-    filled = _append(state.filled, True)
+    filled = _append(state.filled, taken)
     extended = _chain(poses, ticks, filled, N - jnp.minimum(count0, N), prior_mean0, prior_sqrt_info0, params, shape)
     # The factor groups this tick evaluates, in one batch of slots and one of links rather
     # than five separate evaluations (each costs as many XLA kernels as the whole window's):
@@ -231,7 +247,7 @@ def window_step(params: Params, shape, state: WindowState, tick: Measurements, i
     prior_mean = jnp.where(filled[0], mean, prior_mean0)
     prior_sqrt_info = jnp.where(filled[0], sqrt_info, prior_sqrt_info0)
     poses, ticks, filled = poses[1:], ticks[1:], filled[1:]
-    count = count0 + 1
+    count = count0 + taken
     chain = _chain(poses, ticks, filled, N - jnp.minimum(count, N), prior_mean, prior_sqrt_info, params, shape)
     if N > 1:
         terms = _shifted_terms(chain, poses, state.terms, _index(robust, 1), _index(robust, 2), _index(links, 1))
@@ -239,7 +255,8 @@ def window_step(params: Params, shape, state: WindowState, tick: Measurements, i
         terms = chain.terms(poses)
     result = solve_implicit(chain, poses, FixedIterations(iterations, state.damping, terms))
     new_state = WindowState.pack(result.poses, ticks, filled, prior_mean, prior_sqrt_info, count,
-                                 jnp.clip(result.damping, 1e-10, INITIAL_DAMPING), result.terms)
+                                 jnp.clip(result.damping, 1e-10, INITIAL_DAMPING), result.terms,
+                                 waiting=~taken)
     return new_state, result.poses[-1]
 
 
@@ -263,67 +280,90 @@ def _shifted_terms(chain: PoseChain, poses, previous: ChainTerms, first_robust, 
 
 
 class WindowEstimator:
-    """Fixed-window Levenberg–Marquardt smoother (DESIGN.md section 3).
+    """Fixed-window Levenberg–Marquardt smoother (``docs/design.md``, "Estimators").
 
     ``est = WindowEstimator(shape, params, size=200, iterations=2)``;
     ``state = est.init(pose0)``; ``state, pose = est.step(state, meas[t])`` once per tick;
-    ``est.run(meas, pose0)`` scans the same step over a log and returns (T, 3).
-    Differentiable w.r.t. ``params`` and measurements (implicit function theorem at each
-    window solution) and ``vmap``-able.
+    ``est.run(meas)`` scans the same step over a log and returns (T, 3). The number of
+    fingers comes from the first tick (or ``init(..., num_fingers=F)``). Differentiable
+    w.r.t. ``params`` and measurements (implicit function theorem at each window solution)
+    and ``vmap``-able.
+
+    ``pose0=None`` starts at the first valid tag pose: in :meth:`run`, the log's first one
+    (and the ticks before it are estimated from the prior there, as :func:`jaxpush.smooth`
+    and :func:`jaxpush.ekf` do); from :meth:`init`, live, the window waits for it: ticks
+    before it are not taken in, ``state.started`` is False and the pose returned is a
+    placeholder (zeros) until then.
 
     The pose that leaves is marginalised at its current estimate together with the link to
     its successor. For ``size=1`` that link is the new tick's, so its stationary and motion
     factors are linearised once, at the warm start, and never again: a one-step filter that
-    tracks pushes worse than ``size >= 2`` (on the simulated standard procedure 12.8 mm
-    against 8.9 mm).
+    tracks pushes worse than ``size >= 2`` (see ``benchmarks/accuracy.py``, Table II).
 
     A plain class, not an ``equinox.Module``: a bound method of a Module is rebuilt as a
     pytree on every attribute access (about 25 µs), too slow for a per-tick call. The
     state it returns is a pytree (:class:`WindowState`).
     """
 
-    __slots__ = ("shape", "params", "size", "iterations", "num_fingers")
+    __slots__ = ("shape", "params", "size", "iterations")
 
-    def __init__(self, shape, params: Params, size: int = 200, iterations: int = 2, num_fingers: int = 2):
+    def __init__(self, shape, params: Params, *, size: int = 200, iterations: int = 2):
         if size < 1 or iterations < 1:
             raise ValueError(f"WindowEstimator needs size >= 1 and iterations >= 1; got {size}, {iterations}")
         self.shape, self.params = shape, params
-        self.size, self.iterations, self.num_fingers = int(size), int(iterations), int(num_fingers)
+        self.size, self.iterations = int(size), int(iterations)
 
     def __repr__(self):
         return (f"WindowEstimator(shape={getattr(self.shape, 'name', self.shape)!r}, size={self.size}, "
-                f"iterations={self.iterations}, num_fingers={self.num_fingers})")
+                f"iterations={self.iterations})")
 
-    def init(self, pose0) -> WindowState:
-        """Empty window whose initial prior is ``pose0`` (3,) with ``params.initial_sqrt_info``."""
-        pose0 = jnp.asarray(pose0, jnp.float64)
+    def init(self, pose0=None, *, num_fingers: int | None = None) -> WindowState:
+        """Empty window whose initial prior is ``pose0`` (3,) with ``params.initial``; with
+        ``pose0=None`` it waits for the first valid tag pose. ``num_fingers`` None: taken from
+        the first tick."""
+        waiting = pose0 is None
+        pose0 = jnp.zeros(3) if waiting else jnp.asarray(pose0, jnp.float64)
         if pose0.shape != (3,):
             raise ValueError(f"WindowEstimator.init: pose0 must have shape (3,); got {pose0.shape}")
-        N, F = self.size, self.num_fingers
-        empty = Measurements.empty(N, F)
+        if num_fingers is not None and not (isinstance(num_fingers, (int, np.integer)) and num_fingers >= 0):
+            raise ValueError(f"WindowEstimator.init: num_fingers must be an integer >= 0; got {num_fingers!r}")
+        N = self.size
+        empty = Measurements.empty(N, 0 if num_fingers is None else int(num_fingers))
         return WindowState.pack(
             poses=jnp.tile(pose0, (N, 1)), ticks=empty, filled=jnp.zeros((N,), bool), prior_mean=pose0,
-            prior_sqrt_info=self.params.initial_sqrt_info, count=0, damping=INITIAL_DAMPING,
+            prior_sqrt_info=self.params.initial.sqrt_info, count=0, damping=INITIAL_DAMPING,
             terms=ChainTerms(  # empty slots: only their anchors (J = I, zero residual)
                 H=jnp.tile(jnp.eye(3), (N, 1, 1)), g=jnp.zeros((N, 3)), cost=jnp.zeros((N,)),
                 Haa=jnp.zeros((N - 1, 3, 3)), Hab=jnp.zeros((N - 1, 3, 3)), Hbb=jnp.zeros((N - 1, 3, 3)),
                 ga=jnp.zeros((N - 1, 3)), gb=jnp.zeros((N - 1, 3)), link_cost=jnp.zeros((N - 1,))),
+            waiting=waiting, num_fingers=None if num_fingers is None else int(num_fingers),
         )
 
-    def _check_tick(self, tick: Measurements):
-        if tick.finger_pos.shape != (self.num_fingers, 2):
-            raise ValueError(f"WindowEstimator.step expects one tick with {self.num_fingers} fingers, "
-                             f"finger_pos of shape ({self.num_fingers}, 2); got {tick.finger_pos.shape}")
+    def _for_tick(self, state: WindowState, fingers: int, what: str) -> WindowState:
+        """``state``, its finger count fixed to ``fingers`` if still open; raises on a mismatch."""
+        if state.num_fingers is not None:
+            raise ValueError(f"WindowEstimator.{what}: the window holds {state.num_fingers} finger(s); got "
+                             f"measurements with {fingers}")
+        # only init leaves the count open, so the window is still empty: start it again with
+        # the same pose (or still waiting for one) and the fingers of this tick
+        pose0 = state.prior_mean if bool(state.started) else None
+        return self.init(pose0, num_fingers=fingers)
 
     def step(self, state: WindowState, tick: Measurements):
         """Consume one tick; returns ``(state, newest pose (3,))``."""
-        self._check_tick(tick)
+        if tick.finger_pos.ndim != 2:
+            raise ValueError(f"WindowEstimator.step expects one tick (finger_pos of shape (F, 2)); got "
+                             f"{tick.finger_pos.shape}")
+        if state.num_fingers != tick.finger_pos.shape[0]:
+            state = self._for_tick(state, tick.finger_pos.shape[0], "step")
         return window_step(self.params, self.shape, state, tick, self.iterations)
 
-    def run(self, meas: Measurements, pose0) -> jax.Array:
-        """Estimates (T, 3), one per tick of ``meas``, starting from ``pose0`` (3,)."""
-        self._check_tick(meas[0])
-        return _run(self.params, self.shape, self.init(pose0), meas, self.iterations)
+    def run(self, meas: Measurements, pose0=None) -> jax.Array:
+        """Estimates (T, 3), one per tick of ``meas``, starting from ``pose0`` (3,) (None: the
+        log's first valid tag pose)."""
+        if pose0 is None:
+            pose0 = vision_baseline(meas)[0]
+        return _run(self.params, self.shape, self.init(pose0, num_fingers=meas.num_fingers), meas, self.iterations)
 
 
 @partial(jax.jit, static_argnames=("iterations",))

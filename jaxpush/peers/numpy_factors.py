@@ -1,21 +1,9 @@
-"""The pushing factor graph in GTSAM: the same four costs as jaxpush, written again in NumPy.
+"""The pushing graph's residuals and Jacobians written again in NumPy, for the GTSAM twin.
 
-Each factor is a ``gtsam.CustomFactor`` on ``Pose2`` keys whose residual is defined exactly
-as jaxpush's (DESIGN.md section 2; see ``jaxpush/costs/``), whitened by the same
-square-root information matrices, with the same Huber thresholds (``noiseModel.Robust``
-with ``mEstimator.Huber`` on a unit noise model: GTSAM's Huber loss ``½s²`` / ``k·s − ½k²``
-on the whitened norm is jaxpush's). The code is an independent NumPy implementation, not
-a call into jaxpush, so that an agreement of the two optima checks both.
-
-Parameterisation: jaxpush optimises (x, y, θ) additively; GTSAM retracts a ``Pose2`` by a
-body-frame increment ξ, ``(t + R(θ)ξ_xy, θ + ξ_θ)`` to first order. The cost functions are
-the same functions of the pose, so the optima coincide; the Jacobians GTSAM wants are
-``J · M`` with ``M = diag(R(θ), 1)`` = ∂(x, y, θ)/∂ξ at ξ = 0.
-
-Factors per tick k (those jaxpush masks off are simply not added): vision when a tag
-arrived; contact for each finger in contact (gated like jaxpush's: zero while the finger
-is farther than ``contact_gate`` from the boundary at the pose evaluated); the stationary prior between k−1 and k; the
-motion cost between k−1 and k when a finger touches at k; a Gaussian prior on pose 0.
+An independent implementation, not a call into jaxpush: each function is the residual of one
+factor kind of :data:`jaxpush.costs.factors.FACTORS` (``jaxpush/costs/``) with its Jacobians
+with respect to the poses (x, y, θ), so that agreement between jaxpush and the twin checks
+both. :data:`TWINS` maps each factor kind's name to the factors it adds at one tick.
 """
 
 from __future__ import annotations
@@ -23,7 +11,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import gtsam
 import numpy as np
 
 JROT = np.array([[0.0, -1.0], [1.0, 0.0]])
@@ -213,21 +200,17 @@ def motion(a, b, finger_pos, finger_force, in_contact, centroid, c, radius, form
     return r, dr_dV @ dV_da + dr_dW @ dW_da, dr_dV @ dV_db
 
 
-# --------------------------------------------------------------------------- factors
 
+
+# --------------------------------------------------------------------------- inputs
 @dataclass(frozen=True)
 class Weights:
-    """The parameters of ``jaxpush.Params`` as NumPy: square-root information (3, 3) per cost,
-    Huber thresholds (inf = quadratic), and the pushing model's constants."""
+    """The parameters of ``jaxpush.Params`` as NumPy: per noise model (``"vision"``,
+    ``"contact"``, ..., ``"initial"``) its square-root information (3, 3) and Huber threshold
+    (``inf`` = quadratic), and the pushing model's constants."""
 
-    vision: np.ndarray
-    stationary: np.ndarray
-    contact: np.ndarray
-    motion: np.ndarray
-    initial: np.ndarray
-    vision_huber: float
-    contact_huber: float
-    motion_huber: float
+    sqrt_info: dict
+    huber: dict
     pressure_constant: float
     finger_radius: float
     contact_gate: float
@@ -235,123 +218,79 @@ class Weights:
 
     @classmethod
     def from_params(cls, params) -> "Weights":
-        a = lambda v: np.asarray(v, np.float64)  # noqa: E731
-        return cls(a(params.vision_sqrt_info), a(params.stationary_sqrt_info), a(params.contact_sqrt_info),
-                   a(params.motion_sqrt_info), a(params.initial_sqrt_info), float(params.vision_huber),
-                   float(params.contact_huber), float(params.motion_huber), float(params.pressure_constant),
+        from jaxpush.params import NOISE_FIELDS
+
+        models = {name: params.noise_model(name) for name in NOISE_FIELDS}
+        return cls({n: np.asarray(m.sqrt_info, np.float64) for n, m in models.items()},
+                   {n: float(m.huber) for n, m in models.items()}, float(params.pressure_constant),
                    float(params.finger_radius), float(params.contact_gate), params.motion_form)
-
-
-def _noise(threshold: float):
-    unit = gtsam.noiseModel.Unit.Create(3)
-    if math.isinf(threshold):
-        return unit
-    return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(threshold), unit)
-
-
-def _pose(values, key) -> np.ndarray:
-    p = values.atPose2(key)
-    return np.array([p.x(), p.y(), p.theta()])
-
-
-def unary_factor(key, sqrt_info, threshold, residual_fn):
-    """CustomFactor on one Pose2: whitened ``sqrt_info @ residual_fn(pose)``."""
-    def error(this, values, H):
-        pose = _pose(values, key)
-        r, J = residual_fn(pose)
-        if H is not None:
-            H[0] = sqrt_info @ J @ local_jacobian(pose[2])
-        return sqrt_info @ r
-    return gtsam.CustomFactor(_noise(threshold), [key], error)
-
-
-def binary_factor(key_a, key_b, sqrt_info, threshold, residual_fn):
-    """CustomFactor on two Pose2: whitened ``sqrt_info @ residual_fn(pose_a, pose_b)``."""
-    def error(this, values, H):
-        a, b = _pose(values, key_a), _pose(values, key_b)
-        r, Ja, Jb = residual_fn(a, b)
-        if H is not None:
-            H[0] = sqrt_info @ Ja @ local_jacobian(a[2])
-            H[1] = sqrt_info @ Jb @ local_jacobian(b[2])
-        return sqrt_info @ r
-    return gtsam.CustomFactor(_noise(threshold), [key_a, key_b], error)
 
 
 @dataclass(frozen=True)
 class LogArrays:
     """A log as NumPy arrays: ``vision_pose`` (T, 3), ``vision_valid`` (T,), ``finger_pos`` and
-    ``finger_force`` (T, F, 2), ``contact`` (T, F) bool (already thresholded)."""
+    ``finger_force`` (T, F, 2), ``contact`` (T, F) bool (already thresholded), and the shape's
+    ``vertices`` (V, 2) and ``centroid`` (2,)."""
 
     vision_pose: np.ndarray
     vision_valid: np.ndarray
     finger_pos: np.ndarray
     finger_force: np.ndarray
     contact: np.ndarray
+    vertices: np.ndarray
+    centroid: np.ndarray
 
     @classmethod
-    def from_measurements(cls, meas, contact_threshold) -> "LogArrays":
+    def from_measurements(cls, meas, shape, contact_threshold) -> "LogArrays":
         contact = np.asarray(meas.contact_mask(contact_threshold))
         return cls(np.asarray(meas.vision_pose), np.asarray(meas.vision_valid), np.asarray(meas.finger_pos),
-                   np.asarray(meas.finger_force), contact)
+                   np.asarray(meas.finger_force), contact, np.asarray(shape.vertices), np.asarray(shape.centroid))
 
 
-def tick_factors(k: int, log: LogArrays, w: Weights, vertices: np.ndarray, centroid: np.ndarray) -> list:
-    """The factors that tick k adds (unary on pose k, and the link from k−1 to k for k > 0)."""
-    factors = []
-    if log.vision_valid[k]:
-        tag = log.vision_pose[k].copy()
-        factors.append(unary_factor(k, w.vision, w.vision_huber, lambda x, tag=tag: pose_difference(x, tag)))
+# --------------------------------------------------------------------------- the factors of one tick
+# Each maker returns the factors of its kind that tick k adds, as (keys, residual function):
+# ``residual(*poses) -> (r (3,), J per pose (3, 3))``, unwhitened; a factor the mask leaves
+# out is not added (the pose-dependent gates return zeros instead, as jaxpush's masks do).
+
+def vision_factors(k, log: LogArrays, w: Weights):
+    if not log.vision_valid[k]:
+        return []
+    tag = log.vision_pose[k].copy()
+    return [((k,), lambda x: pose_difference(x, tag))]
+
+
+def contact_factors(k, log: LogArrays, w: Weights):
+    out = []
     for f in np.flatnonzero(log.contact[k]):
         pos, force = log.finger_pos[k, f].copy(), log.finger_force[k, f].copy()
-        factors.append(unary_factor(k, w.contact, w.contact_huber,
-                                    lambda x, p=pos, fo=force: gated_contact(x, p, fo, vertices, w.finger_radius,
-                                                                             w.contact_gate)))
-    if k > 0:
-        factors.append(binary_factor(k - 1, k, w.stationary, math.inf, stationary))
-        if log.contact[k].any():
-            pos, force, on = log.finger_pos[k].copy(), log.finger_force[k].copy(), log.contact[k].copy()
-            # the motion cost's gate (jaxpush's _near_circumcircle) is evaluated at pose k; a
-            # far finger is dropped from the wrench, and with no finger left the factor is zero
-            on_of = lambda b, p=pos, o=on: o & near_circumcircle(b, p, vertices, centroid, w)  # noqa: E731
-            factors.append(binary_factor(
-                k - 1, k, w.motion, w.motion_huber,
-                lambda a, b, p=pos, fo=force, o=on_of: gated_motion(a, b, p, fo, o(b), centroid, w)))
-    return factors
+        out.append(((k,), lambda x, p=pos, fo=force: gated_contact(x, p, fo, log.vertices, w.finger_radius,
+                                                                    w.contact_gate)))
+    return out
 
 
-def prior_factor(key, mean, w: Weights):
-    """The Gaussian prior on the first pose (``params.initial_sqrt_info``)."""
-    mean = np.asarray(mean, np.float64)
-    return unary_factor(key, w.initial, math.inf, lambda x: pose_difference(x, mean))
+def stationary_factors(k, log: LogArrays, w: Weights):
+    return [((k - 1, k), stationary)]
 
 
-def batch_graph(log: LogArrays, w: Weights, vertices, centroid, prior_mean) -> gtsam.NonlinearFactorGraph:
-    """The whole log's factor graph (keys 0..T−1), as ``jaxpush.smooth`` builds it."""
-    graph = gtsam.NonlinearFactorGraph()
-    graph.add(prior_factor(0, prior_mean, w))
-    for k in range(len(log.vision_valid)):
-        for factor in tick_factors(k, log, w, vertices, centroid):
-            graph.add(factor)
-    return graph
+def motion_factors(k, log: LogArrays, w: Weights):
+    if not log.contact[k].any():
+        return []
+    pos, force, on = log.finger_pos[k].copy(), log.finger_force[k].copy(), log.contact[k].copy()
+    # the motion cost's gate (jaxpush.costs.factors.motion_contact) is evaluated at pose k; a
+    # far finger is dropped from the wrench, and with no finger left the factor is zero
+    def residual(a, b):
+        in_contact = on & near_circumcircle(b, pos, log.vertices, log.centroid, w)
+        return gated_motion(a, b, pos, force, in_contact, log.centroid, w)
+    return [((k - 1, k), residual)]
 
 
-def values_from(poses) -> gtsam.Values:
-    """``gtsam.Values`` with Pose2 keys 0..T−1 from poses (T, 3)."""
-    values = gtsam.Values()
-    for k, p in enumerate(np.asarray(poses)):
-        values.insert(k, gtsam.Pose2(float(p[0]), float(p[1]), float(p[2])))
-    return values
+TWINS = {"vision": vision_factors, "contact": contact_factors, "stationary": stationary_factors,
+         "motion": motion_factors}
 
 
-def poses_from(values, count: int) -> np.ndarray:
-    """Poses (count, 3) from Pose2 keys 0..count−1 (angles in [−π, π))."""
-    return np.array([_pose(values, k) for k in range(count)])
-
-
-def batch_lm(graph, initial: gtsam.Values, max_iterations: int = 200) -> gtsam.Values:
-    """GTSAM Levenberg–Marquardt to tight convergence (relative and absolute error tolerances 1e-15)."""
-    params = gtsam.LevenbergMarquardtParams()
-    params.setMaxIterations(max_iterations)
-    params.setRelativeErrorTol(1e-15)
-    params.setAbsoluteErrorTol(1e-15)
-    return gtsam.LevenbergMarquardtOptimizer(graph, initial, params).optimize()
+def twin(kind_name: str):
+    """The factor maker of a factor kind; ``KeyError`` naming the kind when it has no twin."""
+    if kind_name not in TWINS:
+        raise KeyError(f"the NumPy twin has no factor kind {kind_name!r} (it has {sorted(TWINS)}): add one to "
+                       "jaxpush/peers/numpy_factors.py")
+    return TWINS[kind_name]

@@ -1,0 +1,195 @@
+"""The pushing factor graph as data: each kind of factor of the paper's eq. 1, declared once.
+
+Eq. 1 estimates the poses X = (x_0 … x_{T−1}) as the minimiser of
+
+    Σ_t ρ_M(‖M(x_{t−1}, x_t)‖) + Σ_i ρ_C(‖C(x_t, z_{t,i})‖) + ρ_V(‖V(x_t, w_t)‖) + ρ_S(‖S(x_{t−1}, x_t)‖)
+
+over the factors present at each tick, each residual whitened by its cost's
+:class:`jaxpush.NoiseModel` (``‖·‖`` of ``R r``) and ρ its robust loss (``½s²``, or Huber).
+Departures: the paper's ``‖e‖²_Σ`` has no ½ (the minimiser is the same), and a Gaussian
+prior on the first pose (the ``initial`` noise model, or in the window smoother the prior
+left by marginalisation) makes the problem well posed from the first tick.
+
+:data:`FACTORS` lists the kinds. Each :class:`FactorKind` gives its ``name`` (also the
+:class:`jaxpush.Params` field holding its noise model), the slots it ``connects``
+(``"pose"``: x_t alone; ``"link"``: x_{t−1} and x_t, with tick t's data), its ``role``
+(``"measurement"``, or ``"process"``: the EKF's prediction instead of an update), whether
+it has one factor per finger, and three functions of ``(poses, tick, shape, params)`` with
+``poses`` the tuple ``(x_t,)`` or ``(x_{t−1}, x_t)`` (each (3,)) and ``tick`` one tick of
+:class:`jaxpush.Measurements` with contact flags filled in:
+
+- ``residual``: the reference residuals (G, 3) (G = 1, or F fingers), from the paper's
+  equations in ``jaxpush/costs/``;
+- ``linearize``: the fused kernel the solvers run: ``(residuals (G, 3), jacobians)``,
+  one (G, 3, 3) Jacobian per pose, the same values as ``residual``;
+- ``active``: ``active(residuals, poses, tick, shape, params) -> (G,) bool``, the
+  factors present (a tag arrived, a finger touches and passes the gate, ...).
+
+Every estimator and tool iterates this list: the smoothers' graph
+(:mod:`jaxpush.solvers.pushing_graph`), the EKF's update and prediction, the GTSAM twin
+(:mod:`jaxpush.peers.gtsam_graph`), the residual statistics of calibration, and
+:func:`total_cost`, the reference form of eq. 1. Adding a cost is one entry here, one
+residual function and one noise model in ``Params``.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jaxpush.costs.contact import _contact_linearized, contact_residual
+from jaxpush.costs.motion import _motion_linearized, motion_residual
+from jaxpush.costs.prior import _stationary_linearized, pose_prior_residual, stationary_residual
+from jaxpush.costs.vision import _vision_linearized, vision_residual
+
+
+class FactorKind(NamedTuple):
+    """One kind of factor of the pushing graph; see the module docstring."""
+
+    name: str
+    connects: str  # "pose" or "link"
+    role: str  # "measurement" or "process"
+    per_finger: bool
+    residual: Callable
+    linearize: Callable
+    active: Callable
+
+
+# --------------------------------------------------------------------------- vision
+def _vision_rows(poses, tick, shape, params):
+    return vision_residual(poses[0], tick.vision_pose)[None]
+
+
+def _vision_linear(poses, tick, shape, params):
+    r, J = _vision_linearized(poses[0], tick.vision_pose)
+    return r[None], (J[None],)
+
+
+def _vision_active(residuals, poses, tick, shape, params):
+    return tick.vision_valid[None]
+
+
+# --------------------------------------------------------------------------- contact
+_PER_FINGER = (None, 0, 0, None, None)  # vmap over the fingers of one tick
+
+
+def _contact_rows(poses, tick, shape, params):
+    return jax.vmap(contact_residual, _PER_FINGER)(poses[0], tick.finger_pos, tick.finger_force, shape,
+                                                   params.finger_radius)
+
+
+def _contact_linear(poses, tick, shape, params):
+    r, J = jax.vmap(_contact_linearized, _PER_FINGER)(poses[0], tick.finger_pos, tick.finger_force, shape,
+                                                      params.finger_radius)
+    return r, (J,)
+
+
+def _contact_active(residuals, poses, tick, shape, params):
+    """Fingers in contact whose centre is within ``params.contact_gate`` of the boundary,
+    ``|sd − r| ≤ gate`` (the residual's third row; no gradient through the gate)."""
+    return tick.contact & (jnp.abs(jax.lax.stop_gradient(residuals[:, 2])) <= params.contact_gate)
+
+
+# --------------------------------------------------------------------------- stationary prior
+def _stationary_rows(poses, tick, shape, params):
+    return stationary_residual(*poses)[None]
+
+
+def _stationary_linear(poses, tick, shape, params):
+    r, J_prev, J_cur = _stationary_linearized(*poses)
+    return r[None], (J_prev[None], J_cur[None])
+
+
+def _always(residuals, poses, tick, shape, params):
+    return jnp.ones((residuals.shape[0],), bool)
+
+
+# --------------------------------------------------------------------------- motion
+def motion_contact(pose, tick, shape, params):
+    """(F,) bool: the fingers the motion cost counts at ``pose`` (3,): in contact and within
+    ``params.contact_gate`` of the circle that circumscribes the polygon about its centroid,
+    the cheap version of the contact gate (no gradient)."""
+    pose, finger_pos = jax.lax.stop_gradient(pose), jax.lax.stop_gradient(tick.finger_pos)
+    vertices = jax.lax.stop_gradient(shape.vertices)
+    centroid = jax.lax.stop_gradient(shape.centroid)
+    radius = jnp.sqrt(jnp.max(jnp.sum((vertices - centroid) ** 2, axis=-1)))
+    cos, sin = jnp.cos(pose[2]), jnp.sin(pose[2])
+    centre = pose[:2] + jnp.stack([cos * centroid[0] - sin * centroid[1], sin * centroid[0] + cos * centroid[1]])
+    distance = jnp.sqrt(jnp.sum((finger_pos - centre) ** 2, axis=-1))
+    return tick.contact & (distance <= radius + params.finger_radius + params.contact_gate)
+
+
+def _motion_rows(poses, tick, shape, params):
+    previous, current = poses
+    contact = motion_contact(current, tick, shape, params)
+    return motion_residual(previous, current, tick.finger_pos, tick.finger_force, contact, shape,
+                           params.pressure_constant, params.finger_radius, params.motion_form)[None]
+
+
+def _motion_linear(poses, tick, shape, params):
+    previous, current = poses
+    contact = motion_contact(current, tick, shape, params)
+    r, J_prev, J_cur = _motion_linearized(previous, current, tick.finger_pos, tick.finger_force, contact,
+                                          shape.centroid, params.pressure_constant, params.finger_radius,
+                                          params.motion_form)
+    return r[None], (J_prev[None], J_cur[None])
+
+
+def _motion_active(residuals, poses, tick, shape, params):
+    return jnp.any(motion_contact(poses[1], tick, shape, params))[None]
+
+
+# --------------------------------------------------------------------------- the list
+FACTORS: tuple[FactorKind, ...] = (
+    FactorKind("vision", "pose", "measurement", False, _vision_rows, _vision_linear, _vision_active),
+    FactorKind("contact", "pose", "measurement", True, _contact_rows, _contact_linear, _contact_active),
+    FactorKind("stationary", "link", "process", False, _stationary_rows, _stationary_linear, _always),
+    FactorKind("motion", "link", "measurement", False, _motion_rows, _motion_linear, _motion_active),
+)
+
+
+def kinds(connects: str | None = None, role: str | None = None) -> tuple[FactorKind, ...]:
+    """The factor kinds that connect ``connects`` (``"pose"`` or ``"link"``) and have ``role``
+    (``"measurement"`` or ``"process"``); None matches any. In :data:`FACTORS` order."""
+    return tuple(k for k in FACTORS if connects in (None, k.connects) and role in (None, k.role))
+
+
+def names() -> tuple[str, ...]:
+    """The names of the factor kinds (each also a :class:`jaxpush.Params` noise-model field)."""
+    return tuple(k.name for k in FACTORS)
+
+
+# --------------------------------------------------------------------------- eq. 1, reference form
+def evaluate(poses, meas, shape, params) -> dict:
+    """Every factor kind's reference residuals over a log, at ``poses`` (T, 3).
+
+    ``meas``: T ticks with contact flags filled in (``meas.with_contact(threshold)``).
+    Returns ``{name: (residuals, active)}``: for a pose kind residuals (T, G, 3) and active
+    (T, G) bool at every tick; for a link kind (T − 1, G, 3) and (T − 1, G), entry t − 1
+    between poses t − 1 and t (with tick t's data).
+    """
+    out = {}
+    for kind in FACTORS:
+        if kind.connects == "pose":
+            def one(x, tick, kind=kind):
+                r = kind.residual((x,), tick, shape, params)
+                return r, kind.active(r, (x,), tick, shape, params)
+            out[kind.name] = jax.vmap(one)(poses, meas)
+        else:
+            def one(a, b, tick, kind=kind):
+                r = kind.residual((a, b), tick, shape, params)
+                return r, kind.active(r, (a, b), tick, shape, params)
+            out[kind.name] = jax.vmap(one)(poses[:-1], poses[1:], meas[1:])
+    return out
+
+
+def total_cost(poses, meas, shape, params, prior_mean) -> jax.Array:
+    """Eq. 1 (reference form): the robust cost () of the trajectory ``poses`` (T, 3) on ``meas``
+    (T ticks, contact flags filled in, masked tag poses finite), plus the Gaussian prior
+    ``params.initial`` centred at ``prior_mean`` (3,) on the first pose."""
+    cost = params.initial.loss(pose_prior_residual(poses[0], prior_mean))
+    for name, (residuals, active) in evaluate(poses, meas, shape, params).items():
+        cost = cost + jnp.sum(jnp.where(active, params.noise_model(name).loss(residuals), 0.0))
+    return cost
