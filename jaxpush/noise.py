@@ -117,11 +117,11 @@ class NoiseModel(eqx.Module):
         cov = np.asarray(covariance, dtype=np.float64)
         if cov.ndim != 2 or cov.shape[0] != cov.shape[1]:
             raise ValueError(f"NoiseModel {name!r}: covariance must be square (d, d); got shape {cov.shape}")
-        if not (np.all(np.isfinite(cov)) and np.allclose(cov, cov.T, rtol=1e-12, atol=0.0)):
+        if not np.all(np.isfinite(cov)) or np.abs(cov - cov.T).max() > 1e-12 * np.abs(cov).max():
             raise ValueError(f"NoiseModel {name!r}: covariance must be finite and symmetric")
         if not np.all(np.linalg.eigvalsh(cov) > 0):
             raise ValueError(f"NoiseModel {name!r}: covariance must be positive definite")
-        return cls(sqrt_information(cov), huber, name=name)
+        return cls(sqrt_information(0.5 * (cov + cov.T)), huber, name=name)
 
     @property
     def dim(self) -> int:
@@ -135,8 +135,9 @@ class NoiseModel(eqx.Module):
 
     @property
     def covariance(self) -> jax.Array:
-        """``(RᵀR)⁻¹`` (d, d), in the residual's units squared."""
-        return jnp.linalg.inv(self.information)
+        """``(RᵀR)⁻¹`` (d, d), in the residual's units squared (symmetrised)."""
+        cov = jnp.linalg.inv(self.information)
+        return 0.5 * (cov + cov.T)
 
     @property
     def sigmas(self) -> jax.Array:

@@ -10,6 +10,7 @@ import pytest
 import jaxpush
 from jaxpush.geometry import pose_difference
 from jaxpush.solvers import blocktri, lm
+from jaxpush.solvers.chain import PoseChain
 from jaxpush.solvers.pushing_graph import GraphConstants, build_chain, prepare
 from jaxpush.noise import huber_sqrt_weight
 from helpers import replace, short_log
@@ -103,3 +104,61 @@ def test_fixed_iterations_never_increase_cost(problem):
     after = jax.jit(lambda c, x: lm.fixed_iterations(c, x, 1e-4, 2))(chain, poses)
     assert float(after.cost) <= before
     np.testing.assert_allclose(after.cost, chain.cost(after.poses), rtol=1e-12)
+
+
+def test_status_converged_and_iteration_cap(problem):
+    chain, poses, _ = problem
+    run = jax.jit(lambda c, x, n: lm.to_convergence(c, x, max_iterations=n), static_argnums=2)
+    done = run(chain, poses, 100)
+    assert bool(done.converged) and lm.REASONS[int(done.reason)] == "converged"
+    capped = run(chain, poses, 1)
+    assert not bool(capped.converged) and lm.REASONS[int(capped.reason)] == "iteration cap"
+    assert int(capped.iterations) == 1
+
+
+def test_status_non_finite(problem):
+    chain, poses, _ = problem
+    result = jax.jit(lambda c, x: lm.to_convergence(c, x))(chain, poses.at[3, 0].set(jnp.nan))
+    assert not bool(result.converged) and lm.REASONS[int(result.reason)] == "non-finite"
+    assert int(result.iterations) == 0  # it stops at once instead of inflating the damping
+
+
+def test_status_damping_saturated_when_no_step_lowers_the_cost(problem):
+    """Jacobians of the wrong sign make every Gauss–Newton step go uphill: LM rejects them all,
+    raises λ until it saturates, and says so (the poses stay where they were)."""
+    chain, poses, _ = problem
+
+    def wrong_unary(x, data, shared):
+        r, k, J = chain.unary_linearized(x, data, shared)
+        return r, k, -J
+
+    def wrong_binary(xa, xb, data, shared):
+        r, k, Ja, Jb = chain.binary_linearized(xa, xb, data, shared)
+        return r, k, -Ja, -Jb
+
+    uphill = PoseChain(chain.unary, chain.binary, chain.unary_data, chain.binary_data, chain.shared, wrong_unary,
+                       wrong_binary, chain.unary_quadratic)
+    result = jax.jit(lambda c, x: lm.to_convergence(c, x))(uphill, poses)
+    assert lm.REASONS[int(result.reason)] == "damping saturated" and not bool(result.converged)
+    assert float(result.damping) >= lm.MAX_DAMPING
+    np.testing.assert_array_equal(result.poses, poses)
+
+
+def test_smooth_reports_and_throws_on_its_status(problem):
+    """smooth's status, and throw=True raising (also inside jit) unless it converged."""
+    shape, log = short_log(num_pushes=1, push_ticks=14, gap_ticks=2)
+    params = jaxpush.Params.default(shape, motion_form="safe")
+    meas = log.measurements[:T]
+    ok = jaxpush.smooth(meas, shape, params)
+    assert bool(ok.converged) and ok.status == "converged"
+    capped = jaxpush.smooth(meas, shape, params, max_iterations=1)
+    assert not bool(capped.converged) and capped.status == "iteration cap"
+    with pytest.raises(Exception, match="did not converge: iteration cap"):
+        jax.block_until_ready(jaxpush.smooth(meas, shape, params, max_iterations=1, throw=True).poses)
+    jitted = jax.jit(lambda m: jaxpush.smooth(m, shape, params, max_iterations=1, throw=True).poses)
+    with pytest.raises(Exception, match="did not converge: iteration cap"):
+        jax.block_until_ready(jitted(meas))
+    nan_init = jnp.asarray(log.truth[:T]).at[4, 1].set(jnp.nan)
+    bad = jaxpush.smooth(meas, shape, params, init=nan_init)
+    assert bad.status == "non-finite"
+    np.testing.assert_array_equal(jaxpush.smooth(meas, shape, params, throw=True).poses, ok.poses)

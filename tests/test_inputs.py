@@ -96,3 +96,68 @@ def test_params_are_differentiable_leaves():
 def test_bad_motion_form_raises():
     with pytest.raises(ValueError, match="motion_form"):
         jaxpush.Params.default(motion_form="ratio")
+    with pytest.raises(ValueError, match="motion form must be one of"):
+        jaxpush.costs.motion_residual(jnp.zeros(3), jnp.zeros(3), jnp.zeros((1, 2)), jnp.zeros((1, 2)),
+                                      jnp.ones(1, bool), jaxpush.shapes.get("rect1"), 0.03, 0.0, "ratio")
+
+
+# --------------------------------------------------------------------------- noise models
+def test_noise_model_constructors_agree_and_round_trip():
+    sig = [4.80 * MM, 2.69 * MM, 2.95 * DEG]
+    corr = {(0, 2): 0.30, (1, 2): 0.21}
+    model = jaxpush.NoiseModel.from_sigmas(sig, corr, huber=2.0, name="vision")
+    cov = np.asarray(model.covariance)
+    np.testing.assert_allclose(np.sqrt(np.diag(cov)), sig, rtol=1e-12)
+    np.testing.assert_allclose(cov[0, 2] / (sig[0] * sig[2]), 0.30, rtol=1e-12)
+    again = jaxpush.NoiseModel.from_covariance(cov, huber=2.0, name="vision")
+    np.testing.assert_allclose(again.sqrt_info, model.sqrt_info, rtol=1e-10, atol=1e-10 * float(
+        np.abs(model.sqrt_info).max()))
+    r = np.array([1e-3, -2e-3, 0.01])
+    s2 = float(r @ np.linalg.solve(cov, r))  # squared Mahalanobis norm
+    np.testing.assert_allclose(float(np.sum(np.asarray(model.whiten(r)) ** 2)), s2, rtol=1e-10)
+    k = 2.0
+    expected = 0.5 * s2 if s2 <= k * k else k * np.sqrt(s2) - 0.5 * k * k
+    np.testing.assert_allclose(float(model.loss(r)), expected, rtol=1e-10)
+    np.testing.assert_allclose(model.scaled(2.0).sigmas, np.asarray(model.sigmas) / 2.0, rtol=1e-12)
+
+
+@pytest.mark.parametrize("make,message", [
+    (lambda: jaxpush.NoiseModel(np.eye(3)[:2], name="vision"), r"'vision'.*sqrt_info.*square"),
+    (lambda: jaxpush.NoiseModel(np.full((3, 3), np.nan), name="contact"), r"'contact'.*sqrt_info.*non-finite"),
+    (lambda: jaxpush.NoiseModel(np.diag([1.0, 1.0, 0.0]), name="motion"), r"'motion'.*sqrt_info.*singular"),
+    (lambda: jaxpush.NoiseModel(np.eye(3), huber=0.0, name="vision"), r"'vision'.*huber.*> 0"),
+    (lambda: jaxpush.NoiseModel(np.eye(3), huber=np.nan, name="vision"), r"'vision'.*huber"),
+    (lambda: jaxpush.NoiseModel(np.eye(3), huber=[1.0, 2.0], name="vision"), r"'vision'.*huber.*scalar"),
+    (lambda: jaxpush.NoiseModel.from_sigmas([1.0, -1.0, 1.0], name="stationary"), r"'stationary'.*sigmas"),
+    (lambda: jaxpush.NoiseModel.from_covariance(-np.eye(3), name="initial"), r"'initial'.*positive definite"),
+])
+def test_bad_noise_models_name_the_cost_and_the_field(make, message):
+    with pytest.raises(ValueError, match=message):
+        make()
+
+
+@pytest.mark.parametrize("field,value,message", [
+    ("pressure_constant", 0.0, "pressure_constant must be > 0"),
+    ("pressure_constant", np.array([0.03, 0.03]), "pressure_constant must be a scalar"),
+    ("finger_radius", -1e-3, "finger_radius must be finite and >= 0"),
+    ("contact_threshold", np.nan, "contact_threshold must be finite and >= 0"),
+    ("contact_gate", 0.0, "contact_gate must be > 0"),
+    ("motion_form", "ratio", "motion_form must be one of"),
+    ("vision", np.eye(3), "vision must be a jaxpush.NoiseModel"),
+])
+def test_bad_params_name_the_field(field, value, message):
+    with pytest.raises(ValueError, match=message):
+        jaxpush.Params.default().replace(**{field: value})
+    with pytest.raises(ValueError, match="must be 3 x 3"):
+        jaxpush.Params.default().replace(contact=jaxpush.NoiseModel(np.eye(2), name="contact"))
+    with pytest.raises(TypeError, match="no field"):
+        jaxpush.Params.default().replace(vision_sqrt_info=np.eye(3))
+
+
+def test_without_switches_costs_off_exactly():
+    p = jaxpush.Params.default().without("contact", "motion")
+    np.testing.assert_array_equal(p.contact.sqrt_info, 0.0)
+    np.testing.assert_array_equal(p.motion.sqrt_info, 0.0)
+    np.testing.assert_array_equal(p.vision.sqrt_info, jaxpush.Params.default().vision.sqrt_info)
+    with pytest.raises(ValueError, match="unknown cost"):
+        jaxpush.Params.default().without("tag")
