@@ -19,56 +19,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
-import jax
-import jax.numpy as jnp
-import numpy as np
 
-import jaxpush
 import jaxpush.io as jio
 from jaxpush.calibration import fit_noise_scales
+from jaxpush.evaluation import batch_errors, batched_estimators, load_mitpush_batch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from real import BUCKET, DATA, pad  # noqa: E402
-
+DATA = jio.mitpush_dir("abs")
 RESULTS = Path(__file__).parent / "results"
-
-
-def load(paths, seed_offset):
-    """Runs of ``paths`` padded to one common length: (runs, stacked meas, truth (B, L, 3), valid (B, L))."""
-    runs = [jio.read_mitpush(p, vision_seed=seed_offset + i) for i, p in enumerate(paths)]
-    params = runs[0].default_params()
-    L = BUCKET * int(np.ceil(max(len(r) for r in runs) / BUCKET))
-    metas = [pad(r.measurements.with_contact(params.contact_threshold), L) for r in runs]
-    truth = np.stack([np.concatenate([r.truth, np.repeat(r.truth[-1:], L - len(r), 0)]) for r in runs])
-    valid = np.stack([np.arange(L) < len(r) for r in runs])
-    stacked = jax.tree.map(lambda *a: jnp.stack(a), *metas)
-    return runs, stacked, truth, valid, L
-
-
-def _estimators(shape):
-    """Jitted ``(stacked logs, params) -> poses (B, L, 3)`` of window 200 and batch, compiled once
-    for both parameter sets."""
-    def window(m, p):
-        est = jaxpush.WindowEstimator(shape, p, size=200, iterations=2, num_fingers=1)
-        return est.run(m, m.vision_pose[jnp.argmax(m.vision_valid)])
-
-    return {"window200": jax.jit(jax.vmap(window, in_axes=(0, None))),
-            "batch": jax.jit(jax.vmap(lambda m, p: jaxpush.smooth(m, shape, p).poses, in_axes=(0, None)))}
-
-
-def evaluate(runs, stacked, estimators, params):
-    """Per-run RMSE (trans mm, rot deg) of vision, window 200 and batch: dict of (B, 2) arrays."""
-    poses = {"vision": jax.vmap(jaxpush.vision_baseline)(stacked),
-             **{name: f(stacked, params) for name, f in estimators.items()}}
-    out = {}
-    for name, est in poses.items():
-        errs = [jaxpush.metrics.rmse(np.asarray(est[i])[:len(r)], r.truth) for i, r in enumerate(runs)]
-        out[name] = np.array([[e.trans_rmse_mm, e.rot_rmse_deg] for e in errs])
-    return out
 
 
 def main(argv=None):
@@ -86,19 +46,20 @@ def main(argv=None):
         files = jio.mitpush_files(args.data, [shape_name])
         train, test = files[0::2], files[1::2]
         start = time.perf_counter()
-        runs, stacked, truth, valid, L = load(train, seed_offset=500)
+        runs, batch = load_mitpush_batch(train, 500)
         shape, params = runs[0].shape, runs[0].default_params()
-        print(f"{shape_name}: fitting on {len(train)} files (padded to {L} ticks), testing on {len(test)}", flush=True)
+        print(f"{shape_name}: fitting on {len(train)} files (padded to {batch.length} ticks), testing on "
+              f"{len(test)}", flush=True)
         scales, history = fit_noise_scales(
-            stacked, truth, valid, shape, params, steps=steps,
+            batch.meas, batch.truth, batch.valid, shape, params, steps=steps,
             callback=lambda k, v, s, skipped: print(
                 f"  step {k:3d}: loss {v:9.3f}  " + " ".join(f"{n} x{m:.3g}" for n, m in s.as_dict().items())
                 + (f"  ({skipped} logs without a finite gradient left out)" if skipped else ""), flush=True))
         fit_s = time.perf_counter() - start
-        test_runs, test_stacked, _, _, _ = load(test, seed_offset=900)
-        rows, estimators = {}, _estimators(shape)
+        test_runs, test_batch = load_mitpush_batch(test, 900)
+        rows, estimators = {}, batched_estimators(shape)
         for label, p in (("default", params), ("calibrated", scales.apply(params))):
-            errors = evaluate(test_runs, test_stacked, estimators, p)
+            errors = batch_errors(test_runs, test_batch.meas, estimators, p)
             rows[label] = {k: {"trans_mm": float(v[:, 0].mean()), "trans_std": float(v[:, 0].std()),
                                "rot_deg": float(v[:, 1].mean()), "rot_std": float(v[:, 1].std())}
                            for k, v in errors.items()}

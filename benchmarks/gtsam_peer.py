@@ -3,7 +3,7 @@
 Figures (printed and written to benchmarks/results/gtsam_peer.json):
 
 1. **Same optimum.** On simulated standard-procedure logs (rect1 on plywood), the batch
-   Levenberg–Marquardt solution of GTSAM (the graph of ``benchmarks/peers/gtsam_graph.py``)
+   Levenberg–Marquardt solution of GTSAM (the graph of ``jaxpush/peers/gtsam_graph.py``)
    and ``jaxpush.smooth``, both from the same initial trajectory: final costs (relative
    difference), largest pose differences (m, rad), and each side's cost evaluated at the
    other side's poses (the two cost functions must be the same function).
@@ -45,10 +45,9 @@ import jax
 import numpy as np
 
 import jaxpush
+from jaxpush.peers import gtsam_graph as G
+from jaxpush.peers.numpy_factors import LogArrays, Weights
 from jaxpush.solvers.batch import initial_trajectory
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from peers import gtsam_graph as G  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results" / "gtsam_peer.json"
 
@@ -59,8 +58,7 @@ def _wrapped(a):
 
 def graph_inputs(meas, shape, params):
     """The NumPy view of one log and the parameters, for the GTSAM graph."""
-    log = G.LogArrays.from_measurements(meas, params.contact_threshold)
-    return log, G.Weights.from_params(params), np.asarray(shape.vertices), np.asarray(shape.centroid)
+    return LogArrays.from_measurements(meas, shape, params.contact_threshold), Weights.from_params(params)
 
 
 def optimum_agreement(meas, shape, params) -> dict:
@@ -69,11 +67,13 @@ def optimum_agreement(meas, shape, params) -> dict:
     init, prior_mean = initial_trajectory(meas, shape, params)
     start = time.perf_counter()
     ours = jaxpush.smooth(meas, shape, params, max_iterations=500)
+    if not bool(ours.converged):
+        raise RuntimeError(f"jaxpush.smooth did not converge ({ours.status}); the optimum check needs a minimum")
     ours_poses = np.asarray(jax.block_until_ready(ours.poses))
     ours_s = time.perf_counter() - start
 
-    log, w, vertices, centroid = graph_inputs(meas, shape, params)
-    graph = G.batch_graph(log, w, vertices, centroid, np.asarray(prior_mean))
+    log, w = graph_inputs(meas, shape, params)
+    graph = G.batch_graph(log, w, np.asarray(prior_mean))
     start = time.perf_counter()
     solution = G.batch_lm(graph, G.values_from(init))
     gtsam_s = time.perf_counter() - start
@@ -85,7 +85,7 @@ def optimum_agreement(meas, shape, params) -> dict:
         "cost_jaxpush": cost_ours, "cost_gtsam": cost_theirs,
         "cost_rel_diff": abs(cost_ours - cost_theirs) / abs(cost_theirs),
         "gtsam_cost_at_jaxpush_poses": float(graph.error(G.values_from(ours_poses))),
-        "jaxpush_iterations": int(ours.iterations),
+        "jaxpush_iterations": int(ours.iterations), "jaxpush_status": ours.status,
         "max_trans_diff_m": float(np.abs(ours_poses[:, :2] - theirs[:, :2]).max()),
         "max_rot_diff_rad": float(np.abs(_wrapped(ours_poses[:, 2] - theirs[:, 2])).max()),
         "jaxpush_s_incl_compile": ours_s, "gtsam_s": gtsam_s,
@@ -122,7 +122,7 @@ def filtered_map(meas, shape, params, iterations=8) -> np.ndarray:
     problem solved to convergence (a window as long as the log, never marginalising, with
     enough LM iterations). What every incremental smoother approximates."""
     est = jaxpush.WindowEstimator(shape, params, size=len(meas), iterations=iterations)
-    return np.asarray(est.run(meas, jaxpush.vision_baseline(meas)[0]))
+    return np.asarray(est.run(meas))
 
 
 def stream_jaxpush(meas, truth, shape, params, size) -> dict:
@@ -170,7 +170,7 @@ def _make_gtsam(kind: str, lag_s: float):
 
 def stream_gtsam(kind, meas, truth, t, shape, params, lag_ticks) -> dict:
     """Feed the log tick by tick: a new Pose2 (initial guess: the last estimate) and its factors."""
-    log, w, vertices, centroid = graph_inputs(meas, shape, params)
+    log, w = graph_inputs(meas, shape, params)
     dt = float(np.median(np.diff(t)))
     update = _make_gtsam(kind, lag_s=(lag_ticks - 0.5) * dt)  # keys newer than the lag: the last 200 ticks
     pose0 = np.asarray(jaxpush.vision_baseline(meas)[0])
@@ -181,7 +181,7 @@ def stream_gtsam(kind, meas, truth, t, shape, params, lag_ticks) -> dict:
         graph = gtsam.NonlinearFactorGraph()
         if k == 0:
             graph.add(G.prior_factor(0, pose0, w))
-        for factor in G.tick_factors(k, log, w, vertices, centroid):
+        for factor in G.tick_factors(k, log, w):
             graph.add(factor)
         values = gtsam.Values()
         values.insert(k, guess)
@@ -208,7 +208,7 @@ def accuracy_over_logs(seeds, ticks, lag) -> dict:
         T = min(len(run), ticks)
         meas, truth, t = run.measurements[:T], run.truth[:T], run.t[:T]
         est = jaxpush.WindowEstimator(run.shape, params, size=lag, iterations=2)
-        poses = {"jaxpush": np.asarray(est.run(meas, jaxpush.vision_baseline(meas)[0])),
+        poses = {"jaxpush": np.asarray(est.run(meas)),
                  "filtered_map": filtered_map(meas, run.shape, params)}
         with gtsam_on_all_cpus():
             for kind in ("ISAM2", "IncrementalFixedLagSmoother"):

@@ -15,11 +15,11 @@ Also: how the contact threshold fares against the real force noise (contact flag
 the pusher is clearly off the object, and missed while it touches), for 0.4 N (the
 default) and 1.0 N.
 
-Logs are padded with empty ticks (no tag, no force) to a multiple of 200 ticks so that the
-jitted estimators compile once per shape and length bucket; trailing empty ticks leave
-the filters' estimates of the real ticks unchanged (they are causal) and in the batch
-smoother only add a zero-residual prior chain. The script measures the batch smoother's
-change on the first file (``padding_check_mm``).
+Logs are padded with empty ticks (no tag, no force; :func:`jaxpush.evaluation.pad`) to a
+multiple of 200 ticks so that the jitted estimators compile once per shape and length
+bucket; trailing empty ticks leave the filters' estimates of the real ticks unchanged (they
+are causal) and in the batch smoother only add a zero-residual prior chain. The script
+measures the batch smoother's change on the first file (``padding_check_mm``).
 
 Usage: ``python benchmarks/real.py [--quick] [--seeds K]``; writes
 ``benchmarks/results/real.json`` and ``benchmarks/results/real_*.png`` (``--quick``: the same
@@ -30,58 +30,24 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import platform
 import time
 from pathlib import Path
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 import jaxpush
 import jaxpush.io as jio
-from jaxpush.costs.contact import contact_residual
-from jaxpush.costs.motion import motion_residual
-from jaxpush.costs.prior import stationary_residual
-from jaxpush.costs.vision import vision_residual
+from jaxpush.calibration import residuals_at_truth
+from jaxpush.evaluation import estimate_all, pad, padded_length, without_touch
 
-ROOT = Path(__file__).resolve().parents[1]
-DATA = Path(os.environ.get("JAXPUSH_DATA", ROOT.parent / "shared" / "data")) / "mit-push" / "abs"  # or --data
+DATA = jio.mitpush_dir("abs")  # $JAXPUSH_DATA, else ../shared/data; or --data
 RESULTS = Path(__file__).parent / "results"
 SHAPES = ("hex", "ellip1", "ellip3")
-ESTIMATORS = ("vision", "ekf", "window200", "batch")
-BUCKET = 200
-
-
-def pad(meas: jaxpush.Measurements, length: int) -> jaxpush.Measurements:
-    """``meas`` followed by empty ticks (no tag, no force, fingers held) up to ``length`` ticks."""
-    n = length - len(meas)
-    if n == 0:
-        return meas
-    zeros = lambda a: jnp.concatenate([a, jnp.zeros((n,) + a.shape[1:], a.dtype)])  # noqa: E731
-    held = jnp.concatenate([meas.finger_pos, jnp.repeat(meas.finger_pos[-1:], n, axis=0)])
-    return jaxpush.Measurements(zeros(meas.vision_pose), zeros(meas.vision_valid), held, zeros(meas.finger_force),
-                                None if meas.contact is None else zeros(meas.contact))
-
-
-def touch_off(meas: jaxpush.Measurements) -> jaxpush.Measurements:
-    """The same log with every contact flag False: no contact and no motion cost."""
-    return eqx.tree_at(lambda m: m.contact, meas, jnp.zeros(meas.finger_pos.shape[:-1], bool),
-                       is_leaf=lambda x: x is None)
-
-
-def estimate(meas, shape, params, T):
-    """Poses (T, 3) of every estimator on a padded log."""
-    first = int(np.argmax(np.asarray(meas.vision_valid)))
-    window = jaxpush.WindowEstimator(shape, params, size=200, iterations=2, num_fingers=1)
-    return {
-        "vision": np.asarray(jaxpush.vision_baseline(meas))[:T],
-        "ekf": np.asarray(jaxpush.ekf(meas, shape, params))[:T],
-        "window200": np.asarray(window.run(meas, meas.vision_pose[first]))[:T],
-        "batch": np.asarray(jaxpush.smooth(meas, shape, params).poses)[:T],
-    }
+KINDS = {"vision": ("vision", {}), "ekf": ("ekf", {}), "window200": ("window", {"size": 200}), "batch": ("batch", {})}
+ESTIMATORS = tuple(KINDS)
 
 
 def object_frame(run):
@@ -90,29 +56,14 @@ def object_frame(run):
     return np.stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1]], -1)
 
 
-@jax.jit
-def _residuals(truth, meas, shape, params):
-    contact = meas.contact_mask(params.contact_threshold)
-    vis = jax.vmap(vision_residual)(truth, meas.vision_pose)
-    con = jax.vmap(contact_residual, (0, 0, 0, None, None))(truth, meas.finger_pos[:, 0], meas.finger_force[:, 0],
-                                                            shape, params.finger_radius)
-    mot = jax.vmap(motion_residual, (0, 0, 0, 0, 0, None, None, None))(
-        truth[:-1], truth[1:], meas.finger_pos[1:], meas.finger_force[1:], contact[1:], shape.centroid,
-        params.pressure_constant, params.finger_radius)
-    sta = jax.vmap(stationary_residual)(truth[:-1], truth[1:])
-    return vis, con, mot, sta, contact[:, 0]
-
-
-def residuals_at_truth(run, params):
-    """Raw and whitened residuals of the four costs at the true poses, where each cost is active."""
-    vis, con, mot, sta, contact = (np.asarray(a) for a in _residuals(jnp.asarray(run.truth), run.measurements,
-                                                                      run.shape, params))
-    valid = np.asarray(run.measurements.vision_valid)
-    raw = {"vision": vis[valid], "contact": con[contact], "motion": mot[contact[1:]], "stationary": sta}
-    sqrt_info = {"vision": params.vision_sqrt_info, "contact": params.contact_sqrt_info,
-                 "motion": params.motion_sqrt_info, "stationary": params.stationary_sqrt_info}
-    white = {k: v @ np.asarray(sqrt_info[k]).T for k, v in raw.items()}
-    if params.motion_form == "paper":  # third row of the paper form is identically zero
+def whitened_residuals_at_truth(run, params):
+    """Raw and whitened residuals of the four costs at the true poses, where each cost is active
+    (:func:`jaxpush.calibration.residuals_at_truth`); the paper form's identically zero third
+    motion row is dropped."""
+    pairs = residuals_at_truth(run, params)
+    raw = {k: v[0] for k, v in pairs.items()}
+    white = {k: v[1] for k, v in pairs.items()}
+    if params.motion_form == "paper":
         raw["motion"], white["motion"] = raw["motion"][:, :2], white["motion"][:, :2]
     return raw, white
 
@@ -159,12 +110,11 @@ def main(argv=None):
             run = jio.read_mitpush(path, vision_seed=seed)
             params = run.default_params()
             T = len(run)
-            L = BUCKET * int(np.ceil(T / BUCKET))
             # explicit contact flags in both variants: one pytree structure, one compilation
-            meas = pad(run.measurements.with_contact(params.contact_threshold), L)
+            meas = pad(run.measurements.with_contact(params.contact_threshold), padded_length(T))
             t0 = time.perf_counter()
-            full = estimate(meas, run.shape, params, T)
-            off = estimate(touch_off(meas), run.shape, params, T)
+            full = estimate_all(meas, run.shape, params, KINDS, T)
+            off = estimate_all(without_touch(meas), run.shape, params, KINDS, T)
             if padding_check is None:  # trailing empty ticks must not change the batch estimate (filters: causal)
                 ref = np.asarray(jaxpush.smooth(run.measurements.with_contact(params.contact_threshold), run.shape,
                                                 params).poses)
@@ -183,7 +133,7 @@ def main(argv=None):
                   + ", ".join(f"{k} {row[k]['trans_mm']:.1f} mm {row[k]['rot_deg']:.1f} deg" for k in ESTIMATORS),
                   flush=True)
             if rep == 0:
-                raw, white = residuals_at_truth(run, params)
+                raw, white = whitened_residuals_at_truth(run, params)
                 for cost in raw:
                     r = residuals.setdefault(run.shape.name, {}).setdefault(cost, {"raw": [], "white": []})
                     r["raw"].append(raw[cost])

@@ -2,13 +2,12 @@
 
 XLA's CPU backend runs a computation on a pool of worker threads, one per CPU the
 process may use, and hands kernels over ~1000 elements (and independent kernels) to
-them. A window step is ~340 tiny kernels, so the hand-overs dominate: on this 2-core VM a
-wake-up of a thread on the *other* CPU costs ~75 µs (an idle virtual CPU must be woken),
-one on the same CPU ~7 µs. Hence :func:`use_one_cpu_thread`: one worker thread, and the
-calling thread on that worker's CPU. ``benchmarks/latency.py --one-thread`` measures it
-(N = 200: p50 ~0.61 ms and p99 ~0.88 ms with the default pool; ~0.46 ms and ~0.62 ms
-with one worker and the caller pinned beside it). Batch work (``smooth`` on long
-logs, ``vmap`` over many logs) can gain from the pool, so this is opt-in.
+them. A window step is a few hundred tiny kernels, so the hand-overs dominate, and waking
+a thread on another (idle, virtual) CPU costs far more than one on the same CPU. Hence
+:func:`use_one_cpu_thread`: one worker thread, and the calling thread on that worker's
+CPU. ``benchmarks/latency.py --one-thread`` measures it against the default pool (the
+README's results section quotes the figures). Batch work (``smooth`` on long logs,
+``vmap`` over many logs) can gain from the pool, so this is opt-in.
 """
 
 from __future__ import annotations

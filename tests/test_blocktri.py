@@ -309,16 +309,18 @@ def test_native_kernel_builds_where_a_compiler_exists():
         assert "ffi_call" in str(jax.make_jaxpr(bt.solve)(*make_system(0, 4)[:3]))
 
 
-def test_native_matches_cyclic_reduction_under_vmap():
-    """Leading batch axes (vmap, and vmap of vmap) reach the kernel as one call."""
+def test_batched_solves_match_dense_under_vmap():
+    """Leading batch axes (vmap, and vmap of vmap) reach the default solver (the native kernel
+    where it builds) as one call, and every system's solution and last covariance match a dense
+    NumPy solve (not the cyclic reduction, which is the default where no compiler exists)."""
     systems = [[make_system(500 + 3 * i + j, 7) for j in range(3)] for i in range(2)]
     D, B, g = (np.stack([np.stack([s[k] for s in row]) for row in systems]) for k in range(3))
     x, cov = jax.jit(jax.vmap(jax.vmap(bt.solve_with_last_covariance)))(D, B, g)
     for i in range(2):
         for j in range(3):
-            x_ref, cov_ref = SOLVERS["cyclic"](D[i, j], B[i, j], g[i, j])
-            np.testing.assert_allclose(x[i, j], x_ref, rtol=1e-12, atol=1e-14)
-            np.testing.assert_allclose(cov[i, j], cov_ref, rtol=1e-12, atol=1e-14)
+            H = systems[i][j][3]
+            assert rel(x[i, j], np.linalg.solve(H, g[i, j].ravel()).reshape(7, 3)) < 1e-10
+            assert rel(cov[i, j], np.linalg.inv(H)[-3:, -3:]) < 1e-10
 
 
 @pytest.mark.parametrize("path", SOLVERS)

@@ -3,7 +3,6 @@ residual against jaxpush's, the Jacobians in GTSAM's coordinates, and the same b
 
 import math
 
-import gtsam
 import jax
 import jax.numpy as jnp
 import numpy as np

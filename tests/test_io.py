@@ -5,8 +5,6 @@ named by ``$JAXPUSH_DATA``; a missing folder fails these tests rather than skipp
 """
 
 import json
-import os
-import warnings
 from pathlib import Path
 
 import h5py
@@ -17,8 +15,7 @@ import jaxpush
 import jaxpush.io as jio
 from jaxpush.io import SensorFault, SensorFaultWarning
 
-# the folder that holds mit-push/: $JAXPUSH_DATA, else ../shared/data beside the checkout
-DATA = Path(os.environ.get("JAXPUSH_DATA", Path(__file__).resolve().parents[2] / "shared" / "data")) / "mit-push" / "abs"
+DATA = jio.mitpush_dir()  # $JAXPUSH_DATA/mit-push/abs, else ../shared/data/mit-push/abs beside the checkout
 HEX = "motion_surface=abs_shape=hex_a=0_v=50_i=4.000_s=0.700_t=-0.349.h5"
 ELLIP3_WRAP = "motion_surface=abs_shape=ellip3_a=0_v=75_i=0.000_s=0.800_t=0.000.h5"  # yaw crosses +-pi
 RECT1 = "motion_surface=abs_shape=rect1_a=0_v=75_i=2.000_s=0.800_t=0.349.h5"

@@ -68,7 +68,7 @@ def test_single_sticking_finger_matches_lynch_closed_form(name, contact, u):
     assert res.mode[0] == physics.STICK
     expected = sticking_twist(contact - poly.centroid, np.asarray(u), phys["c"])
     np.testing.assert_allclose(res.twist, expected, rtol=1e-9, atol=1e-12)
-    assert abs(res.twist[1] - expected[1]) < 1e-12  # v_y in particular (DESIGN.md section 5)
+    assert abs(res.twist[1] - expected[1]) < 1e-12  # v_y in particular (docs/design.md, "Simulation")
     # the force lies inside the friction cone and its wrench is on the limit surface
     f_obj = -(Rw.T @ res.force[0])
     fn, ft = -f_obj @ normal, f_obj @ np.array([normal[1], -normal[0]])

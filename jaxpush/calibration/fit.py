@@ -62,15 +62,22 @@ class NoiseScales(eqx.Module):
         return out
 
 
+def tracking_loss_and_status(params: Params, meas: Measurements, truth, valid, shape, *,
+                             units=(1.0 * MM, 1.0 * DEG)):
+    """:func:`tracking_loss` () and whether the smoother converged () bool: only then is the
+    implicit gradient the gradient of the loss."""
+    result = smooth(meas, shape, params)
+    err = pose_difference(result.poses, truth)
+    per_tick = jnp.sum((err[:, :2] / units[0]) ** 2, axis=-1) + (err[:, 2] / units[1]) ** 2
+    w = jnp.asarray(valid, jnp.float64)
+    return jnp.sum(w * per_tick) / jnp.maximum(jnp.sum(w), 1.0), result.converged
+
+
 def tracking_loss(params: Params, meas: Measurements, truth, valid, shape, *, units=(1.0 * MM, 1.0 * DEG)):
     """Mean over the ``valid`` ticks of ``(‖Δxy‖/units[0])² + (Δθ/units[1])²`` () between
     :func:`jaxpush.smooth` on ``meas`` (T ticks) and ``truth`` (T, 3); ``valid`` (T,) bool
     masks padding."""
-    poses = smooth(meas, shape, params).poses
-    err = pose_difference(poses, truth)
-    per_tick = jnp.sum((err[:, :2] / units[0]) ** 2, axis=-1) + (err[:, 2] / units[1]) ** 2
-    w = jnp.asarray(valid, jnp.float64)
-    return jnp.sum(w * per_tick) / jnp.maximum(jnp.sum(w), 1.0)
+    return tracking_loss_and_status(params, meas, truth, valid, shape, units=units)[0]
 
 
 def fit_noise_scales(meas: Measurements, truth, valid, shape, params: Params, *, steps: int = 60,
@@ -91,11 +98,11 @@ def fit_noise_scales(meas: Measurements, truth, valid, shape, params: Params, *,
         ``(scales, history)``: the scales with the lowest loss seen and the loss () of every
         step (a list of floats), the first at the starting point.
 
-    A log whose loss or gradient is not finite at a step -- the smoother stopped short of a
-    minimum there (its Hessian is then indefinite and the implicit gradient meaningless) --
-    is left out of that step's mean gradient (the loss is the mean over the logs with a finite
-    loss); ``callback`` receives how many were left out (``skipped``), and when every log
-    is, ``FloatingPointError`` is raised.
+    A log whose smoother did not converge at a step (its status, ``SmoothResult.converged``:
+    the implicit gradient is exact only at a minimum), or whose gradient is not finite, is left
+    out of that step's mean gradient (the loss is the mean over the logs with a finite loss);
+    ``callback`` receives how many were left out (``skipped``), and when every log is,
+    ``FloatingPointError`` is raised.
     """
     truth, valid = jnp.asarray(truth, jnp.float64), jnp.asarray(valid)
     if truth.ndim != 3 or truth.shape[-1] != 3 or valid.shape != truth.shape[:2]:
@@ -103,21 +110,22 @@ def fit_noise_scales(meas: Measurements, truth, valid, shape, params: Params, *,
                          f"{valid.shape}")
 
     per_log = jax.jit(jax.vmap(jax.value_and_grad(
-        lambda s, m, x, v: tracking_loss(s.apply(params), m, x, v, shape)), in_axes=(None, 0, 0, 0)))
+        lambda s, m, x, v: tracking_loss_and_status(s.apply(params), m, x, v, shape), has_aux=True),
+        in_axes=(None, 0, 0, 0)))
     s = NoiseScales.zeros() if scales is None else scales
     first = jax.tree.map(jnp.zeros_like, s)
     second = jax.tree.map(jnp.zeros_like, s)
     best, best_loss, history = s, np.inf, []
     b1, b2, eps = 0.9, 0.999, 1e-8
     for k in range(steps + 1):
-        values, grads = per_log(s, meas, truth, valid)
+        (values, converged), grads = per_log(s, meas, truth, valid)
         finite = np.isfinite(np.asarray(values))
-        ok = finite.copy()
+        ok = finite & np.asarray(converged)
         for leaf in jax.tree.leaves(grads):
             ok &= np.isfinite(np.asarray(leaf))
         if not ok.any():
-            raise FloatingPointError(f"fit_noise_scales: no log has a finite loss and gradient at step {k} "
-                                     f"(scales {s.as_dict()})")
+            raise FloatingPointError(f"fit_noise_scales: no log has a converged smoother and a finite gradient "
+                                     f"at step {k} (scales {s.as_dict()})")
         value = float(np.mean(np.asarray(values)[finite]))
         grad = jax.tree.map(lambda g: jnp.mean(g[ok]), grads)
         history.append(value)

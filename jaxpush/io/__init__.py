@@ -3,14 +3,16 @@
 - :func:`read_mitpush`: one MIT pushing dataset file (HDF5 or its JSON twin) as a
   :class:`jaxpush.run.Run` at 100 Hz ticks, with a synthesised tag channel;
 - :func:`check_streams`: the faults found in a recording, without raising;
+- :func:`data_dir`, :func:`mitpush_dir`: where the datasets are (``$JAXPUSH_DATA``);
 - :class:`SensorFault` (also ``jaxpush.SensorFault``): raised for a faulty stream.
 """
 
 from jaxpush.io.health import Fault, HealthSettings, SensorFault, SensorFaultWarning, check_streams, clean_stream
-from jaxpush.io.mitpush import (FINGER_RADIUS, load_mitpush_arrays, mitpush_files, parse_name, read_mitpush,
-                                write_mitpush_json)
+from jaxpush.io.mitpush import (FINGER_RADIUS, data_dir, load_mitpush_arrays, mitpush_dir, mitpush_files, parse_name,
+                                read_mitpush, write_mitpush_json)
 
 __all__ = [
     "FINGER_RADIUS", "Fault", "HealthSettings", "SensorFault", "SensorFaultWarning", "check_streams",
-    "clean_stream", "load_mitpush_arrays", "mitpush_files", "parse_name", "read_mitpush", "write_mitpush_json",
+    "clean_stream", "data_dir", "load_mitpush_arrays", "mitpush_dir", "mitpush_files", "parse_name", "read_mitpush",
+    "write_mitpush_json",
 ]

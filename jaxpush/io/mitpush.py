@@ -39,6 +39,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import re
 import warnings
 from pathlib import Path
@@ -54,11 +55,24 @@ from jaxpush.run import Run
 from jaxpush.resample import interpolate_poses, zero_order_hold_index
 from jaxpush.sim.sensors import TagSettings, tag_at_ticks
 
-__all__ = ["FINGER_RADIUS", "read_mitpush", "load_mitpush_arrays", "write_mitpush_json", "parse_name",
-           "mitpush_files"]
+__all__ = ["FINGER_RADIUS", "data_dir", "mitpush_dir", "read_mitpush", "load_mitpush_arrays", "write_mitpush_json",
+           "parse_name", "mitpush_files"]
 
 FINGER_RADIUS = 4.75e-3  # m, the dataset's cylindrical steel pusher
 ON_FAULT = ("raise", "mask")
+
+
+def data_dir() -> Path:
+    """The folder that holds the datasets (``mit-push/`` in it): ``$JAXPUSH_DATA`` when set, else
+    ``shared/data`` beside the project's checkout (``../shared/data`` from the repository root)."""
+    if "JAXPUSH_DATA" in os.environ:
+        return Path(os.environ["JAXPUSH_DATA"])
+    return Path(__file__).resolve().parents[3] / "shared" / "data"
+
+
+def mitpush_dir(surface: str = "abs") -> Path:
+    """The MIT pushing dataset's folder for one table ``surface`` (``data_dir() / "mit-push" / surface``)."""
+    return data_dir() / "mit-push" / surface
 
 
 def load_mitpush_arrays(path) -> dict[str, np.ndarray]:

@@ -4,12 +4,12 @@ Masses: the paper's rect1 837 g, ellip2 1110 g and butter 1197 g (Table I; stain
 13 mm thick). The other MIT-dataset shapes get rect1's areal density (837 g / 8100 mm² =
 0.1033 g/mm², which is 13 mm of steel at 7.95 g/cm³) times their polygon area.
 
-Surfaces: the table's dynamic coefficient of friction, DESIGN.md section 4 (abs 0.16,
+Surfaces: the table's dynamic coefficient of friction, ``docs/design.md`` (abs 0.16,
 delrin 0.15, plywood 0.28, pu 0.35).
 
 The estimator uses ``shape.pressure_constant`` (uniform pressure); the simulated object's
 *true* constant is ``c_scale`` times that (real pressure distributions are not uniform, and
-DESIGN.md asks for a 10–30 % mismatch), and its true table friction is ``friction_scale``
+the design asks for a 10–30 % mismatch), and its true table friction is ``friction_scale``
 times the surface's nominal value. The estimator's motion cost is homogeneous in force, so
 only ``c`` matters to it; friction sets the force magnitude the fingers feel.
 """

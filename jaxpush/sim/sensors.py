@@ -5,7 +5,7 @@ reproducible. Times are seconds, poses (x m, y m, theta rad).
 
 The camera (:class:`TagSettings`, :func:`tag_at_ticks`) captures a tag pose every
 ``1/rate_hz`` s. Each frame is the true pose at the capture time plus a per-run
-calibration bias, Gaussian noise with the reference covariance (DESIGN.md section 4)
+calibration bias, Gaussian noise with the reference covariance (``docs/design.md``, "Reference values")
 and, rarely, an outlier jump; it is lost when the tag is occluded at capture time or by
 a random dropout, and it reaches the estimator ``latency_s`` later. At each 100 Hz tick
 the newest frame that has arrived since the previous tick is delivered (zero-order hold;

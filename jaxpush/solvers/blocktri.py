@@ -208,12 +208,11 @@ def inv_spd3(A):
 # Performance notes (XLA:CPU, the hot path). XLA:CPU runs one kernel per
 # fusion and never merges fusions, so a small solve costs roughly in proportion
 # to the number of fusions rather than to its arithmetic. The layout below was
-# chosen by measurement (N = 256: ~45-65 us per jitted call on an idle 2-core
-# CPU, ~10 us of which is jit dispatch):
+# chosen by measurement (benchmarks/latency.py times the step that uses it):
 #   * the per-level state is two (3, 3, n) stacks of stacks: ``DV`` (the six
 #     lower-triangle entries of the symmetric diagonal block, then the three
 #     rhs entries) and ``BB`` (the nine entries of the upper coupling). Flat
-#     (18, n) / (6, n) stacks or tuples of (3, n) rows measured 2-3x slower
+#     (18, n) / (6, n) stacks or tuples of (3, n) rows measured slower
 #     (XLA:CPU does not fuse concatenates of more than 8 operands, and flat
 #     outputs let it materialise many more intermediates);
 #   * the pivot factors ``L^{-1}`` (with the three ``rsqrt``, the only
@@ -427,7 +426,7 @@ def _solve_primal(D, B, g):
 def _warn_no_native():
     if native.reason() is not None:
         warnings.warn(f"jaxpush: the native block-tridiagonal solver is unavailable ({native.reason()}); "
-                      "using the JAX cyclic reduction (same results, ~0.2 ms slower per window step)",
+                      "using the JAX cyclic reduction (same results, slower per window step)",
                       RuntimeWarning, stacklevel=3)
 
 
@@ -444,8 +443,8 @@ def _solve_lc_jvp(primals, tangents):
     tangent solve is a ``lax.custom_linear_solve`` with the same
     cyclic-reduction solver (``H`` symmetric, so it is its own transpose);
     reverse mode therefore costs one extra solve instead of differentiating
-    through the unrolled reduction (measured ~5x faster to run and ~4x faster to
-    compile for N = 200).
+    through the unrolled reduction (faster to run and to compile, see
+    ``docs/design.md``).
     """
     D, B, g = primals
     dD, dB, dg = tangents

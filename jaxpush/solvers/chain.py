@@ -40,7 +40,7 @@ def _reweighted(residuals, thresholds, *jacobians):
 
 # The two products below are written out entry by entry: under ``vmap`` over the window the
 # sums are elementwise over (N,) arrays that XLA fuses with the reweighting, where an einsum
-# is a batch of N tiny matrix products (on the CPU ~10 % of a window step).
+# is a batch of N tiny matrix products (measurably slower on the CPU, benchmarks/latency.py).
 def _gram(P, Q):
     """``Σ_g P_gᵀ Q_g`` for P, Q (G, 3, 3)."""
     G = P.shape[0]

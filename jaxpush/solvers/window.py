@@ -301,7 +301,7 @@ class WindowEstimator:
     tracks pushes worse than ``size >= 2`` (see ``benchmarks/accuracy.py``, Table II).
 
     A plain class, not an ``equinox.Module``: a bound method of a Module is rebuilt as a
-    pytree on every attribute access (about 25 µs), too slow for a per-tick call. The
+    pytree on every attribute access, a cost the per-tick call need not pay. The
     state it returns is a pytree (:class:`WindowState`).
     """
 

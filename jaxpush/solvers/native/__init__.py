@@ -3,8 +3,9 @@
 :func:`solve_with_last_covariance` computes what :func:`jaxpush.solvers.blocktri.solve_with_last_covariance`
 computes (``x`` (..., N, 3) with ``H x = g`` and the last block of ``H⁻¹`` (..., 3, 3)), by the
 sequential block Cholesky in ``blocktri_cpu.cc``, as one XLA custom call instead of the
-~150 small kernels of the JAX cyclic reduction: in the window step (N = 200, on a 2-core
-CPU) a JAX solve costs ~0.1 ms, mostly kernel launches, the native one ~0.03 ms.
+~150 small kernels of the JAX cyclic reduction, whose cost in the window step is mostly
+kernel launches (the README's results section and ``benchmarks/latency.py`` give the
+figures).
 
 The kernel is compiled with the system's C++ compiler (``$CXX``, else ``g++``, ``c++`` or
 ``clang++``) against the XLA FFI headers that ship with jaxlib, once per source and jaxlib

@@ -1,6 +1,6 @@
 """Why the window smoother stops near 0.5-0.6x the vision baseline on the real pushes.
 
-Three measurements on the hex, ellip1 and ellip3 files of the MIT pushing dataset, with the
+Five measurements on the hex, ellip1 and ellip3 files of the MIT pushing dataset, with the
 tag channel synthesised from motion capture as in ``benchmarks/real.py``:
 
 1. **Where the error goes.** Each run's synthetic tag carries a constant calibration bias
@@ -24,8 +24,10 @@ tag channel synthesised from motion capture as in ``benchmarks/real.py``:
 5. **The window with the ``B − A`` rows off** (their square-root information zeroed, the
    signed-distance row kept), on the runs of part 1, against the default.
 
-Usage: ``python benchmarks/real_floor.py [--quick] [--seeds K]``; writes
-``benchmarks/results/real_floor.json`` and ``real_floor.png`` (``--quick``: hex only, a 2x2x2
+What it found is written up in ``docs/findings.md``.
+
+Usage: ``python experiments/real_floor.py [--quick] [--seeds K]``; writes
+``experiments/results/real_floor.json`` and ``real_floor.png`` (``--quick``: hex only, a 2x2x2
 grid, written to ``real_floor_quick.json`` / ``real_floor_quick.png``).
 """
 
@@ -34,7 +36,6 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
-import sys
 import time
 from pathlib import Path
 
@@ -46,12 +47,14 @@ import numpy as np
 import jaxpush
 import jaxpush.io as jio
 from jaxpush.calibration import NoiseScales
+from jaxpush.evaluation import batch_errors, batched_estimators, estimate_all, load_mitpush_batch, pad, padded_length
 from jaxpush.geometry import rotate, to_object
 from jaxpush.sim.sensors import TagSettings
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from calibration import _estimators, evaluate, load  # noqa: E402
-from real import BUCKET, DATA, RESULTS, SHAPES, estimate, pad  # noqa: E402
+DATA = jio.mitpush_dir("abs")
+RESULTS = Path(__file__).parent / "results"
+SHAPES = ("hex", "ellip1", "ellip3")
+KINDS = {"vision": ("vision", {}), "window200": ("window", {"size": 200}), "batch": ("batch", {})}
 
 GRID = {"pressure_constant": (0.5, 0.65, 0.8, 1.0), "motion": (0.05, 0.2, 1.0), "contact": (0.25, 0.5, 1.0)}
 QUICK_GRID = {"pressure_constant": (0.65, 1.0), "motion": (0.2, 1.0), "contact": (0.5, 1.0)}
@@ -75,8 +78,8 @@ def contact_frame(normals, contact):
 def error_split(run, params, seed, tag):
     """One run: RMSE of vision, window 200 and batch, and the bias / mean-error split."""
     T = len(run)
-    meas = pad(run.measurements.with_contact(params.contact_threshold), BUCKET * int(np.ceil(T / BUCKET)))
-    poses = estimate(meas, run.shape, params, T)
+    meas = pad(run.measurements.with_contact(params.contact_threshold), padded_length(T))
+    poses = estimate_all(meas, run.shape, params, KINDS, T)
     row = {"file": run.name, "shape": run.shape.name, "seed": seed, "ticks": T,
            **{k: jaxpush.metrics.rmse(poses[k], run.truth).trans_rmse_mm for k in ("vision", "window200", "batch")}}
     contact = np.asarray(meas.contact[:T, 0])
@@ -86,8 +89,8 @@ def error_split(run, params, seed, tag):
     normals = normals_at_finger(run)
     tilt = force_tilt_deg(normals, run.measurements.finger_force[:, 0], contact)
     row.update(force_tilt_mean_deg=float(tilt.mean()), force_tilt_abs_deg=float(np.abs(tilt).mean()))
-    window = jaxpush.WindowEstimator(run.shape, without_b_minus_a(params), size=200, iterations=2, num_fingers=1)
-    no_ba = np.asarray(window.run(meas, meas.vision_pose[int(np.argmax(np.asarray(meas.vision_valid)))]))[:T]
+    window = jaxpush.WindowEstimator(run.shape, without_b_minus_a(params), size=200, iterations=2)
+    no_ba = np.asarray(window.run(meas))[:T]
     e = jaxpush.metrics.rmse(no_ba, run.truth)
     row["window200_no_b_minus_a"] = e.trans_rmse_mm
     row["window200_rot_deg"] = jaxpush.metrics.rmse(poses["window200"], run.truth).rot_rmse_deg
@@ -111,8 +114,10 @@ def force_tilt_deg(normals, force, contact):
 
 
 def without_b_minus_a(params):
-    """``params`` with the contact cost's two ``B − A`` rows off (signed-distance row kept)."""
-    return eqx.tree_at(lambda p: p.contact_sqrt_info, params, params.contact_sqrt_info.at[:2].set(0.0))
+    """``params`` with the contact cost's two ``B − A`` rows off (signed-distance row kept).
+
+    A singular weight, which ``NoiseModel`` refuses, so it is set past the constructor."""
+    return eqx.tree_at(lambda p: p.contact.sqrt_info, params, params.contact.sqrt_info.at[:2].set(0.0))
 
 
 def rms(rows, key):
@@ -147,18 +152,17 @@ def split_summary(rows):
 def sweep(shape_name, data, grid):
     """Window translation RMSE over the grid on the fit and held-out halves (calibration.py's split)."""
     files = jio.mitpush_files(data, [shape_name])
-    fit_runs, fit_meas, _, _, _ = load(files[0::2], seed_offset=500)
-    test_runs, test_meas, _, _, _ = load(files[1::2], seed_offset=900)
+    fit_runs, fit = load_mitpush_batch(files[0::2], 500)
+    test_runs, test = load_mitpush_batch(files[1::2], 900)
     base = fit_runs[0].default_params()
-    window = {"window200": _estimators(fit_runs[0].shape)["window200"]}
+    window = {"window200": batched_estimators(fit_runs[0].shape)["window200"]}
     points = []
     for c, motion, contact in itertools.product(*grid.values()):
-        scales = NoiseScales(contact=jnp.log(contact), motion=jnp.log(motion), stationary=jnp.zeros(()),
-                             pressure_constant=jnp.log(c))
+        scales = NoiseScales({"contact": jnp.log(contact), "motion": jnp.log(motion), "stationary": 0.0}, jnp.log(c))
         p = scales.apply(base)
         point = {"pressure_constant": c, "motion": motion, "contact": contact}
-        for half, runs, meas in (("fit", fit_runs, fit_meas), ("held_out", test_runs, test_meas)):
-            e = evaluate(runs, meas, window, p)
+        for half, runs, meas in (("fit", fit_runs, fit.meas), ("held_out", test_runs, test.meas)):
+            e = batch_errors(runs, meas, window, p)
             point[half] = {"window_trans_mm": float(e["window200"][:, 0].mean()),
                            "window_rot_deg": float(e["window200"][:, 1].mean()),
                            "vision_trans_mm": float(e["vision"][:, 0].mean())}

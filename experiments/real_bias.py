@@ -1,12 +1,12 @@
 """Can touch reveal the synthetic tag's bias on the real pushes? The profile cost of a tag offset.
 
-``benchmarks/real_floor.py`` shows that the window's error along the contact tangent follows
+``experiments/real_floor.py`` shows that the window's error along the contact tangent follows
 the synthetic tag's constant calibration bias (``TagSettings.bias_sigmas``, 4.5 mm per
 axis), and that without that bias the window reaches 0.49x vision on hex. The obvious
 remedy is to estimate the bias: add a constant offset ``b`` (x, y) to the tag model and
 solve for it with the poses. This script measures whether the real logs determine it.
 
-For every hex and ellip3 file (``real.py``'s first tag draw of each file), over a grid
+For every hex and ellip3 file (``benchmarks/real.py``'s first tag draw of each file), over a grid
 of offsets ``b`` (x, y in mm, yaw 0) the batch smoother runs on the tag poses minus ``b``
 (EKF initial guess; default parameters, and the same with a quadratic tag cost). Its final
 cost is the profile cost ``J(b)``, the pose-optimal cost for that offset. The joint
@@ -16,7 +16,9 @@ the true bias, both estimates, and the batch smoother's translation RMSE with no
 with the estimated offset removed and with the true bias removed (an oracle). If touch
 determined the bias, the estimate would land near the truth and its RMSE near the oracle's.
 
-Usage: ``python benchmarks/real_bias.py [--quick]``; writes ``benchmarks/results/real_bias.json``
+What it found is written up in ``docs/findings.md``.
+
+Usage: ``python experiments/real_bias.py [--quick]``; writes ``experiments/results/real_bias.json``
 and ``real_bias.png`` (``--quick``: 3 hex files, a 5 x 5 grid, ``real_bias_quick.*``).
 """
 
@@ -25,7 +27,6 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
-import sys
 import time
 from pathlib import Path
 
@@ -36,20 +37,20 @@ import numpy as np
 
 import jaxpush
 import jaxpush.io as jio
+from jaxpush.evaluation import pad, padded_length
 from jaxpush.params import MM
 from jaxpush.sim.sensors import TagSettings
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from real import BUCKET, DATA, RESULTS, pad  # noqa: E402
-from real import SHAPES as REAL_SHAPES  # noqa: E402
-
+DATA = jio.mitpush_dir("abs")
+RESULTS = Path(__file__).parent / "results"
+REAL_SHAPES = ("hex", "ellip1", "ellip3")  # benchmarks/real.py's files, whose index seeds the tag
 SHAPES = ("hex", "ellip3")
 HALF_WIDTH_MM = 15.0
 VARIANTS = {
     "default": lambda p: p,
     # Huber on the tag discounts tag poses far from the touch estimate, which by itself pulls
     # the profile cost's minimum outwards; the quadratic variant rules that out.
-    "quadratic_vision": lambda p: eqx.tree_at(lambda q: q.vision_huber, p, jnp.asarray(jnp.inf)),
+    "quadratic_vision": lambda p: p.replace(vision=p.vision.with_huber(jnp.inf)),
 }
 
 
@@ -64,7 +65,7 @@ def _profile(offset, meas, shape, params):
 def profile_grid(run, params, grid_mm):
     """Profile cost J (G, G) and batch translation RMSE (G, G) over offsets (x = grid_mm[i], y = grid_mm[j])."""
     T = len(run)
-    meas = pad(run.measurements.with_contact(params.contact_threshold), BUCKET * int(np.ceil(T / BUCKET)))
+    meas = pad(run.measurements.with_contact(params.contact_threshold), padded_length(T))
     G = len(grid_mm)
     cost, rmse = np.zeros((G, G)), np.zeros((G, G))
     for i, j in itertools.product(range(G), range(G)):
@@ -174,7 +175,7 @@ def main(argv=None):
            "bias_prior_sigma_mm": bias_sigma_mm,
            "vision": "synthesised 30 Hz tag, jaxpush.sim.sensors.TagSettings() defaults, "
                      "vision_seed = the file's index in real.py (its first draw)",
-           "params": "run.default_params() ('default') and the same with vision_huber = inf ('quadratic_vision'); "
+           "params": "run.default_params() ('default') and the same with a quadratic vision cost ('quadratic_vision'); "
                      "batch smoother, EKF initial guess per offset",
            "summary": summary, "files": rows}
     RESULTS.mkdir(parents=True, exist_ok=True)

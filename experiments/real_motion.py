@@ -16,7 +16,9 @@ script compares the rotation the model predicts with the true one:
 
 No estimator runs. The tag channel plays no part; default parameters.
 
-Usage: ``python benchmarks/real_motion.py``; writes ``benchmarks/results/real_motion.json``
+What it found is written up in ``docs/findings.md``.
+
+Usage: ``python experiments/real_motion.py``; writes ``experiments/results/real_motion.json``
 and ``real_motion.png``.
 """
 
@@ -24,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
@@ -35,8 +36,9 @@ import numpy as np
 import jaxpush.io as jio
 from jaxpush.costs.motion import centroid_displacement, object_wrench
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from real import DATA, RESULTS, SHAPES  # noqa: E402
+DATA = jio.mitpush_dir("abs")
+RESULTS = Path(__file__).parent / "results"
+SHAPES = ("hex", "ellip1", "ellip3")
 
 MOVING = 1e-4  # m per tick
 
