@@ -36,7 +36,7 @@ import numpy as np
 
 import jaxpush
 from jaxpush.solvers import native
-from jaxpush.solvers.window import window_step
+from jaxpush.solvers.window import window_step_from_leaves
 
 RESULTS = Path(__file__).parent / "results" / "latency.json"
 
@@ -63,7 +63,7 @@ def window_latency(shape, meas, params, size, iterations=2):
     ticks = [meas[t] for t in range(len(meas))]  # the hardware loop hands over one tick at a time
     state = est.init(meas.vision_pose[0])
     (state, pose), compile_s = _timed(est.step, state, ticks[0])
-    cache = window_step._cache_size()
+    cache = window_step_from_leaves._cache_size()
     times = np.empty(len(ticks) - 1)
     for k, tick in enumerate(ticks[1:]):
         start = time.perf_counter()
@@ -86,7 +86,7 @@ def window_latency(shape, meas, params, size, iterations=2):
         "size": size, "iterations": iterations, "ticks": len(ms), "compile_s": compile_s,
         "p50_ms": float(np.median(ms)), "p90_ms": float(np.percentile(ms, 90)),
         "p99_ms": float(np.percentile(ms, 99)), "max_ms": float(ms.max()), "mean_ms": float(ms.mean()),
-        "recompiles": int(window_step._cache_size() - cache),
+        "recompiles": int(window_step_from_leaves._cache_size() - cache),
         "finite": bool(np.all(np.isfinite(np.asarray(pose)))),
         "in_scan_ms_per_tick": 1e3 * scan_s / len(meas), "call_floor_p50_ms": float(np.median(floor_ms)),
     }

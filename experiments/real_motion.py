@@ -43,16 +43,25 @@ SHAPES = ("hex", "ellip1", "ellip3")
 MOVING = 1e-4  # m per tick
 
 
+@jax.jit
+def _wrench_and_twist(truth, finger_pos, finger_force, contact, centroid, finger_radius):
+    """Per link t − 1 → t at the true poses (T, 3): the wrench on the object (force (T−1, 2),
+    moment (T−1,)) in the frame of pose t − 1 from tick t's fingers, and the centroid's
+    displacement (T−1, 3)."""
+    force, moment = jax.vmap(object_wrench, (0, 0, 0, 0, None, None))(
+        truth[:-1], finger_pos[1:], finger_force[1:], contact, centroid, finger_radius)
+    return force, moment, jax.vmap(centroid_displacement, (0, 0, None))(truth[:-1], truth[1:], centroid)
+
+
 def rotation_check(run):
     """One file: predicted and true rotation over the moving contact ticks, c_fit, moment arm."""
     params = run.default_params()
     truth = jnp.asarray(run.truth)
     meas = run.measurements
     contact = np.asarray(meas.contact_mask(params.contact_threshold))[1:, :1]
-    force, moment = jax.vmap(object_wrench, (0, 0, 0, 0, None, None))(
-        truth[:-1], meas.finger_pos[1:, :1], meas.finger_force[1:, :1], jnp.asarray(contact), run.shape.centroid,
-        params.finger_radius)
-    twist = np.asarray(jax.vmap(centroid_displacement, (0, 0, None))(truth[:-1], truth[1:], run.shape.centroid))
+    force, moment, twist = _wrench_and_twist(truth, meas.finger_pos[:, :1], meas.finger_force[:, :1],
+                                             jnp.asarray(contact), run.shape.centroid, params.finger_radius)
+    twist = np.asarray(twist)
     force, moment = np.asarray(force), np.asarray(moment)
     sel = contact[:, 0] & (np.linalg.norm(twist[:, :2], axis=1) > MOVING)
     if not sel.any():

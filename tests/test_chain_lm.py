@@ -50,9 +50,13 @@ def _flat_residuals(chain, poses):
     return ru, ku, rb, kb
 
 
+_cost = jax.jit(lambda c, x: c.cost(x))
+_cost_gradient = jax.jit(lambda c, x: jax.grad(c.cost)(x))
+
+
 def test_linearize_matches_dense_jacobian(problem):
     chain, poses, _ = problem
-    ru, ku, rb, kb = _flat_residuals(chain, poses)
+    ru, ku, rb, kb = jax.jit(_flat_residuals)(chain, poses)
     wu = huber_sqrt_weight(jnp.sum(ru**2, -1), ku)
     wb = huber_sqrt_weight(jnp.sum(rb**2, -1), kb)
     assert float(jnp.min(wu)) < 1.0, "the test should exercise a Huber-downweighted factor"
@@ -61,12 +65,12 @@ def test_linearize_matches_dense_jacobian(problem):
         ru, _, rb, _ = _flat_residuals(chain, x)
         return jnp.concatenate([(wu[..., None] * ru).ravel(), (wb[..., None] * rb).ravel()])
 
-    J = np.asarray(jax.jacfwd(weighted)(poses)).reshape(-1, 3 * T)
+    J = np.asarray(jax.jit(jax.jacfwd(weighted))(poses)).reshape(-1, 3 * T)
     H = J.T @ J
     D, B, g, cost = jax.jit(lambda c, x: c.linearize(x))(chain, poses)
     np.testing.assert_allclose(blocktri.to_dense(D, B), H, rtol=1e-9, atol=1e-9 * np.abs(H).max())
-    np.testing.assert_allclose(g.ravel(), jax.grad(chain.cost)(poses).ravel(), rtol=1e-8, atol=1e-8 * np.abs(g).max())
-    np.testing.assert_allclose(cost, chain.cost(poses), rtol=1e-12)
+    np.testing.assert_allclose(g.ravel(), _cost_gradient(chain, poses).ravel(), rtol=1e-8, atol=1e-8 * np.abs(g).max())
+    np.testing.assert_allclose(cost, _cost(chain, poses), rtol=1e-12)
 
 
 def test_lm_matches_optimistix_dense_reference(problem):
@@ -84,31 +88,31 @@ def test_lm_matches_optimistix_dense_reference(problem):
                                    poses, max_steps=500)
     ours = jax.jit(lambda c, x: lm.to_convergence(c, x))(quadratic, poses)
     np.testing.assert_allclose(ours.poses, reference.value, atol=1e-9)
-    np.testing.assert_allclose(ours.cost, quadratic.cost(reference.value), rtol=1e-10)
+    np.testing.assert_allclose(ours.cost, _cost(quadratic, reference.value), rtol=1e-10)
 
 
 def test_robust_lm_reaches_a_stationary_point(problem):
     chain, poses, truth = problem
     result = jax.jit(lambda c, x: lm.to_convergence(c, x))(chain, poses)
-    grad = np.asarray(jax.grad(chain.cost)(result.poses))
-    D, _, _, _ = chain.linearize(result.poses)
+    grad = np.asarray(_cost_gradient(chain, result.poses))
+    D, _, _, _ = jax.jit(lambda c, x: c.linearize(x))(chain, result.poses)
     scale = np.sqrt(np.asarray(jnp.diagonal(D, axis1=1, axis2=2)))  # gradient relative to curvature
     assert np.max(np.abs(grad) / scale) < 1e-5
-    assert float(result.cost) < float(chain.cost(poses))
+    assert float(result.cost) < float(_cost(chain, poses))
     assert int(result.iterations) < 100
 
 
 def test_fixed_iterations_never_increase_cost(problem):
     chain, poses, _ = problem
-    before = float(chain.cost(poses))
+    before = float(_cost(chain, poses))
     after = jax.jit(lambda c, x: lm.fixed_iterations(c, x, 1e-4, 2))(chain, poses)
     assert float(after.cost) <= before
-    np.testing.assert_allclose(after.cost, chain.cost(after.poses), rtol=1e-12)
+    np.testing.assert_allclose(after.cost, _cost(chain, after.poses), rtol=1e-12)
 
 
 def test_status_converged_and_iteration_cap(problem):
     chain, poses, _ = problem
-    run = jax.jit(lambda c, x, n: lm.to_convergence(c, x, max_iterations=n), static_argnums=2)
+    run = jax.jit(lambda c, x, n: lm.to_convergence(c, x, max_iterations=n))  # n traced: one compilation
     done = run(chain, poses, 100)
     assert bool(done.converged) and lm.REASONS[int(done.reason)] == "converged"
     capped = run(chain, poses, 1)

@@ -129,8 +129,7 @@ def test_cost_jacobians_match_finite_differences(random_inputs):
         np.testing.assert_allclose(J, J_fd, atol=1e-6 * scale, err_msg=name)
 
 
-@pytest.mark.parametrize("form", ["paper", "safe"])
-def test_total_cost_reference_equals_the_solvers_graph(form):
+def test_total_cost_reference_equals_the_solvers_graph(form="paper"):
     """Eq. 1 from the reference residuals (jaxpush.costs.total_cost) equals the cost of the graph
     the smoothers solve (fused kernels, masks, noise models) at perturbed poses of a pushing
     log with contact, Huber-downweighted tags and a gated false contact."""

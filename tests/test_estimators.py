@@ -9,7 +9,7 @@ import pytest
 import jaxpush
 from jaxpush.solvers import blocktri
 from jaxpush.solvers.pushing_graph import GraphConstants, build_chain, prepare
-from jaxpush.solvers.window import window_step
+from jaxpush.solvers.window import window_step_from_leaves
 from helpers import linear_gaussian_log, short_log
 
 
@@ -54,11 +54,14 @@ def test_marginalisation_is_exact_on_a_linear_gaussian_chain(linear):
     np.testing.assert_allclose(online[T - 1], batch.poses[-1], atol=1e-10)
     np.testing.assert_allclose(state.newest_pose, batch.poses[-1], atol=1e-10)
     # ... and its covariance the batch marginal at the last pose
-    m = prepare(meas[:T], params)
-    chain = build_chain(m, jnp.ones(T), jnp.arange(T) == 0, batch.poses,
-                        GraphConstants(params, shape, pose0, params.initial.sqrt_info))
-    D, B, _, _ = chain.linearize(batch.poses)
-    np.testing.assert_allclose(state.newest_covariance, blocktri.marginal_covariances(D, B)[-1], rtol=1e-8, atol=1e-18)
+    @jax.jit
+    def batch_marginal(m, poses):
+        chain = build_chain(prepare(m, params), jnp.ones(T), jnp.arange(T) == 0, poses,
+                            GraphConstants(params, shape, pose0, params.initial.sqrt_info))
+        D, B, _, _ = chain.linearize(poses)
+        return blocktri.marginal_covariances(D, B)[-1]
+
+    np.testing.assert_allclose(state.newest_covariance, batch_marginal(meas[:T], batch.poses), rtol=1e-8, atol=1e-18)
 
 
 def test_window_of_one_equals_ekf_on_linear_gaussian_chain(linear):
@@ -75,10 +78,10 @@ def test_step_compiles_once(pushing):
     est = jaxpush.WindowEstimator(shape, params, size=16, iterations=2)
     state = est.init(log.measurements.vision_pose[0])
     state, _ = est.step(state, log.measurements[0])
-    before = window_step._cache_size()
+    before = window_step_from_leaves._cache_size()
     for t in range(1, 40):
         state, pose = est.step(state, log.measurements[t])
-    assert window_step._cache_size() == before
+    assert window_step_from_leaves._cache_size() == before
     assert np.all(np.isfinite(np.asarray(pose)))
 
 
@@ -116,8 +119,11 @@ def test_window_started_without_a_pose_waits_for_the_first_tag(pushing):
         assert bool(state.started) == (t >= k0) and int(state.count) == max(0, t - k0 + 1)
         live.append(np.asarray(pose))
     assert np.all(np.array(live[:k0]) == 0.0)  # the placeholder until the first tag
-    reference = np.asarray(est.run(blind[k0:], blind.vision_pose[k0]))
-    np.testing.assert_allclose(np.array(live[k0:]), reference, atol=1e-12)
+    state, reference = est.init(blind.vision_pose[k0]), []
+    for t in range(k0, len(meas)):
+        state, pose = est.step(state, blind[t])
+        reference.append(np.asarray(pose))
+    np.testing.assert_allclose(np.array(live[k0:]), np.array(reference), atol=1e-12)
     # run() without pose0 starts at the log's first valid tag pose
     np.testing.assert_array_equal(est.run(blind), est.run(blind, blind.vision_pose[k0]))
 

@@ -1,6 +1,7 @@
 """The GTSAM twin (jaxpush.peers) is the same problem as jaxpush's: every factor kind's NumPy
 residual against jaxpush's, the Jacobians in GTSAM's coordinates, and the same batch optimum."""
 
+import functools
 import math
 
 import jax
@@ -27,10 +28,19 @@ def _random_case(rng):
     return a, b, fingers, forces, rng.random(2) < 0.7
 
 
-def _with_jacobians(f, *poses):
-    """``f(*poses)`` and its jacfwd with respect to each pose (jaxpush's reference residuals)."""
-    args = [jnp.asarray(p) for p in poses]
-    return (f(*args), *(jax.jacfwd(f, k)(*args) for k in range(len(args))))
+@functools.partial(jax.jit, static_argnames="form")
+def _jaxpush_side(shape, a, b, fingers, forces, on, c, form):
+    """jaxpush's reference residuals and their jacfwd w.r.t. each pose: contact (finger 0) at
+    a, the stationary prior and the motion cost between a and b."""
+    def contact(x):
+        return contact_residual(x, fingers[0], forces[0], shape, 0.005)
+
+    def motion(p, q):
+        return motion_residual(p, q, fingers, forces, on, shape, c, 0.005, form)
+
+    return ((contact(a), jax.jacfwd(contact)(a)),
+            (stationary_residual(a, b), *jax.jacfwd(stationary_residual, (0, 1))(a, b)),
+            (motion(a, b), *jax.jacfwd(motion, (0, 1))(a, b)))
 
 
 @pytest.mark.parametrize("shape_name", ["hex", "butter"])
@@ -40,17 +50,13 @@ def test_numpy_residuals_and_jacobians_match_jaxpush(shape_name):
     rng = np.random.default_rng(1)
     for _ in range(30):
         a, b, fingers, forces, on = _random_case(rng)
-        ours = _with_jacobians(lambda x: contact_residual(x, jnp.asarray(fingers[0]), jnp.asarray(forces[0]),
-                                                          shape, 0.005), a)
-        for x, y in zip(ours, N.contact(a, fingers[0], forces[0], vertices, 0.005)):
-            np.testing.assert_allclose(y, x, atol=1e-12)
-        for x, y in zip(_with_jacobians(stationary_residual, a, b), N.stationary(a, b)):
-            np.testing.assert_allclose(y, x, atol=1e-12)
         for form in ("paper", "safe"):
-            ours = _with_jacobians(lambda p, q: motion_residual(p, q, jnp.asarray(fingers), jnp.asarray(forces),
-                                                                jnp.asarray(on), shape, c, 0.005, form), a, b)
-            theirs = N.motion(a, b, fingers, forces, on, centroid, c, 0.005, form)
-            for x, y in zip(ours, theirs):
+            contact, stationary, motion = _jaxpush_side(shape, a, b, fingers, forces, on, c, form)
+            for x, y in zip(contact, N.contact(a, fingers[0], forces[0], vertices, 0.005)):
+                np.testing.assert_allclose(y, x, atol=1e-12)
+            for x, y in zip(stationary, N.stationary(a, b)):
+                np.testing.assert_allclose(y, x, atol=1e-12)
+            for x, y in zip(motion, N.motion(a, b, fingers, forces, on, centroid, c, 0.005, form)):
                 np.testing.assert_allclose(y, x, rtol=1e-9, atol=1e-12 * max(1.0, float(np.abs(x).max())))
 
 

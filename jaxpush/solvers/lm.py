@@ -103,7 +103,7 @@ def fixed_iterations(chain: PoseChain, poses, damping, iterations: int, terms: C
     return _result(carry, iterations, xtol)
 
 
-def to_convergence(chain: PoseChain, poses, damping=1e-4, max_iterations: int = 100,
+def to_convergence(chain: PoseChain, poses, damping=1e-4, max_iterations=100,
                    xtol: float = XTOL) -> LMResult:
     """Iterate until a kept step moves no coordinate by more than ``xtol`` (m or rad), no step
     lowers the cost any more (λ saturates), the cost is not finite, or ``max_iterations`` is
@@ -136,9 +136,10 @@ class FixedIterations(eqx.Module):
 
 
 class ToConvergence(eqx.Module):
-    """Solver callable: LM to convergence (see :func:`to_convergence`)."""
+    """Solver callable: LM to convergence (see :func:`to_convergence`). ``max_iterations`` is
+    an array, not static: one compilation serves every limit."""
 
-    max_iterations: int = eqx.field(static=True, default=100)
+    max_iterations: jax.Array = eqx.field(default_factory=lambda: jnp.asarray(100), converter=jnp.asarray)
     xtol: float = eqx.field(static=True, default=XTOL)
 
     def __call__(self, chain: PoseChain, poses) -> LMResult:

@@ -83,9 +83,10 @@ class WindowState(eqx.Module):
 
     @classmethod
     def pack(cls, poses, ticks: Measurements, filled, prior_mean, prior_sqrt_info, count, damping,
-             terms: ChainTerms, waiting=False, num_fingers: int | None = -1) -> "WindowState":
+             terms: ChainTerms, waiting=False, fingers_open: bool = False) -> "WindowState":
         """Build the buffers from the parts (shapes as the properties'); ``ticks`` must carry
-        ``contact``. ``num_fingers`` defaults to the ticks' finger count."""
+        ``contact``. ``fingers_open``: the ticks hold no fingers yet and the first tick's
+        count is to be taken (``num_fingers`` None)."""
         N, F = poses.shape[0], ticks.finger_pos.shape[-2]
         link = lambda a: jnp.concatenate([jnp.zeros((1,) + a.shape[1:], a.dtype), a])  # noqa: E731
         slots = _pack(_slot_fields(F), {
@@ -96,7 +97,7 @@ class WindowState(eqx.Module):
             "link_cost": link(terms.link_cost)}, N)
         scalars = _pack(_SCALAR_FIELDS, {"prior_mean": prior_mean, "prior_sqrt_info": prior_sqrt_info,
                                          "count": count, "damping": damping, "waiting": waiting}, 1)[0]
-        return cls(slots, scalars, F if num_fingers == -1 else num_fingers)
+        return cls(slots, scalars, None if fingers_open else F)
 
     def _slots(self) -> dict:
         return _unpack(_slot_fields(self.num_fingers or 0), self.slots)
@@ -260,6 +261,15 @@ def window_step(params: Params, shape, state: WindowState, tick: Measurements, i
     return new_state, result.poses[-1]
 
 
+@partial(jax.jit, static_argnames=("structure", "iterations"))
+def window_step_from_leaves(leaves, structure, state: WindowState, tick: Measurements, iterations: int):
+    """:func:`window_step` with ``(params, shape)`` given as their pytree ``leaves`` (a tuple of
+    arrays) and ``structure`` (the static tree definition), what :meth:`WindowEstimator.step`
+    calls: passing arrays saves flattening the nested parameter modules on every tick."""
+    params, shape = jax.tree_util.tree_unflatten(structure, leaves)
+    return window_step(params, shape, state, tick, iterations)
+
+
 def _shifted_terms(chain: PoseChain, poses, previous: ChainTerms, first_robust, newest_robust, newest_link):
     """``chain.terms(poses)`` (N ≥ 2 slots) from the previous tick's terms, shifted by one:
     every slot but the first (whose prior may have changed) and the newest, and every link
@@ -305,13 +315,25 @@ class WindowEstimator:
     state it returns is a pytree (:class:`WindowState`).
     """
 
-    __slots__ = ("shape", "params", "size", "iterations")
+    __slots__ = ("_shape", "_params", "size", "iterations", "_leaves", "_structure")
 
     def __init__(self, shape, params: Params, *, size: int = 200, iterations: int = 2):
         if size < 1 or iterations < 1:
             raise ValueError(f"WindowEstimator needs size >= 1 and iterations >= 1; got {size}, {iterations}")
-        self.shape, self.params = shape, params
+        self._shape, self._params = shape, params
         self.size, self.iterations = int(size), int(iterations)
+        leaves, self._structure = jax.tree_util.tree_flatten((params, shape))
+        self._leaves = tuple(leaves)
+
+    @property
+    def shape(self):
+        """The object's :class:`jaxpush.Shape` (fixed: build a new estimator to change it)."""
+        return self._shape
+
+    @property
+    def params(self) -> Params:
+        """The :class:`jaxpush.Params` (fixed: build a new estimator to change them)."""
+        return self._params
 
     def __repr__(self):
         return (f"WindowEstimator(shape={getattr(self.shape, 'name', self.shape)!r}, size={self.size}, "
@@ -336,13 +358,13 @@ class WindowEstimator:
                 H=jnp.tile(jnp.eye(3), (N, 1, 1)), g=jnp.zeros((N, 3)), cost=jnp.zeros((N,)),
                 Haa=jnp.zeros((N - 1, 3, 3)), Hab=jnp.zeros((N - 1, 3, 3)), Hbb=jnp.zeros((N - 1, 3, 3)),
                 ga=jnp.zeros((N - 1, 3)), gb=jnp.zeros((N - 1, 3)), link_cost=jnp.zeros((N - 1,))),
-            waiting=waiting, num_fingers=None if num_fingers is None else int(num_fingers),
+            waiting=waiting, fingers_open=num_fingers is None,
         )
 
-    def _for_tick(self, state: WindowState, fingers: int, what: str) -> WindowState:
-        """``state``, its finger count fixed to ``fingers`` if still open; raises on a mismatch."""
+    def _with_fingers(self, state: WindowState, fingers: int) -> WindowState:
+        """``state`` with its finger count fixed to ``fingers`` if still open; raises on a mismatch."""
         if state.num_fingers is not None:
-            raise ValueError(f"WindowEstimator.{what}: the window holds {state.num_fingers} finger(s); got "
+            raise ValueError(f"WindowEstimator.step: the window holds {state.num_fingers} finger(s); got "
                              f"measurements with {fingers}")
         # only init leaves the count open, so the window is still empty: start it again with
         # the same pose (or still waiting for one) and the fingers of this tick
@@ -355,8 +377,8 @@ class WindowEstimator:
             raise ValueError(f"WindowEstimator.step expects one tick (finger_pos of shape (F, 2)); got "
                              f"{tick.finger_pos.shape}")
         if state.num_fingers != tick.finger_pos.shape[0]:
-            state = self._for_tick(state, tick.finger_pos.shape[0], "step")
-        return window_step(self.params, self.shape, state, tick, self.iterations)
+            state = self._with_fingers(state, tick.finger_pos.shape[0])
+        return window_step_from_leaves(self._leaves, self._structure, state, tick, self.iterations)
 
     def run(self, meas: Measurements, pose0=None) -> jax.Array:
         """Estimates (T, 3), one per tick of ``meas``, starting from ``pose0`` (3,) (None: the
