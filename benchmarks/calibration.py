@@ -54,7 +54,8 @@ def main(argv=None):
             batch.meas, batch.truth, batch.valid, shape, params, steps=steps,
             callback=lambda k, v, s, skipped: print(
                 f"  step {k:3d}: loss {v:9.3f}  " + " ".join(f"{n} x{m:.3g}" for n, m in s.as_dict().items())
-                + (f"  ({skipped} logs without a finite gradient left out)" if skipped else ""), flush=True))
+                + (f"  ({skipped} logs left out: smoother not converged or gradient not finite)" if skipped else ""),
+                flush=True))
         fit_s = time.perf_counter() - start
         test_runs, test_batch = load_mitpush_batch(test, 900)
         rows, estimators = {}, batched_estimators(shape)

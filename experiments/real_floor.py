@@ -1,4 +1,4 @@
-"""Why the window smoother stops near 0.5-0.6x the vision baseline on the real pushes.
+"""Why the window smoother stops near 0.6-0.7x the vision baseline on the real pushes.
 
 Five measurements on the hex, ellip1 and ellip3 files of the MIT pushing dataset, with the
 tag channel synthesised from motion capture as in ``benchmarks/real.py``:
