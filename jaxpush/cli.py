@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -93,22 +95,95 @@ def _demo(args) -> int:
     return 0
 
 
-def main(argv=None) -> int:
-    from jaxpush.costs.motion import MOTION_FORMS
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are one line on stderr, ``jaxpush: error: ...``, exit status 2."""
 
-    parser = argparse.ArgumentParser(prog="jaxpush", description=__doc__)
+    def error(self, message):
+        self.exit(2, f"jaxpush: error: {' '.join(str(message).split())}\n")
+
+
+def _int_at_least(low: int):
+    """An argparse type: an integer >= ``low`` (a one-line usage error otherwise)."""
+
+    def convert(text):
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {low}; got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {low}; got {value}")
+        return value
+
+    convert.__name__ = f"integer >= {low}"
+    return convert
+
+
+def _check_output_folder(out: Path) -> str | None:
+    """Create ``out`` if missing and check that a file can be written in it; the problem in words, or None."""
+    if out.exists() and not out.is_dir():
+        return f"--out {str(out)!r}: exists and is not a folder"
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        return f"--out {str(out)!r}: cannot create the output folder ({e.strerror or e})"
+    try:
+        fd, probe = tempfile.mkstemp(dir=out, prefix=".jaxpush-write-check-")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        return f"--out {str(out)!r}: the output folder is not writable ({e.strerror or e})"
+    return None
+
+
+def _check_demo_args(parser, args) -> None:
+    """Validate ``jaxpush demo``'s arguments, then the output folder (created if missing), before any work.
+
+    Calls ``parser.error`` (exit status 2, one line on stderr) for an unknown shape or surface
+    (listing the valid names, from :func:`jaxpush.shapes.names` and :data:`jaxpush.sim.SURFACES`)
+    or an output folder that cannot be created or written. The numeric ranges (``--window``,
+    ``--iterations`` >= 1, ``--seed`` >= 0) are checked when parsing.
+    """
+    from jaxpush import shapes
+    from jaxpush.sim import SURFACES
+
+    if args.shape not in shapes.names():
+        parser.error(f"--shape: unknown shape {args.shape!r}; choose from: {', '.join(shapes.names())}")
+    if args.surface not in SURFACES:
+        parser.error(f"--surface: unknown surface {args.surface!r}; choose from: {', '.join(sorted(SURFACES))}")
+    problem = _check_output_folder(Path(args.out))  # last: a rejected invocation leaves no folder behind
+    if problem:
+        parser.error(problem)
+
+
+def main(argv=None) -> int:
+    """Run the ``jaxpush`` command line (``argv`` defaults to ``sys.argv[1:]``); returns the exit status.
+
+    Usage errors (unknown command or option, an unknown shape or surface, a number out of
+    range, an output folder that cannot be created or written) print one line,
+    ``jaxpush: error: ...``, to stderr and raise ``SystemExit(2)``, before any simulation or
+    estimation starts and without writing output files.
+    """
+    from jaxpush import shapes
+    from jaxpush.costs.motion import MOTION_FORMS
+    from jaxpush.sim import SURFACES
+
+    parser = _Parser(prog="jaxpush", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     demo = sub.add_parser("demo", help="simulate the paper's standard procedure, run all estimators, print RMSE "
                                        "and latency, draw figures")
-    demo.add_argument("--out", default="jaxpush-demo", help="output folder (default: %(default)s)")
-    demo.add_argument("--shape", default="rect1", help="built-in shape (default: %(default)s)")
-    demo.add_argument("--surface", default="plywood", help="table surface: abs, delrin, plywood, pu (default: %(default)s)")
-    demo.add_argument("--seed", type=int, default=0)
-    demo.add_argument("--window", type=int, default=200, help="window size N (default: %(default)s)")
-    demo.add_argument("--iterations", type=int, default=2, help="LM iterations per tick (default: %(default)s)")
+    demo.add_argument("--out", default="jaxpush-demo", help="output folder, created if missing (default: %(default)s)")
+    demo.add_argument("--shape", default="rect1",
+                      help=f"built-in shape: {', '.join(shapes.names())} (default: %(default)s)")
+    demo.add_argument("--surface", default="plywood",
+                      help=f"table surface: {', '.join(sorted(SURFACES))} (default: %(default)s)")
+    demo.add_argument("--seed", type=_int_at_least(0), default=0, help="sensor seed, >= 0 (default: %(default)s)")
+    demo.add_argument("--window", type=_int_at_least(1), default=200, help="window size N, >= 1 (default: %(default)s)")
+    demo.add_argument("--iterations", type=_int_at_least(1), default=2,
+                      help="LM iterations per tick, >= 1 (default: %(default)s)")
     demo.add_argument("--motion-form", default="paper", choices=MOTION_FORMS)
     args = parser.parse_args(argv)
     if args.command == "demo":
+        _check_demo_args(demo, args)
         return _demo(args)
     return 2
 

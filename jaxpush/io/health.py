@@ -33,9 +33,22 @@ checks, with their thresholds in :class:`HealthSettings`:
     beyond ``force_limit`` when one is given. A sensor pinned at its range repeats the
     limit exactly; a live reading reaches its extreme once.
 
-Frozen, quantised, jumping or saturated force, and out-of-order timestamps, spoil a whole
-stream (``Fault.scope == "stream"``). Non-finite samples and gaps spoil the ticks that would
-use them (``scope == "ticks"``); duplicated samples are dropped (``scope == "samples"``).
+* **usable samples**: a stream with fewer than two usable samples (finite, with strictly
+  increasing timestamps: an entirely NaN stream, or one whose timestamps run backwards or
+  never advance) has *too few usable samples*;
+* **time overlap**: the streams with at least two usable samples must share a time span
+  (from the latest first usable sample to the earliest last one); otherwise there is *no
+  time overlap* and no tick can be aligned.
+
+Frozen, quantised, jumping or saturated force, out-of-order timestamps and too few usable
+samples spoil a whole stream (``Fault.scope == "stream"``). Non-finite samples and gaps
+spoil the ticks that would use them (``scope == "ticks"``); duplicated samples are dropped
+(``scope == "samples"``). No time overlap spoils the recording as a whole (``scope ==
+"recording"``; ``Fault.stream`` names the stream that starts after another one ends).
+
+None of the checks raises on faulty *values* (NaN, inf, reversed or repeated timestamps,
+disjoint streams): they are reported as faults. Only a malformed array (not ``N x 4`` with
+``N >= 2``, or not numeric) raises ``ValueError`` naming the stream.
 """
 
 from __future__ import annotations
@@ -53,13 +66,19 @@ FORCE_STREAMS = ("ft_wrench",)
 
 
 class SensorFault(ValueError):
-    """A recorded stream is faulty; ``faults`` lists the :class:`Fault` found, ``path`` the file."""
+    """A recorded stream is faulty; ``faults`` lists the :class:`Fault` found, ``path`` the file.
 
-    def __init__(self, path, faults):
+    The message names the file, then each fault's stream, kind and detail, then ``note``
+    (for instance why masking was not possible) when one is given.
+    """
+
+    def __init__(self, path, faults, note: str | None = None):
         self.path = None if path is None else str(path)
         self.faults = list(faults)
+        self.note = note
         where = self.path if self.path is not None else "<streams>"
-        super().__init__(f"{where}: " + "; ".join(f.describe() for f in self.faults))
+        tail = f" ({note})" if note else ""
+        super().__init__(f"{where}: " + "; ".join(f.describe() for f in self.faults) + tail)
 
 
 class SensorFaultWarning(UserWarning):
@@ -87,10 +106,12 @@ class Fault:
 
     - ``stream``: the array's name (``"ft_wrench"``, ...);
     - ``kind``: ``"non-finite"``, ``"duplicated timestamps"``, ``"out-of-order timestamps"``,
-      ``"gap"``, ``"frozen"``, ``"quantised"``, ``"implausible jumps"`` or ``"saturated"``;
+      ``"gap"``, ``"too few usable samples"``, ``"no time overlap"``, ``"frozen"``,
+      ``"quantised"``, ``"implausible jumps"`` or ``"saturated"``;
     - ``detail``: what was seen, in words and numbers;
     - ``scope``: what it spoils: ``"stream"`` (all of it), ``"ticks"`` (the ticks that would
-      use ``samples`` or fall inside ``intervals``) or ``"samples"`` (dropped, harmless);
+      use ``samples`` or fall inside ``intervals``), ``"samples"`` (dropped, harmless) or
+      ``"recording"`` (the streams cannot be aligned at all);
     - ``samples``: row indices of the offending samples in the stream as stored;
     - ``intervals``: ``(t_from, t_to)`` UNIX-time spans without usable data (gaps).
     """
@@ -111,8 +132,16 @@ class Fault:
                 "intervals": [[float(a), float(b)] for a, b in self.intervals]}
 
 
+MIN_USABLE = 2  # samples a stream needs to be held or interpolated at the ticks
+
+
 def _as_stream(name, array) -> np.ndarray:
-    a = np.asarray(array, dtype=np.float64)
+    """``array`` as an ``N x 4`` float64 array; ``ValueError`` naming the stream otherwise."""
+    try:
+        a = np.asarray(array, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError) as e:
+        raise ValueError(f"stream {name!r} must be an N x 4 numeric array [t, ., ., .]; it cannot be read as "
+                         f"float64 ({e})") from e
     if a.ndim != 2 or a.shape[1] != 4 or a.shape[0] < 2:
         raise ValueError(f"stream {name!r} must be an N x 4 array [t, ., ., .] with N >= 2; got shape {a.shape}")
     return a
@@ -255,6 +284,21 @@ def check_streams(streams, settings: HealthSettings | None = None) -> list[Fault
             faults.append(Fault(name, "gap", f"{gaps.size} gap(s) longer than {1e3 * s.max_gap_s:g} ms "
                                 f"(longest {1e3 * dt.max():.0f} ms)", "ticks",
                                 intervals=tuple((float(t[g]), float(t[g + 1])) for g in gaps)))
+        if t.size < MIN_USABLE:
+            faults.append(Fault(name, "too few usable samples", f"{t.size} of {len(a)} sample(s) usable (finite, with "
+                                f"strictly increasing timestamps); at least {MIN_USABLE} are needed", "stream"))
+    spans = {name: (float(a[kept[name], 0][0]), float(a[kept[name], 0][-1]))
+             for name, a in arrays.items() if np.count_nonzero(kept[name]) >= MIN_USABLE}
+    if len(spans) >= 2 and not min(b for _, b in spans.values()) > max(a for a, _ in spans.values()):
+        apart = {n: [m for m in spans if m != n and not (spans[n][0] < spans[m][1] and spans[m][0] < spans[n][1])]
+                 for n in spans}
+        fewest = min(len(spans) - 1 - len(v) for v in apart.values())  # overlapping partners of the odd one(s)
+        listed = ", ".join(f"{n} {a:.3f}..{b:.3f}" for n, (a, b) in spans.items())
+        for n in spans:
+            if len(spans) - 1 - len(apart[n]) == fewest:
+                faults.append(Fault(n, "no time overlap", f"its usable samples ({spans[n][0]:.3f}..{spans[n][1]:.3f} "
+                                    f"UNIX s) share no time with {', '.join(map(repr, apart[n]))}, so the streams have "
+                                    f"no common span to put ticks on (usable spans: {listed})", "recording"))
     tip = arrays.get("tip_pose")
     for name in FORCE_STREAMS:
         if name in arrays:

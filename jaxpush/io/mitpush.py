@@ -31,12 +31,16 @@ pose with :func:`jaxpush.sim.sensors.tag_at_ticks` (bias, noise, latency, dropou
 outliers of :class:`jaxpush.sim.sensors.TagSettings`), seeded by ``vision_seed``.
 
 **Health.** Every stream is checked first (:mod:`jaxpush.io.health`). Faults raise
-:class:`jaxpush.SensorFault` or, with ``on_fault="mask"``, are masked and reported.
+:class:`jaxpush.SensorFault` naming the file, the stream and the fault or, with
+``on_fault="mask"``, are masked and reported where they can be (see :func:`read_mitpush`).
+A file that cannot be parsed or lacks a well-formed field raises ``ValueError`` naming the
+file and the field; a missing file ``FileNotFoundError``.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import errno
 import json
 import math
 import os
@@ -48,8 +52,8 @@ import numpy as np
 
 from jaxpush import shapes as _shapes
 from jaxpush._json import jsonable
-from jaxpush.io.health import (STREAMS, Fault, HealthSettings, SensorFault, SensorFaultWarning, check_streams,
-                               clean_stream)
+from jaxpush.io.health import (MIN_USABLE, STREAMS, Fault, HealthSettings, SensorFault, SensorFaultWarning,
+                               check_streams, clean_stream)
 from jaxpush.measurements import Measurements
 from jaxpush.run import Run
 from jaxpush.resample import interpolate_poses, zero_order_hold_index
@@ -75,40 +79,142 @@ def mitpush_dir(surface: str = "abs") -> Path:
     return data_dir() / "mit-push" / surface
 
 
-def load_mitpush_arrays(path) -> dict[str, np.ndarray]:
-    """The three raw ``N x 4`` float64 arrays of an HDF5 (``.h5``/``.hdf5``) or JSON (``.json``) file."""
-    path = Path(path)
-    suffix = path.suffix.lower()
-    if suffix in (".h5", ".hdf5"):
+_JSON_TYPES = {dict: "object", list: "array", str: "string", bool: "boolean", int: "number", float: "number",
+               type(None): "null"}
+
+
+def _bad_field(path, key, what) -> ValueError:
+    return ValueError(f"{path}: field {key!r} must be an N x 4 numeric array of [t, a, b, c] rows with N >= 2; {what}")
+
+
+def _check_shape(path, key, a) -> np.ndarray:
+    if a.ndim != 2 or a.shape[1] != 4 or a.shape[0] < 2:
+        raise _bad_field(path, key, f"got shape {a.shape}")
+    return a
+
+
+def _json_field(path, key, value) -> np.ndarray:
+    """One JSON field as an ``N x 4`` float64 array (``null`` -> NaN); ``ValueError`` naming file and field."""
+    if not isinstance(value, list):
+        raise _bad_field(path, key, f"got a JSON {_JSON_TYPES.get(type(value), type(value).__name__)}")
+    for i, row in enumerate(value):
+        if not isinstance(row, list):
+            raise _bad_field(path, key, f"row {i} is a JSON {_JSON_TYPES.get(type(row), type(row).__name__)}, "
+                                        "not an array of 4 numbers")
+        if len(row) != 4:
+            raise _bad_field(path, key, f"row {i} has {len(row)} entries, not 4")
+        for x in row:
+            if x is not None and (isinstance(x, bool) or not isinstance(x, (int, float))):
+                raise _bad_field(path, key, f"row {i} holds {x!r} (a JSON "
+                                            f"{_JSON_TYPES.get(type(x), type(x).__name__)}), not a number or null")
+    try:
+        a = np.array([[np.nan if x is None else x for x in row] for row in value], dtype=np.float64)
+    except OverflowError as e:  # an integer beyond the float64 range
+        raise _bad_field(path, key, f"a value is out of the float64 range ({e})") from e
+    return _check_shape(path, key, a)
+
+
+def _load_json(path) -> dict[str, np.ndarray]:
+    try:
+        data = json.loads(path.read_bytes())
+    except (ValueError, RecursionError) as e:  # JSONDecodeError, UnicodeDecodeError: truncated, corrupt, not JSON
+        raise ValueError(f"{path}: not a valid JSON file ({e})") from e
+    if not isinstance(data, dict):  # a malformed file: ValueError like every other parse error
+        raise ValueError(f"{path}: the top level must be a JSON object with the fields "  # noqa: TRY004
+                         f"{list(STREAMS)}; got a JSON {_JSON_TYPES.get(type(data), type(data).__name__)}")
+    missing = [k for k in STREAMS if k not in data]
+    if missing:
+        raise ValueError(f"{path}: missing field(s) {missing}; found {sorted(data)} (expected {list(STREAMS)})")
+    return {k: _json_field(path, k, data[k]) for k in STREAMS}
+
+
+def _load_h5(path) -> dict[str, np.ndarray]:
+    try:
+        import h5py
+    except ImportError as e:  # pragma: no cover - depends on the environment
+        raise ImportError("reading .h5 files needs h5py: pip install 'jaxpush[io]'") from e
+    try:
+        f = h5py.File(path, "r")
+    except OSError as e:  # truncated, corrupt, not HDF5
+        raise ValueError(f"{path}: not a readable HDF5 file ({e})") from e
+    raw = {}
+    with f:
         try:
-            import h5py
-        except ImportError as e:  # pragma: no cover - depends on the environment
-            raise ImportError("reading .h5 files needs h5py: pip install 'jaxpush[io]'") from e
-        with h5py.File(path, "r") as f:
+            found = sorted(f.keys())
             missing = [k for k in STREAMS if k not in f]
-            if missing:
-                raise ValueError(f"{path}: missing array(s) {missing}; found {sorted(f.keys())}")
-            raw = {k: np.asarray(f[k][()], dtype=np.float64) for k in STREAMS}
-    elif suffix == ".json":
-        data = json.loads(path.read_text())
-        missing = [k for k in STREAMS if k not in data]
+        except (OSError, RuntimeError, KeyError) as e:
+            raise ValueError(f"{path}: corrupt HDF5 file, its top-level fields cannot be listed ({e})") from e
         if missing:
-            raise ValueError(f"{path}: missing array(s) {missing}; found {sorted(data)}")
-        raw = {k: np.array(data[k], dtype=np.float64) for k in STREAMS}  # null -> nan
-    else:
-        raise ValueError(f"{path}: unknown format {suffix!r} (expected .h5, .hdf5 or .json)")
-    for k, a in raw.items():
-        if a.ndim != 2 or a.shape[1] != 4 or a.shape[0] < 2:
-            raise ValueError(f"{path}: array {k!r} must be N x 4 with N >= 2; got shape {a.shape}")
+            raise ValueError(f"{path}: missing field(s) {missing}; found {found} (expected {list(STREAMS)})")
+        for k in STREAMS:
+            try:
+                obj = f[k]
+                if not isinstance(obj, h5py.Dataset):
+                    raise _bad_field(path, k, f"got an HDF5 {type(obj).__name__}")
+                if obj.dtype.kind not in "fiu":
+                    raise _bad_field(path, k, f"got an HDF5 dataset of dtype {obj.dtype}")
+                raw[k] = np.asarray(obj[()], dtype=np.float64)
+            except (OSError, RuntimeError, KeyError, TypeError) as e:  # truncated data, broken links
+                raise ValueError(f"{path}: field {k!r} cannot be read ({e})") from e
+            _check_shape(path, k, raw[k])
     return raw
 
 
+def _check_file(path) -> Path:
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(errno.ENOENT, f"no such file: {path}", str(path))
+    if path.is_dir():
+        raise IsADirectoryError(errno.EISDIR, f"a folder, not a recording file: {path}", str(path))
+    return path
+
+
+def load_mitpush_arrays(path) -> dict[str, np.ndarray]:
+    """The three raw ``N x 4`` float64 arrays of an HDF5 (``.h5``/``.hdf5``) or JSON (``.json``) file.
+
+    Values are not checked here (NaN, inf and any timestamps are returned as stored; see
+    :func:`jaxpush.io.check_streams`); the file's structure is. Raises
+
+    - ``FileNotFoundError`` naming the file when there is none (``IsADirectoryError`` for a folder);
+    - ``ValueError`` naming the file for an unknown suffix, a file that cannot be parsed
+      (truncated, corrupt, not JSON or not HDF5), a JSON top level that is not an object,
+      and, naming the field too, a missing field or a field that is not an ``N x 4`` numeric
+      array with ``N >= 2`` (JSON: a list of ``[t, a, b, c]`` rows of numbers or ``null``;
+      HDF5: a numeric dataset);
+    - ``ImportError`` for an HDF5 file when h5py is not installed.
+    """
+    path = _check_file(path)
+    suffix = path.suffix.lower()
+    if suffix in (".h5", ".hdf5"):
+        return _load_h5(path)
+    if suffix == ".json":
+        return _load_json(path)
+    raise ValueError(f"{path}: unknown format {suffix!r} (expected .h5, .hdf5 or .json)")
+
+
 def write_mitpush_json(arrays, path) -> Path:
-    """Write the JSON twin of a recording (``arrays``: a mapping of the three streams, or an .h5 path)."""
+    """Write the JSON twin of a recording (``arrays``: a mapping of the three streams, or an .h5 path).
+
+    Raises ``ValueError`` naming the stream when one is missing or is not a 2-D numeric array
+    with 4 columns (any values, NaN and inf included, are written as they are), and what
+    :func:`load_mitpush_arrays` raises when ``arrays`` is a path.
+    """
     if isinstance(arrays, (str, Path)):
         arrays = load_mitpush_arrays(arrays)
+    missing = [k for k in STREAMS if k not in arrays]
+    if missing:
+        raise ValueError(f"write_mitpush_json: missing stream(s) {missing}; got {sorted(arrays)}")
+    out = {}
+    for k in STREAMS:
+        try:
+            a = np.asarray(arrays[k], np.float64)
+        except (TypeError, ValueError, OverflowError) as e:
+            raise ValueError(f"write_mitpush_json: stream {k!r} is not a numeric array ({e})") from e
+        if a.ndim != 2 or a.shape[1] != 4:
+            raise ValueError(f"write_mitpush_json: stream {k!r} must be an N x 4 array; got shape {a.shape}")
+        out[k] = a.tolist()
     path = Path(path)
-    path.write_text(json.dumps({k: np.asarray(arrays[k], np.float64).tolist() for k in STREAMS}))
+    path.write_text(json.dumps(out))
     return path
 
 
@@ -130,6 +236,23 @@ def mitpush_files(root, shapes=None) -> list[Path]:
     if shapes is not None:
         files = [f for f in files if parse_name(f).get("shape") in set(shapes)]
     return files
+
+
+# faults that on_fault="mask" cannot mask, and why
+_UNMASKABLE_WHY = {
+    "no time overlap": "the streams share no time span to put ticks on",
+    "object_pose": "object_pose is the ground truth and the source of the synthesised vision",
+    "tip_pose": "tip_pose without usable samples leaves the finger positions unknown",
+}
+
+
+def _unmaskable(f: Fault) -> bool:
+    """Whether ``read_mitpush(on_fault="mask")`` must raise for ``f`` anyway."""
+    if f.scope == "recording":
+        return True
+    if f.scope != "stream":
+        return False
+    return f.stream == "object_pose" or (f.kind == "too few usable samples" and f.stream != "ft_wrench")
 
 
 def _ticks_after_bad_samples(t_ticks, a, keep, bad_rows):
@@ -167,8 +290,14 @@ def read_mitpush(path, vision_seed: int = 0, on_fault: str = "raise", tick_hz: f
         (vision invalid); the ground truth is interpolated across and the ticks listed in
         ``settings["truth_interpolated_ticks"]``;
       * duplicated samples are dropped (the first one is kept);
-      * an ``object_pose`` stream with out-of-order timestamps cannot be masked (it is the
-        ground truth and the source of vision): it raises even in mask mode.
+      * an ``ft_wrench`` stream with too few usable samples (entirely NaN, timestamps that
+        run backwards or never advance): masked like a spoilt force stream, and left out of
+        the span the ticks cover;
+      * these cannot be masked and raise :class:`jaxpush.SensorFault` even in mask mode
+        (the message says why): any stream-wide fault of ``object_pose`` (it is the ground
+        truth and the source of vision: out-of-order timestamps, too few usable samples), a
+        ``tip_pose`` stream with too few usable samples (no finger position to hold), and
+        streams that share no time span (``"no time overlap"``).
 
       Receive-time jitter (a sample at most ``health.reorder_tolerance_s`` late) is not a
       fault: the late sample is dropped and noted in ``settings["health"]["repairs"]``.
@@ -178,28 +307,52 @@ def read_mitpush(path, vision_seed: int = 0, on_fault: str = "raise", tick_hz: f
 
     The run has one finger (``F = 1``) of radius 4.75 mm (``run.finger_radius``); the
     contact flags are left to ``params.contact_threshold`` except where masked.
+
+    Raises ``FileNotFoundError`` naming a missing file (``IsADirectoryError`` for a folder);
+    ``ValueError`` naming the file (and the field) for a file that cannot be parsed or is
+    malformed (see :func:`load_mitpush_arrays`), for a file name without a known
+    ``shape=<name>`` field when ``shape`` is not given, and for bad arguments (``on_fault``,
+    ``tick_hz``, ``vision_seed``); ``TypeError`` for a ``shape``, ``tag_settings`` or
+    ``health`` of the wrong type; :class:`jaxpush.SensorFault` (a ``ValueError``) naming
+    the file, the stream and the fault as described above. Faulty values never surface as
+    ``IndexError``, ``ZeroDivisionError`` or a numpy error.
     """
     if on_fault not in ON_FAULT:
         raise ValueError(f"on_fault must be one of {ON_FAULT}; got {on_fault!r}")
-    if not tick_hz > 0:
-        raise ValueError(f"tick_hz must be positive; got {tick_hz}")
-    path = Path(path)
+    if isinstance(tick_hz, bool) or not isinstance(tick_hz, (int, float, np.integer, np.floating)) \
+            or not (math.isfinite(tick_hz) and tick_hz > 0):
+        raise ValueError(f"tick_hz must be a positive finite number; got {tick_hz!r}")
+    if isinstance(vision_seed, bool) or not isinstance(vision_seed, (int, np.integer)) or vision_seed < 0:
+        raise ValueError(f"vision_seed must be an integer >= 0; got {vision_seed!r}")
+    tag = TagSettings() if tag_settings is None else tag_settings
+    hs = HealthSettings() if health is None else health
+    if not isinstance(tag, TagSettings):
+        raise TypeError(f"tag_settings must be a jaxpush.sim.sensors.TagSettings; got {type(tag).__name__}")
+    if not isinstance(hs, HealthSettings):
+        raise TypeError(f"health must be a jaxpush.io.HealthSettings; got {type(hs).__name__}")
+    path = _check_file(path)
     fields = parse_name(path)
     if shape is None:
         if "shape" not in fields:
             raise ValueError(f"{path}: no 'shape=<name>' field in the file name; pass shape=")
+        if fields["shape"] not in _shapes.names():
+            raise ValueError(f"{path}: unknown shape {fields['shape']!r} in the file name's 'shape' field; known "
+                             f"shapes: {', '.join(_shapes.names())} (or pass shape=)")
         shape = fields["shape"]
     shape = _shapes.get(shape) if isinstance(shape, str) else shape
-    tag = TagSettings() if tag_settings is None else tag_settings
-    hs = HealthSettings() if health is None else health
+    if not isinstance(shape, _shapes.Shape):
+        raise TypeError(f"shape must be a jaxpush.Shape or a built-in shape name; got {type(shape).__name__}")
 
     raw = load_mitpush_arrays(path)
     faults = check_streams(raw, hs)
-    unmaskable = [f for f in faults if f.stream == "object_pose" and f.scope == "stream"]
     if faults and on_fault == "raise":
         raise SensorFault(path, faults)
+    unmaskable = [f for f in faults if _unmaskable(f)]
     if unmaskable:
-        raise SensorFault(path, unmaskable)
+        spoilt = {f.stream for f in unmaskable}
+        context = [f for f in faults if f.stream in spoilt and f not in unmaskable]
+        raise SensorFault(path, unmaskable + context, note="on_fault='mask' cannot mask this: " + "; ".join(
+            sorted({_UNMASKABLE_WHY[f.kind if f.kind in _UNMASKABLE_WHY else f.stream] for f in unmaskable})))
 
     kept, repairs = {}, []
     for name in STREAMS:
@@ -207,19 +360,23 @@ def read_mitpush(path, vision_seed: int = 0, on_fault: str = "raise", tick_hz: f
         kept[name] = keep
         if info["jitter"]:
             a = raw[name]
-            back = max(float(np.max(a[:i, 0]) - a[i, 0]) for i in info["jitter"])
+            back = max(float(np.nanmax(a[:i, 0]) - a[i, 0]) for i in info["jitter"])
             repairs.append({"stream": name, "repair": "dropped late sample(s) (receive-time jitter)",
                             "rows": info["jitter"], "max_late_ms": 1e3 * back})
+    # a stream without usable samples (only ft_wrench can be masked so) does not bound the ticks
+    usable = [n for n in STREAMS if np.count_nonzero(kept[n]) >= MIN_USABLE]
 
-    t0 = max(float(raw[n][kept[n], 0][0]) for n in STREAMS)
-    t1 = min(float(raw[n][kept[n], 0][-1]) for n in STREAMS)
-    if not t1 > t0:
-        raise SensorFault(path, [Fault("all", "no overlap", "the three streams share no time span", "stream")])
+    t0 = max(float(raw[n][kept[n], 0][0]) for n in usable)
+    t1 = min(float(raw[n][kept[n], 0][-1]) for n in usable)
+    if not t1 > t0:  # pragma: no cover - check_streams reports it first ("no time overlap")
+        raise SensorFault(path, [Fault("all", "no time overlap", "the streams share no time span", "recording")])
     T = int(math.floor((t1 - t0) * tick_hz + 1e-9)) + 1
     t = np.arange(T) / tick_hz  # relative to t0
     rel = {n: raw[n][:, 0] - t0 for n in STREAMS}
 
     def held(name):
+        if name not in usable:  # ft_wrench without usable samples: masked below, zeros here
+            return np.zeros((T, 4))
         keep = kept[name]
         idx = zero_order_hold_index(t, rel[name][keep])
         assert idx.min() >= 0  # every stream starts at or before the first tick
@@ -258,6 +415,8 @@ def read_mitpush(path, vision_seed: int = 0, on_fault: str = "raise", tick_hz: f
                            if f.stream in ("ft_wrench", "tip_pose") else "not maskable")
         elif f.scope == "samples":
             d["masked"] = f"{len(f.samples)} duplicated sample(s) dropped"
+        elif f.stream in ("ft_wrench", "tip_pose") and stream_masked[f.stream]:
+            d["masked"] = "finger_force zeroed and contact False at every tick (the whole stream is masked)"
         elif f.stream == "object_pose":
             d["masked"] = (f"no tag frames captured over {int(tick_mask[f.stream].sum())} tick(s); "
                            "truth interpolated across")
