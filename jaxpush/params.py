@@ -28,6 +28,10 @@ PAPER_STATIONARY_SIGMAS = (0.114 * MM, 0.128 * MM, 1.29 * DEG)  # per tick, the 
 PUSHING_STATIONARY_SIGMAS = (1.0 * MM, 1.12 * MM, 0.5 * DEG)  # per tick, jaxpush's default
 VISION_SIGMAS = (4.80 * MM, 2.69 * MM, 2.95 * DEG)  # the authors' AprilTag noise
 VISION_CORRELATIONS = {(0, 2): 0.30, (1, 2): 0.21}
+# The largest force a fingertip sensor reports, per sample: the ±50 N (Fx, Fy) range of the
+# largest calibration of the ATI Nano17, the class of sensor used in pushing experiments
+# (the MIT pushes peak at 3-15 N). Beyond it a sample is a sensor fault, not a push.
+MAX_FORCE = 50.0
 
 
 def _scalar(name, value) -> jax.Array:
@@ -53,14 +57,17 @@ class Params(eqx.Module):
 
     Constants (scalars ``()``):
 
-    - ``pressure_constant``: limit-surface constant ``c = m_max / f_max`` (m), > 0.
-    - ``finger_radius`` (m), ≥ 0; ``contact_threshold`` (N), ≥ 0: contact when ``‖f‖ ≥ τ``.
+    - ``pressure_constant``: limit-surface constant ``c = m_max / f_max`` (m), in (0, 1].
+    - ``finger_radius`` (m), in [0, 0.1]; ``contact_threshold`` (N), ≥ 0: contact when ``‖f‖ ≥ τ``.
     - ``contact_gate`` (m), > 0: a finger's contact counts only while the finger is near the
       object at the pose being evaluated, so force on a finger far from the object (a false
       contact, a bumped sensor) is ignored instead of dragging the estimate: in the contact
       cost while ``|sd(p) − r| ≤ gate``, in the motion cost while the finger is within
       ``gate`` of the circle that circumscribes the polygon (``inf``: no gate; the gate
       itself has no gradient).
+    - ``max_force`` (N), > ``contact_threshold``: the plausibility bound on one force sample.
+      A finger whose force is larger (or not finite) at a tick is a sensor fault: the
+      estimators mask that finger at that tick (no contact, no motion input) and count it.
     - ``motion_form`` (static): ``"paper"`` or ``"safe"`` (``jaxpush/costs/motion.py``).
 
     The constructor checks every field (concrete values only: inside ``jit``/``grad`` the
@@ -77,10 +84,11 @@ class Params(eqx.Module):
     finger_radius: jax.Array
     contact_threshold: jax.Array
     contact_gate: jax.Array
+    max_force: jax.Array
     motion_form: str = eqx.field(static=True)
 
     def __init__(self, *, vision, contact, motion, stationary, initial, pressure_constant, finger_radius,
-                 contact_threshold, contact_gate, motion_form="paper"):
+                 contact_threshold, contact_gate, max_force=MAX_FORCE, motion_form="paper"):
         for name, model in zip(NOISE_FIELDS, (vision, contact, motion, stationary, initial)):
             if not isinstance(model, NoiseModel):
                 raise ValueError(f"Params.{name} must be a jaxpush.NoiseModel; got {type(model).__name__}")
@@ -93,17 +101,24 @@ class Params(eqx.Module):
         self.finger_radius = _scalar("finger_radius", finger_radius)
         self.contact_threshold = _scalar("contact_threshold", contact_threshold)
         self.contact_gate = _scalar("contact_gate", contact_gate)
+        self.max_force = _scalar("max_force", max_force)
         if motion_form not in MOTION_FORMS:
             raise ValueError(f"Params.motion_form must be one of {MOTION_FORMS}; got {motion_form!r}")
         self.motion_form = motion_form
-        checks = (("pressure_constant", lambda v: v > 0, "> 0 (m)"),
-                  ("finger_radius", lambda v: 0 <= v < np.inf, "finite and >= 0 (m)"),
+        # upper bounds catch lengths given in mm: no fingertip or pushed object is metres wide
+        checks = (("pressure_constant", lambda v: 0 < v <= 1.0, "> 0 and <= 1 (m; a length given in mm?)"),
+                  ("finger_radius", lambda v: 0 <= v <= 0.1, "finite, >= 0 and <= 0.1 (m; a radius in mm?)"),
                   ("contact_threshold", lambda v: 0 <= v < np.inf, "finite and >= 0 (N)"),
-                  ("contact_gate", lambda v: v > 0, "> 0 (m; inf for no gate)"))
+                  ("contact_gate", lambda v: v > 0, "> 0 (m; inf for no gate)"),
+                  ("max_force", lambda v: v > 0, "> 0 (N; inf for no bound)"))
         for name, ok, rule in checks:
             value = getattr(self, name)
             if is_concrete(value) and not ok(float(value)):
                 raise ValueError(f"Params.{name} must be {rule}; got {float(value)}")
+        if (is_concrete(self.max_force) and is_concrete(self.contact_threshold)
+                and not float(self.max_force) > float(self.contact_threshold)):
+            raise ValueError(f"Params.max_force must exceed contact_threshold ({float(self.contact_threshold)} N), "
+                             f"or no force could count as contact; got {float(self.max_force)}")
 
     def replace(self, **fields) -> "Params":
         """A copy with ``fields`` replaced (checked like the constructor)."""
@@ -134,7 +149,7 @@ class Params(eqx.Module):
 
     @classmethod
     def default(cls, shape=None, *, motion_form: str = "paper", finger_radius: float = 3.125 * MM,
-                contact_threshold: float = 0.4, contact_gate: float = 30 * MM,
+                contact_threshold: float = 0.4, contact_gate: float = 30 * MM, max_force: float = MAX_FORCE,
                 stationary_sigmas=PUSHING_STATIONARY_SIGMAS) -> "Params":
         """The authors' reference values (``docs/design.md``), except the stationary prior.
 
@@ -164,6 +179,7 @@ class Params(eqx.Module):
             finger_radius=finger_radius,
             contact_threshold=contact_threshold,
             contact_gate=contact_gate,
+            max_force=max_force,
             motion_form=motion_form,
         )
 

@@ -97,6 +97,6 @@ def test_fit_lowers_the_loss_from_a_bad_start(logs):
 
 def test_fit_rejects_bad_shapes(logs):
     shape, params, meas, truth, valid = logs
-    with pytest.raises(ValueError, match="truth must be"):
+    with pytest.raises(ValueError, match="truth must have shape"):
         fit_noise_scales(meas, truth[0], valid, shape, params, steps=1)
 

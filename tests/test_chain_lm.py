@@ -23,7 +23,7 @@ def problem():
     shape, log = short_log(num_pushes=1, push_ticks=14, gap_ticks=2)
     params = jaxpush.Params.default(shape, motion_form="safe")
     params = params.replace(contact=params.contact.with_huber(3.0))
-    meas = prepare(log.measurements[:T], params)
+    meas = prepare(log.measurements[:T], params)[0]
     truth = jnp.asarray(log.truth[:T])
     const = GraphConstants(params, shape, truth[0], params.initial.sqrt_info)
     chain = build_chain(meas, jnp.ones(T), jnp.arange(T) == 0, truth, const)
@@ -163,6 +163,9 @@ def test_smooth_reports_and_throws_on_its_status(problem):
     with pytest.raises(Exception, match="did not converge: iteration cap"):
         jax.block_until_ready(jitted(meas))
     nan_init = jnp.asarray(log.truth[:T]).at[4, 1].set(jnp.nan)
-    bad = jaxpush.smooth(meas, shape, params, init=nan_init)
+    with pytest.raises(ValueError, match="init must be finite"):  # caught before the solve when concrete
+        jaxpush.smooth(meas, shape, params, init=nan_init)
+    # traced, it reaches the solver, which reports it
+    bad = jax.jit(lambda x: jaxpush.smooth(meas, shape, params, init=x))(nan_init)
     assert bad.status == "non-finite"
     np.testing.assert_array_equal(jaxpush.smooth(meas, shape, params, throw=True).poses, ok.poses)

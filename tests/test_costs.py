@@ -139,7 +139,7 @@ def test_total_cost_reference_equals_the_solvers_graph(form="paper"):
     shape, log = short_log(num_pushes=1, push_ticks=14, gap_ticks=2)
     T = 30
     params = jaxpush.Params.default(shape, motion_form=form)
-    meas = prepare(log.measurements[:T], params)
+    meas = prepare(log.measurements[:T], params)[0]
     force = np.asarray(meas.finger_force).copy()
     pos = np.asarray(meas.finger_pos).copy()
     pos[5, 1] += 0.2  # a finger far from the object, pressed: the contact gate removes it

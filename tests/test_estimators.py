@@ -56,7 +56,7 @@ def test_marginalisation_is_exact_on_a_linear_gaussian_chain(linear):
     # ... and its covariance the batch marginal at the last pose
     @jax.jit
     def batch_marginal(m, poses):
-        chain = build_chain(prepare(m, params), jnp.ones(T), jnp.arange(T) == 0, poses,
+        chain = build_chain(prepare(m, params)[0], jnp.ones(T), jnp.arange(T) == 0, poses,
                             GraphConstants(params, shape, pose0, params.initial.sqrt_info))
         D, B, _, _ = chain.linearize(poses)
         return blocktri.marginal_covariances(D, B)[-1]

@@ -43,7 +43,7 @@ def test_nan_in_masked_vision_is_allowed_and_never_reaches_the_graph():
     kwargs["vision_valid"][2] = False
     meas = jaxpush.Measurements(**kwargs)
     from jaxpush.solvers.pushing_graph import prepare
-    assert np.all(np.isfinite(prepare(meas, jaxpush.Params.default()).vision_pose))
+    assert np.all(np.isfinite(prepare(meas, jaxpush.Params.default())[0].vision_pose))
 
 
 def test_contact_derived_from_threshold_and_indexing():
@@ -139,7 +139,7 @@ def test_bad_noise_models_name_the_cost_and_the_field(make, message):
 @pytest.mark.parametrize("field,value,message", [
     ("pressure_constant", 0.0, "pressure_constant must be > 0"),
     ("pressure_constant", np.array([0.03, 0.03]), "pressure_constant must be a scalar"),
-    ("finger_radius", -1e-3, "finger_radius must be finite and >= 0"),
+    ("finger_radius", -1e-3, "finger_radius must be finite, >= 0"),
     ("contact_threshold", np.nan, "contact_threshold must be finite and >= 0"),
     ("contact_gate", 0.0, "contact_gate must be > 0"),
     ("motion_form", "ratio", "motion_form must be one of"),

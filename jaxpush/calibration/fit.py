@@ -62,10 +62,29 @@ class NoiseScales(eqx.Module):
         return out
 
 
+def _check_axes(where, meas, truth, valid, *, batched: bool):
+    """``ValueError`` naming the argument unless ``meas`` (B, T ticks; or T if not
+    ``batched``), ``truth`` (B, T, 3) and ``valid`` (B, T) share their batch and time axes."""
+    lead = "(B, T" if batched else "(T"
+    if not isinstance(meas, Measurements):
+        raise TypeError(f"{where}: meas must be a jaxpush.Measurements; got {type(meas).__name__}")
+    axes = meas.vision_pose.shape[:-1]
+    if len(axes) != (2 if batched else 1):
+        raise ValueError(f"{where}: meas must have axes {lead}) (vision_pose {lead}, 3)); got vision_pose "
+                         f"{meas.vision_pose.shape}")
+    if truth.shape != axes + (3,):
+        raise ValueError(f"{where}: truth must have shape {axes + (3,)} to match meas {lead}); got {truth.shape}")
+    if valid.shape != axes:
+        raise ValueError(f"{where}: valid must have shape {axes} to match meas {lead}); got {valid.shape}")
+    if valid.dtype != jnp.bool_:
+        raise ValueError(f"{where}: valid must be booleans (False on padding); got dtype {valid.dtype}")
+
+
 def tracking_loss_and_status(params: Params, meas: Measurements, truth, valid, shape, *,
                              units=(1.0 * MM, 1.0 * DEG)):
     """:func:`tracking_loss` () and whether the smoother converged () bool: only then is the
     implicit gradient the gradient of the loss."""
+    _check_axes("tracking_loss", meas, jnp.asarray(truth), jnp.asarray(valid), batched=False)
     result = smooth(meas, shape, params)
     err = pose_difference(result.poses, truth)
     per_tick = jnp.sum((err[:, :2] / units[0]) ** 2, axis=-1) + (err[:, 2] / units[1]) ** 2
@@ -105,9 +124,7 @@ def fit_noise_scales(meas: Measurements, truth, valid, shape, params: Params, *,
     ``FloatingPointError`` is raised.
     """
     truth, valid = jnp.asarray(truth, jnp.float64), jnp.asarray(valid)
-    if truth.ndim != 3 or truth.shape[-1] != 3 or valid.shape != truth.shape[:2]:
-        raise ValueError(f"fit_noise_scales: truth must be (B, T, 3) and valid (B, T); got {truth.shape}, "
-                         f"{valid.shape}")
+    _check_axes("fit_noise_scales", meas, truth, valid, batched=True)
 
     per_log = jax.jit(jax.vmap(jax.value_and_grad(
         lambda s, m, x, v: tracking_loss_and_status(s.apply(params), m, x, v, shape), has_aux=True),

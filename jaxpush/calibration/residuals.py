@@ -12,7 +12,7 @@ from jaxpush.solvers.pushing_graph import prepare
 
 @jax.jit
 def _evaluate(truth, meas, shape, params):
-    return factors.evaluate(truth, prepare(meas, params), shape, params)
+    return factors.evaluate(truth, prepare(meas, params)[0], shape, params)
 
 
 def residuals_at_truth(run, params) -> dict:

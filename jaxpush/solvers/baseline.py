@@ -12,12 +12,13 @@ def vision_baseline(meas: Measurements) -> jax.Array:
     """Pose estimate (T, 3): the most recent valid tag pose at every tick.
 
     Ticks before the first valid tag take the first valid one (documented degradation).
-    Raises ``ValueError`` if the log has no valid tag pose at all (when concrete).
+    Tag poses that are not finite count as missing (so a traced NaN cannot propagate).
+    Raises ``ValueError`` for an empty log or, when concrete, one with no valid tag pose.
     """
-    valid = meas.vision_valid
+    T = meas.require_log("vision_baseline")
+    valid = meas.vision_valid & jnp.all(jnp.isfinite(meas.vision_pose), axis=-1)
     if is_concrete(valid) and not bool(np.any(np.asarray(valid))):
         raise ValueError("vision_baseline: the log has no valid tag pose")
-    T = valid.shape[0]
     latest = jax.lax.cummax(jnp.where(valid, jnp.arange(T), -1))
     first = jnp.argmax(valid)
     return meas.vision_pose[jnp.where(latest < 0, first, latest)]

@@ -7,26 +7,31 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxpush._tracing import is_concrete
 from jaxpush.measurements import Measurements
 from jaxpush.params import Params
+from jaxpush.solvers.arguments import as_pose, check_log_arguments
 from jaxpush.solvers.baseline import vision_baseline
-from jaxpush.solvers.ekf import ekf
+from jaxpush.solvers.ekf import _ekf
 from jaxpush.solvers.implicit import solve_implicit
 from jaxpush.solvers.lm import CONVERGED, REASONS, ToConvergence
 from jaxpush.solvers.pushing_graph import GraphConstants, build_chain, prepare
 
 
 class SmoothResult(eqx.Module):
-    """``poses`` (T, 3) (m, m, rad), final robust ``cost`` (), LM ``iterations`` (), and the
+    """``poses`` (T, 3) (m, m, rad), final robust ``cost`` (), LM ``iterations`` (), the
     solver's status: ``converged`` () bool and ``reason`` () int32, an index into
     ``jaxpush.solvers.lm.REASONS`` ("converged", "iteration cap", "damping saturated",
-    "non-finite"); :attr:`status` gives it as a string."""
+    "non-finite"), which :attr:`status` gives as a string; and ``masked`` () int32, the
+    measurement entries (tag poses, fingers at a tick) left out as sensor faults: not
+    finite, or a force beyond ``Params.max_force``."""
 
     poses: jax.Array
     cost: jax.Array
     iterations: jax.Array
     converged: jax.Array
     reason: jax.Array
+    masked: jax.Array
 
     @property
     def status(self) -> str:
@@ -47,23 +52,27 @@ def initial_trajectory(meas: Measurements, shape, params: Params, init=None):
     T = meas.vision_pose.shape[-2]
     if init is None:
         pose0 = vision_baseline(meas)[0]
-        return ekf(meas, shape, params, pose0=pose0), pose0
+        return _ekf(meas, shape, params, pose0), pose0
     init = jnp.asarray(init, jnp.float64)
     if init.shape == (3,):
+        init = as_pose(init, "init", "smooth")
         return jnp.tile(init, (T, 1)), init
     if init.shape != (T, 3):
         raise ValueError(f"smooth: init must have shape (3,) or ({T}, 3); got {init.shape}")
+    if is_concrete(init) and not np.isfinite(np.asarray(init)).all():
+        raise ValueError("smooth: init must be finite")
     return init, init[0]
 
 
 @jax.jit
 def _smooth(meas, shape, params, init, pose0, solver):
-    meas = prepare(meas, params)
+    meas, masked = prepare(meas, params)
     T = init.shape[0]
     const = GraphConstants(params, shape, pose0, params.initial.sqrt_info)
     chain = build_chain(meas, jnp.ones(T), jnp.arange(T) == 0, init, const)
     result = solve_implicit(chain, init, solver)
-    return SmoothResult(result.poses, chain.cost(result.poses), result.iterations, result.converged, result.reason)
+    return SmoothResult(result.poses, chain.cost(result.poses), result.iterations, result.converged, result.reason,
+                        jnp.sum(masked))
 
 
 def smooth(meas: Measurements, shape, params: Params, *, init=None, max_iterations: int = 100,
@@ -85,6 +94,7 @@ def smooth(meas: Measurements, shape, params: Params, *, init=None, max_iteratio
     NaN. Differentiable w.r.t. ``params``, ``shape`` and ``meas`` (implicit function
     theorem at the solution) and ``vmap``-able over a batch of logs of equal length.
     """
+    check_log_arguments("smooth", meas, params)
     init, pose0 = initial_trajectory(meas, shape, params, init)
     result = _smooth(meas, shape, params, init, pose0, ToConvergence(max_iterations))
     if throw:

@@ -18,6 +18,7 @@ from jaxpush.geometry import rotation
 from jaxpush.measurements import Measurements
 from jaxpush.noise import huber_sqrt_weight
 from jaxpush.params import Params
+from jaxpush.solvers.arguments import as_pose, check_log_arguments
 from jaxpush.solvers.baseline import vision_baseline
 from jaxpush.solvers.pushing_graph import GraphConstants, prepare, whitened_rows
 
@@ -57,7 +58,7 @@ def _ekf_tick(carry, tick, const, Q):
 
 @jax.jit
 def _ekf(meas, shape, params, pose0):
-    meas = prepare(meas, params)
+    meas, _ = prepare(meas, params)  # faults masked (documented in ekf)
     const = GraphConstants(params, shape, pose0, params.initial.sqrt_info)
     cov0 = params.initial.covariance
     (process,) = kinds(role="process")
@@ -66,7 +67,10 @@ def _ekf(meas, shape, params, pose0):
 
 
 def ekf(meas: Measurements, shape, params: Params, *, pose0=None) -> jax.Array:
-    """EKF estimates (T, 3). ``pose0`` (3,) defaults to the first valid tag pose."""
-    if pose0 is None:
-        pose0 = vision_baseline(meas)[0]
-    return _ekf(meas, shape, params, jnp.asarray(pose0, jnp.float64))
+    """EKF estimates (T, 3). ``pose0`` (3,) defaults to the first valid tag pose.
+
+    Sensor faults (tag poses or finger data not finite, forces beyond ``params.max_force``)
+    are masked, as in :func:`jaxpush.smooth`, whose result counts them."""
+    check_log_arguments("ekf", meas, params)
+    pose0 = vision_baseline(meas)[0] if pose0 is None else as_pose(pose0, "pose0", "ekf")
+    return _ekf(meas, shape, params, pose0)

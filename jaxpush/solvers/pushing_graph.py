@@ -50,12 +50,15 @@ class GraphConstants(eqx.Module):
     prior_sqrt_info: jax.Array
 
 
-def prepare(meas: Measurements, params: Params) -> Measurements:
-    """Measurements ready for the graph: contact flags filled in from ``params.contact_threshold``
-    where absent, and masked-out tag poses zeroed (so no NaN can leak through a mask)."""
-    meas = meas.with_contact(params.contact_threshold)
-    valid = meas.vision_valid[..., None]
-    return eqx.tree_at(lambda m: m.vision_pose, meas, jnp.where(valid, meas.vision_pose, 0.0))
+def prepare(meas: Measurements, params: Params) -> tuple[Measurements, jax.Array]:
+    """Measurements ready for the graph, and the number of entries masked as faults.
+
+    Contact flags are filled in from ``params.contact_threshold`` where absent; then tag
+    poses that are not finite are marked missing, and fingers whose data are not finite or
+    whose force exceeds ``params.max_force`` are taken out of their tick
+    (:meth:`Measurements.without_faults`); masked values are zeroed, so no NaN can leak
+    through a mask, concrete or traced. ``masked`` has the shape of ``vision_valid``."""
+    return meas.with_contact(params.contact_threshold).without_faults(params.max_force)
 
 
 def whitened_rows(kind: FactorKind, poses, tick: Measurements, const: GraphConstants, weight):

@@ -19,11 +19,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxpush._precision import require_float64
+from jaxpush.geometry import pose_difference
 from jaxpush.measurements import Measurements
 from jaxpush.params import Params
 from jaxpush.solvers import blocktri
 from jaxpush.solvers.baseline import vision_baseline
+from jaxpush.solvers.arguments import as_pose, check_log_arguments
 from jaxpush.solvers.chain import ChainTerms, PoseChain
+from jaxpush.solvers.health import DIVERGED, NON_FINITE, OK, RELOCALISED, RESET, WAITING, Health, Recovery
 from jaxpush.solvers.implicit import solve_implicit
 from jaxpush.solvers.lm import FixedIterations
 from jaxpush.solvers.pushing_graph import GraphConstants, build_chain, prepare
@@ -45,6 +49,11 @@ def _slot_fields(num_fingers: int):
 
 _SCALAR_FIELDS = (("prior_mean", (3,)), ("prior_sqrt_info", (3, 3)), ("count", ()), ("damping", ()),
                   ("waiting", ()))
+# the health record (jaxpush.solvers.health) and the relocalisation detector's memory: how
+# many consecutive tag frames disagreed with the estimate, and the newest of them
+_HEALTH_FIELDS = (("status", ()), ("fresh", ()), ("last_fault", ()), ("rejected", ()), ("in_a_row", ()),
+                  ("resets", ()), ("relocalisations", ()), ("masked", ()), ("gated", ()), ("outlying", ()),
+                  ("outlier_pose", (3,)))
 
 
 def _pack(fields, values: dict, rows: int) -> jax.Array:
@@ -68,12 +77,13 @@ class WindowState(eqx.Module):
 
     ``slots`` (N, K) holds, per slot (oldest first), the pose, the tick's measurements, the
     filled flag and the normal-equation terms at the pose (reused by the next tick);
-    ``scalars`` (15,) the pose prior on the oldest filled slot (mean (3,), square-root
+    ``scalars`` (30,) the pose prior on the oldest filled slot (mean (3,), square-root
     information (3, 3)), the number of ticks in the window so far, the LM damping and
-    whether the window still waits for its first tag pose. Read them through the
+    whether the window still waits for its first tag pose, and the health record. Read them through the
     properties: ``poses`` (N, 3), ``ticks`` (N ticks), ``filled`` (N,) bool, ``prior_mean``
     (3,), ``prior_sqrt_info`` (3, 3), ``count`` (), ``damping`` (), ``started`` () bool,
-    ``terms`` (:class:`ChainTerms`), ``newest_pose`` (3,) and ``newest_covariance`` (3, 3).
+    ``terms`` (:class:`ChainTerms`), ``newest_pose`` (3,), ``newest_covariance`` (3, 3) and
+    ``health`` (:class:`jaxpush.solvers.health.Health`: is the newest pose fresh, faults).
     ``num_fingers`` (static) is None until the first tick has fixed it.
     """
 
@@ -83,10 +93,12 @@ class WindowState(eqx.Module):
 
     @classmethod
     def pack(cls, poses, ticks: Measurements, filled, prior_mean, prior_sqrt_info, count, damping,
-             terms: ChainTerms, waiting=False, fingers_open: bool = False) -> "WindowState":
+             terms: ChainTerms, waiting=False, fingers_open: bool = False, health: dict | None = None
+             ) -> "WindowState":
         """Build the buffers from the parts (shapes as the properties'); ``ticks`` must carry
         ``contact``. ``fingers_open``: the ticks hold no fingers yet and the first tick's
-        count is to be taken (``num_fingers`` None)."""
+        count is to be taken (``num_fingers`` None). ``health``: the health fields (zero
+        counters and status ``waiting``/``ok`` if None)."""
         N, F = poses.shape[0], ticks.finger_pos.shape[-2]
         link = lambda a: jnp.concatenate([jnp.zeros((1,) + a.shape[1:], a.dtype), a])  # noqa: E731
         slots = _pack(_slot_fields(F), {
@@ -95,15 +107,28 @@ class WindowState(eqx.Module):
             "filled": filled, "H": terms.H, "g": terms.g, "cost": terms.cost, "Haa": link(terms.Haa),
             "Hab": link(terms.Hab), "Hbb": link(terms.Hbb), "ga": link(terms.ga), "gb": link(terms.gb),
             "link_cost": link(terms.link_cost)}, N)
-        scalars = _pack(_SCALAR_FIELDS, {"prior_mean": prior_mean, "prior_sqrt_info": prior_sqrt_info,
-                                         "count": count, "damping": damping, "waiting": waiting}, 1)[0]
+        if health is None:
+            health = {name: jnp.zeros(shape) for name, shape in _HEALTH_FIELDS}
+            health["status"] = jnp.where(waiting, WAITING, OK)
+            health["fresh"] = ~jnp.asarray(waiting)
+        scalars = _pack(_SCALAR_FIELDS + _HEALTH_FIELDS, {"prior_mean": prior_mean, "prior_sqrt_info": prior_sqrt_info,
+                                                          "count": count, "damping": damping, "waiting": waiting,
+                                                          **health}, 1)[0]
         return cls(slots, scalars, None if fingers_open else F)
 
     def _slots(self) -> dict:
         return _unpack(_slot_fields(self.num_fingers or 0), self.slots)
 
     def _scalars(self) -> dict:
-        return {k: v[0] for k, v in _unpack(_SCALAR_FIELDS, self.scalars[None]).items()}
+        return {k: v[0] for k, v in _unpack(_SCALAR_FIELDS + _HEALTH_FIELDS, self.scalars[None]).items()}
+
+    @property
+    def health(self) -> Health:
+        """The :class:`jaxpush.solvers.health.Health` record after the last step: whether
+        :attr:`newest_pose` is fresh, this tick's status, and the fault counters."""
+        d = self._scalars()
+        return Health.from_counts(*(d[name] for name in ("status", "fresh", "last_fault", "rejected", "in_a_row",
+                                                          "resets", "relocalisations", "masked", "gated")))
 
     @property
     def poses(self) -> jax.Array:
@@ -208,15 +233,31 @@ def _append(window, new):
     return jax.tree.map(lambda w, x: jnp.concatenate([w, jnp.asarray(x, w.dtype)[None]]), window, new)
 
 
-@partial(jax.jit, static_argnames=("iterations",))
-def window_step(params: Params, shape, state: WindowState, tick: Measurements, iterations: int):
-    """One tick of the window smoother; returns ``(state, newest pose (3,))``. Pure and jitted.
+def empty_state(size: int, num_fingers: int, pose0, initial_sqrt_info, waiting, fingers_open: bool = False,
+                health: dict | None = None) -> WindowState:
+    """A window of ``size`` empty slots for ``num_fingers`` fingers whose initial prior is
+    ``pose0`` (3,) with square-root information ``initial_sqrt_info`` (3, 3), or (``waiting``)
+    that waits for the first valid tag pose. Pure: also built inside the step to restart."""
+    N = size
+    pose0 = jnp.asarray(pose0, jnp.float64)
+    return WindowState.pack(
+        poses=jnp.tile(pose0, (N, 1)), ticks=Measurements.empty(N, num_fingers), filled=jnp.zeros((N,), bool),
+        prior_mean=pose0, prior_sqrt_info=initial_sqrt_info, count=0, damping=INITIAL_DAMPING,
+        terms=ChainTerms(  # empty slots: only their anchors (J = I, zero residual)
+            H=jnp.tile(jnp.eye(3), (N, 1, 1)), g=jnp.zeros((N, 3)), cost=jnp.zeros((N,)),
+            Haa=jnp.zeros((N - 1, 3, 3)), Hab=jnp.zeros((N - 1, 3, 3)), Hbb=jnp.zeros((N - 1, 3, 3)),
+            ga=jnp.zeros((N - 1, 3)), gb=jnp.zeros((N - 1, 3)), link_cost=jnp.zeros((N - 1,))),
+        waiting=waiting, fingers_open=fingers_open, health=health)
+
+
+def _advance(params: Params, shape, state: WindowState, tick: Measurements, iterations: int):
+    """The smoother's tick proper, on a prepared ``tick``: returns the new state (health
+    fields not yet updated) and the warm start (N, 3) the solve began from.
 
     The new tick is appended to the N slots (the new pose warm-started from the newest);
     the oldest of the N + 1 is marginalised into a prior on the next (when it holds a
     tick), and the newest N are optimised.
     """
-    tick = prepare(tick, params)
     N = state.slots.shape[0]
     count0 = state.count
     # a window started without a pose waits for the first tag pose: its ticks until then are
@@ -257,17 +298,91 @@ def window_step(params: Params, shape, state: WindowState, tick: Measurements, i
     result = solve_implicit(chain, poses, FixedIterations(iterations, state.damping, terms))
     new_state = WindowState.pack(result.poses, ticks, filled, prior_mean, prior_sqrt_info, count,
                                  jnp.clip(result.damping, 1e-10, INITIAL_DAMPING), result.terms,
-                                 waiting=~taken)
-    return new_state, result.poses[-1]
+                                 waiting=~taken, health=_health_of(state))
+    return new_state, poses
 
 
-@partial(jax.jit, static_argnames=("structure", "iterations"))
-def window_step_from_leaves(leaves, structure, state: WindowState, tick: Measurements, iterations: int):
+def _health_of(state: WindowState) -> dict:
+    d = state._scalars()
+    return {name: d[name] for name, _ in _HEALTH_FIELDS}
+
+
+def _with_health(state: WindowState, health: dict) -> WindowState:
+    """``state`` with its health fields replaced by ``health``."""
+    scalars = {**state._scalars(), **health}
+    return WindowState(state.slots, _pack(_SCALAR_FIELDS + _HEALTH_FIELDS, scalars, 1)[0], state.num_fingers)
+
+
+def _select(pick, a: WindowState, b: WindowState) -> WindowState:
+    """``a`` where ``pick`` else ``b`` (two states of the same window)."""
+    return WindowState(jnp.where(pick, a.slots, b.slots), jnp.where(pick, a.scalars, b.scalars), a.num_fingers)
+
+
+def _relocalisation(state: WindowState, tick: Measurements, params: Params, recovery: Recovery):
+    """Whether this tick's tag frame disagrees with the estimate, the updated memory of
+    disagreeing frames ``(count (), newest (3,))``, and whether it now calls for a
+    relocalisation (see :class:`Recovery`)."""
+    d = state._scalars()
+    R = params.vision.sqrt_info
+    off = jnp.sqrt(jnp.sum((R @ pose_difference(tick.vision_pose, state.newest_pose)) ** 2))
+    disagrees = tick.vision_valid & state.started & (off > recovery.relocalise_sigma)
+    gap = jnp.sqrt(jnp.sum((R @ pose_difference(tick.vision_pose, d["outlier_pose"])) ** 2) / 2.0)
+    follows = (d["outlying"] > 0) & (gap <= recovery.consistency_sigma)
+    count = jnp.where(disagrees, jnp.where(follows, d["outlying"] + 1, 1.0),
+                      jnp.where(tick.vision_valid, 0.0, d["outlying"]))
+    newest = jnp.where(disagrees, tick.vision_pose, d["outlier_pose"])
+    return disagrees, count, newest, count >= recovery.relocalise_frames
+
+
+@partial(jax.jit, static_argnames=("iterations", "recovery"))
+def window_step(params: Params, shape, state: WindowState, tick: Measurements, iterations: int,
+                recovery: Recovery = Recovery()):
+    """One tick of the window smoother; returns ``(state, newest pose (3,))``. Pure and jitted.
+
+    Sensor faults in the tick are masked and counted. The window restarts empty (waiting
+    for a tag pose, this tick's if it has one) when consecutive tag frames call for a
+    relocalisation or after ``recovery.reset_after`` rejected ticks in a row. Then the tick
+    is taken in (:func:`_advance`) and the result checked: a solution with a non-finite
+    value anywhere, or one that moved a pose further than ``recovery.max_jump_*``, is
+    rejected, and the state the tick started from is kept. ``state.health`` records the
+    outcome (:mod:`jaxpush.solvers.health`); the pose returned is stale when not fresh.
+    """
+    tick, masked = prepare(tick, params)
+    d = state._scalars()
+    disagrees, outlying, outlier_pose, relocalise = _relocalisation(state, tick, params, recovery)
+    reset = d["in_a_row"] >= recovery.reset_after
+    restart = relocalise | reset
+    # a disagreeing frame is held out of the vision cost until it is confirmed (relocalise)
+    gated = disagrees & ~relocalise
+    tick = eqx.tree_at(lambda m: m.vision_valid, tick, tick.vision_valid & ~gated)
+    blank = empty_state(state.slots.shape[0], state.num_fingers or 0, jnp.zeros(3), params.initial.sqrt_info,
+                        waiting=True)
+    start = _select(restart, blank, state)
+    candidate, warm = _advance(params, shape, start, tick, iterations)
+    jump = jnp.abs(candidate.poses - warm)
+    diverged = (jnp.max(jump[:, :2]) > recovery.max_jump_m) | (jnp.max(jump[:, 2]) > recovery.max_jump_rad)
+    finite = jnp.all(jnp.isfinite(candidate.slots)) & jnp.all(jnp.isfinite(candidate.scalars))
+    ok = finite & ~diverged
+    status = jnp.where(~finite, NON_FINITE, jnp.where(diverged, DIVERGED, jnp.where(
+        relocalise, RELOCALISED, jnp.where(reset, RESET, jnp.where(candidate.started, OK, WAITING)))))
+    fault = (status != OK) & (status != WAITING)
+    kept = _select(ok, candidate, start)
+    health = {
+        "status": status, "fresh": ok & candidate.started, "last_fault": jnp.where(fault, status, d["last_fault"]),
+        "rejected": d["rejected"] + ~ok, "in_a_row": jnp.where(ok | reset, 0.0, d["in_a_row"]) + ~ok,
+        "resets": d["resets"] + reset, "relocalisations": d["relocalisations"] + relocalise,
+        "masked": d["masked"] + masked, "gated": d["gated"] + gated, "outlying": jnp.where(relocalise, 0.0, outlying), "outlier_pose": outlier_pose}
+    return _with_health(kept, health), kept.newest_pose
+
+
+@partial(jax.jit, static_argnames=("structure", "iterations", "recovery"))
+def window_step_from_leaves(leaves, structure, state: WindowState, tick: Measurements, iterations: int,
+                            recovery: Recovery = Recovery()):
     """:func:`window_step` with ``(params, shape)`` given as their pytree ``leaves`` (a tuple of
     arrays) and ``structure`` (the static tree definition), what :meth:`WindowEstimator.step`
     calls: passing arrays saves flattening the nested parameter modules on every tick."""
     params, shape = jax.tree_util.tree_unflatten(structure, leaves)
-    return window_step(params, shape, state, tick, iterations)
+    return window_step(params, shape, state, tick, iterations, recovery)
 
 
 def _shifted_terms(chain: PoseChain, poses, previous: ChainTerms, first_robust, newest_robust, newest_link):
@@ -305,6 +420,13 @@ class WindowEstimator:
     before it are not taken in, ``state.started`` is False and the pose returned is a
     placeholder (zeros) until then.
 
+    **Health.** The step never freezes and never passes a stale pose off as fresh: it masks
+    sensor faults, rejects a broken solve (keeping the last good state), restarts after
+    ``recovery.reset_after`` rejected ticks in a row, and relocalises to consecutive tag
+    frames that agree with each other but not with the estimate. ``state.health`` says
+    whether the pose just returned is ``fresh`` and counts the faults
+    (:mod:`jaxpush.solvers.health`; ``recovery`` holds the thresholds, a :class:`Recovery`).
+
     The pose that leaves is marginalised at its current estimate together with the link to
     its successor. For ``size=1`` that link is the new tick's, so its stationary and motion
     factors are linearised once, at the warm start, and never again: a one-step filter that
@@ -315,13 +437,21 @@ class WindowEstimator:
     state it returns is a pytree (:class:`WindowState`).
     """
 
-    __slots__ = ("_shape", "_params", "size", "iterations", "_leaves", "_structure")
+    __slots__ = ("_shape", "_params", "size", "iterations", "recovery", "_leaves", "_structure")
 
-    def __init__(self, shape, params: Params, *, size: int = 200, iterations: int = 2):
-        if size < 1 or iterations < 1:
-            raise ValueError(f"WindowEstimator needs size >= 1 and iterations >= 1; got {size}, {iterations}")
+    def __init__(self, shape, params: Params, *, size: int = 200, iterations: int = 2,
+                 recovery: Recovery = Recovery()):
+        require_float64("WindowEstimator")
+        for name, value in (("size", size), ("iterations", iterations)):
+            if not (isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= 1):
+                raise ValueError(f"WindowEstimator: {name} must be an integer >= 1; got {value!r}")
+        if not isinstance(params, Params):
+            raise TypeError(f"WindowEstimator: params must be a jaxpush.Params; got {type(params).__name__}")
+        if not isinstance(recovery, Recovery):
+            raise TypeError(f"WindowEstimator: recovery must be a jaxpush.solvers.health.Recovery; got "
+                            f"{type(recovery).__name__}")
         self._shape, self._params = shape, params
-        self.size, self.iterations = int(size), int(iterations)
+        self.size, self.iterations, self.recovery = int(size), int(iterations), recovery
         leaves, self._structure = jax.tree_util.tree_flatten((params, shape))
         self._leaves = tuple(leaves)
 
@@ -343,54 +473,66 @@ class WindowEstimator:
         """Empty window whose initial prior is ``pose0`` (3,) with ``params.initial``; with
         ``pose0=None`` it waits for the first valid tag pose. ``num_fingers`` None: taken from
         the first tick."""
+        require_float64("WindowEstimator.init")
         waiting = pose0 is None
-        pose0 = jnp.zeros(3) if waiting else jnp.asarray(pose0, jnp.float64)
-        if pose0.shape != (3,):
-            raise ValueError(f"WindowEstimator.init: pose0 must have shape (3,); got {pose0.shape}")
+        pose0 = jnp.zeros(3) if waiting else as_pose(pose0, "pose0", "WindowEstimator.init")
         if num_fingers is not None and not (isinstance(num_fingers, (int, np.integer)) and num_fingers >= 0):
             raise ValueError(f"WindowEstimator.init: num_fingers must be an integer >= 0; got {num_fingers!r}")
-        N = self.size
-        empty = Measurements.empty(N, 0 if num_fingers is None else int(num_fingers))
-        return WindowState.pack(
-            poses=jnp.tile(pose0, (N, 1)), ticks=empty, filled=jnp.zeros((N,), bool), prior_mean=pose0,
-            prior_sqrt_info=self.params.initial.sqrt_info, count=0, damping=INITIAL_DAMPING,
-            terms=ChainTerms(  # empty slots: only their anchors (J = I, zero residual)
-                H=jnp.tile(jnp.eye(3), (N, 1, 1)), g=jnp.zeros((N, 3)), cost=jnp.zeros((N,)),
-                Haa=jnp.zeros((N - 1, 3, 3)), Hab=jnp.zeros((N - 1, 3, 3)), Hbb=jnp.zeros((N - 1, 3, 3)),
-                ga=jnp.zeros((N - 1, 3)), gb=jnp.zeros((N - 1, 3)), link_cost=jnp.zeros((N - 1,))),
-            waiting=waiting, fingers_open=num_fingers is None,
-        )
+        return empty_state(self.size, 0 if num_fingers is None else int(num_fingers), pose0,
+                           self.params.initial.sqrt_info, waiting, fingers_open=num_fingers is None)
 
     def _with_fingers(self, state: WindowState, fingers: int) -> WindowState:
         """``state`` with its finger count fixed to ``fingers`` if still open; raises on a mismatch."""
         if state.num_fingers is not None:
-            raise ValueError(f"WindowEstimator.step: the window holds {state.num_fingers} finger(s); got "
-                             f"measurements with {fingers}")
+            raise ValueError(f"WindowEstimator.step: the state holds {state.num_fingers} finger(s) but the tick "
+                             f"has {fingers} (finger_pos {fingers} x 2): use one estimator state per finger count")
         # only init leaves the count open, so the window is still empty: start it again with
         # the same pose (or still waiting for one) and the fingers of this tick
         pose0 = state.prior_mean if bool(state.started) else None
         return self.init(pose0, num_fingers=fingers)
 
-    def step(self, state: WindowState, tick: Measurements):
-        """Consume one tick; returns ``(state, newest pose (3,))``."""
+    def _check_step(self, state, tick):
+        """Clear errors for misuse of :meth:`step` (cheap: shapes and types only)."""
+        if not isinstance(state, WindowState):
+            raise TypeError("WindowEstimator.step: state must be the WindowState from init() or a previous step; got "
+                            + ("None (call init() first)" if state is None else type(state).__name__))
+        if state.slots.shape[0] != self.size:
+            raise ValueError(f"WindowEstimator.step: the state is from a window of size {state.slots.shape[0]}, this "
+                             f"estimator's size is {self.size}")
+        if not isinstance(tick, Measurements):
+            raise TypeError(f"WindowEstimator.step: tick must be a jaxpush.Measurements tick; got {type(tick).__name__}")
         if tick.finger_pos.ndim != 2:
             raise ValueError(f"WindowEstimator.step expects one tick (finger_pos of shape (F, 2)); got "
                              f"{tick.finger_pos.shape}")
+        if tick.vision_pose.dtype != jnp.float64 or not jax.config.jax_enable_x64:
+            require_float64("WindowEstimator.step")
+            raise ValueError(f"WindowEstimator.step: the tick must be float64; got {tick.vision_pose.dtype}")
+
+    def step(self, state: WindowState, tick: Measurements):
+        """Consume one tick; returns ``(state, newest pose (3,))``. Read ``state.health.fresh``
+        before acting on the pose (False while waiting and after a rejected tick)."""
+        self._check_step(state, tick)
         if state.num_fingers != tick.finger_pos.shape[0]:
             state = self._with_fingers(state, tick.finger_pos.shape[0])
-        return window_step_from_leaves(self._leaves, self._structure, state, tick, self.iterations)
+        return window_step_from_leaves(self._leaves, self._structure, state, tick, self.iterations, self.recovery)
 
     def run(self, meas: Measurements, pose0=None) -> jax.Array:
         """Estimates (T, 3), one per tick of ``meas``, starting from ``pose0`` (3,) (None: the
         log's first valid tag pose)."""
-        if pose0 is None:
-            pose0 = vision_baseline(meas)[0]
-        return _run(self.params, self.shape, self.init(pose0, num_fingers=meas.num_fingers), meas, self.iterations)
+        return self.run_with_health(meas, pose0)[0]
+
+    def run_with_health(self, meas: Measurements, pose0=None) -> tuple[jax.Array, Health]:
+        """:meth:`run`, also returning the health record after every tick (fields (T,))."""
+        check_log_arguments("WindowEstimator.run", meas, self.params)
+        pose0 = vision_baseline(meas)[0] if pose0 is None else as_pose(pose0, "pose0", "WindowEstimator.run")
+        return _run(self.params, self.shape, self.init(pose0, num_fingers=meas.num_fingers), meas, self.iterations,
+                    self.recovery)
 
 
-@partial(jax.jit, static_argnames=("iterations",))
-def _run(params, shape, state, meas, iterations):
+@partial(jax.jit, static_argnames=("iterations", "recovery"))
+def _run(params, shape, state, meas, iterations, recovery):
     def body(state, tick):
-        return window_step(params, shape, state, tick, iterations)
+        state, pose = window_step(params, shape, state, tick, iterations, recovery)
+        return state, (pose, state.health)
 
     return jax.lax.scan(body, state, meas)[1]
