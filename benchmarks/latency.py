@@ -146,13 +146,16 @@ def main(argv=None):
     parser.add_argument("--one-thread", action="store_true",
                         help="give XLA's CPU backend one worker thread first, the caller on its CPU "
                              "(jaxpush.realtime.use_one_cpu_thread)")
+    parser.add_argument("--sizes", type=int, nargs="+", default=None, help="window sizes (default: 50 100 200 400 "
+                        "1000; --quick: 50 200)")
+    parser.add_argument("--window-only", action="store_true", help="skip the batch smoother's figures")
     args = parser.parse_args(argv)
     if args.one_thread:
         worker = jaxpush.realtime.use_one_cpu_thread()
         print(f"XLA CPU backend started with one worker thread (on CPU {worker})")
     name = "latency" + ("_one_thread" if args.one_thread else "") + ("_quick" if args.quick else "")
     args.out = args.out or str(RESULTS.with_name(name + ".json"))
-    sizes = [50, 200] if args.quick else [50, 100, 200, 400, 1000]
+    sizes = args.sizes or ([50, 200] if args.quick else [50, 100, 200, 400, 1000])
     ticks = 1500 if args.quick else 5200
     shape, meas = _log(ticks)
     params = jaxpush.Params.default(shape)
@@ -165,10 +168,26 @@ def main(argv=None):
         print(f"  N={size:5d}: p50 {row['p50_ms']:.3f} ms  p90 {row['p90_ms']:.3f}  p99 {row['p99_ms']:.3f}  "
               f"max {row['max_ms']:.3f}  compile {row['compile_s']:.1f} s  recompiles {row['recompiles']}  "
               f"(in one scan {row['in_scan_ms_per_tick']:.3f} ms/tick; empty call {row['call_floor_p50_ms']:.3f} ms)")
-    base = next(r for r in windows if r["size"] == 50)
+    base = next((r for r in windows if r["size"] == 50), None)
     for r in windows:
-        r["p50_over_N50"] = r["p50_ms"] / base["p50_ms"]
-    batch = batch_figures(shape, params, 1000 if args.quick else 5000, 8 if args.quick else 32)
+        r["p50_over_N50"] = r["p50_ms"] / base["p50_ms"] if base else None
+    batch = {} if args.window_only else batch_figures(shape, params, 1000 if args.quick else 5000,
+                                                      8 if args.quick else 32)
+    out = {"quick": args.quick, "one_thread": args.one_thread, "machine": platform.platform(),
+           "cpus": len(os.sched_getaffinity(0)), "jax": jax.__version__,
+           "native_solver": native.available(), "window": windows, **batch}
+    if not args.window_only:
+        _print_batch(batch)
+    targets = _targets(windows)
+    for name, (value, ok) in targets.items():
+        print(f"target {name}: {'PASS' if ok else 'MISS'} ({value:.3f} ms)")
+    out["targets"] = {name: {"value_ms": value, "met": ok} for name, (value, ok) in targets.items()}
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(out, indent=2))
+    print(f"written to {args.out}")
+
+
+def _print_batch(batch):
     s, v, g = batch["smooth"], batch["vmap"], batch["gradient"]
     print(f"smooth, T={s['ticks']}: {s['run_s'] * 1e3:.0f} ms after a {s['compile_s']:.1f} s compile "
           f"({s['iterations']} LM iterations, {s['ms_per_iteration']:.1f} ms each)")
@@ -176,16 +195,6 @@ def main(argv=None):
           f"{v['loop_s'] * 1e3:.0f} ms (x{v['speedup']:.2f})")
     print(f"gradient through smooth (implicit), T={g['ticks']}: {g['grad_s'] * 1e3:.0f} ms = "
           f"{g['grad_over_forward']:.2f} x the forward solve ({g['forward_s'] * 1e3:.0f} ms)")
-    targets = _targets(windows)
-    for name, (value, ok) in targets.items():
-        print(f"target {name}: {'PASS' if ok else 'MISS'} ({value:.3f} ms)")
-    out = {"quick": args.quick, "one_thread": args.one_thread, "machine": platform.platform(),
-           "cpus": len(os.sched_getaffinity(0)), "jax": jax.__version__,
-           "native_solver": native.available(), "window": windows, **batch,
-           "targets": {name: {"value_ms": value, "met": ok} for name, (value, ok) in targets.items()}}
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(out, indent=2))
-    print(f"written to {args.out}")
 
 
 if __name__ == "__main__":

@@ -57,25 +57,29 @@ def damp(D, damping):
 class _Carry(eqx.Module):
     poses: jax.Array
     terms: ChainTerms
+    cost: jax.Array  # terms.total_cost(), carried rather than summed again
     damping: jax.Array
     step: jax.Array  # largest |entry| of the last proposed update (m or rad)
     kept: jax.Array
 
 
 def _iteration(chain: PoseChain, carry: _Carry) -> _Carry:
-    D, B, g, cost = carry.terms.assemble()
+    D, B, g, _ = carry.terms.assemble()
     delta = blocktri.solve(damp(D, carry.damping), B, g)
     candidate = carry.poses - delta
     terms = chain.terms(candidate)
-    keep = terms.total_cost() <= cost  # False for NaN: a non-finite step is never taken
+    cost = terms.total_cost()
+    keep = cost <= carry.cost  # False for NaN: a non-finite step is never taken
     pick = lambda new, old: jax.tree.map(lambda a, b: jnp.where(keep, a, b), new, old)  # noqa: E731
     damping = jnp.clip(jnp.where(keep, carry.damping * 0.1, carry.damping * 10.0), MIN_DAMPING, MAX_DAMPING)
-    return _Carry(pick(candidate, carry.poses), pick(terms, carry.terms), damping, jnp.max(jnp.abs(delta)), keep)
+    return _Carry(pick(candidate, carry.poses), pick(terms, carry.terms), pick(cost, carry.cost), damping,
+                  jnp.max(jnp.abs(delta)), keep)
 
 
 def _start(chain, poses, damping, terms):
     terms = chain.terms(poses) if terms is None else terms
-    return _Carry(poses, terms, jnp.asarray(damping, jnp.float64), jnp.asarray(jnp.inf), jnp.asarray(True))
+    return _Carry(poses, terms, terms.total_cost(), jnp.asarray(damping, jnp.float64), jnp.asarray(jnp.inf),
+                  jnp.asarray(True))
 
 
 def _converged(carry: _Carry, xtol) -> jax.Array:
@@ -83,7 +87,7 @@ def _converged(carry: _Carry, xtol) -> jax.Array:
 
 
 def _result(carry: _Carry, iterations, xtol) -> LMResult:
-    cost = carry.terms.total_cost()
+    cost = carry.cost
     finite = jnp.isfinite(cost) & jnp.all(jnp.isfinite(carry.poses))
     converged = finite & _converged(carry, xtol)
     reason = jnp.where(~finite, NON_FINITE, jnp.where(
@@ -112,7 +116,7 @@ def to_convergence(chain: PoseChain, poses, damping=1e-4, max_iterations=100,
     def cond(state):
         carry, it = state
         stuck = carry.damping >= MAX_DAMPING
-        finite = jnp.isfinite(carry.terms.total_cost())
+        finite = jnp.isfinite(carry.cost)
         return (it < max_iterations) & ~_converged(carry, xtol) & ~stuck & finite
 
     def body(state):

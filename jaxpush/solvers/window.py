@@ -49,6 +49,7 @@ def _slot_fields(num_fingers: int):
 
 _SCALAR_FIELDS = (("prior_mean", (3,)), ("prior_sqrt_info", (3, 3)), ("count", ()), ("damping", ()),
                   ("waiting", ()))
+_CORE_WIDTH = sum(int(np.prod(shape, dtype=int)) for _, shape in _SCALAR_FIELDS)
 # the health record (jaxpush.solvers.health) and the relocalisation detector's memory: how
 # many consecutive tag frames disagreed with the estimate, and the newest of them
 _HEALTH_FIELDS = (("status", ()), ("fresh", ()), ("last_fault", ()), ("rejected", ()), ("in_a_row", ()),
@@ -251,8 +252,10 @@ def empty_state(size: int, num_fingers: int, pose0, initial_sqrt_info, waiting, 
 
 
 def _advance(params: Params, shape, state: WindowState, tick: Measurements, iterations: int):
-    """The smoother's tick proper, on a prepared ``tick``: returns the new state (health
-    fields not yet updated) and the warm start (N, 3) the solve began from.
+    """The smoother's tick proper, on a prepared ``tick``: returns the new slot buffer (N, K),
+    the new leading scalars (the fields of ``_SCALAR_FIELDS``, without the health record),
+    how far the solve moved each pose from its warm start (N, 3), whether the tick was
+    taken in () and whether everything computed is finite ().
 
     The new tick is appended to the N slots (the new pose warm-started from the newest);
     the oldest of the N + 1 is marginalised into a prior on the next (when it holds a
@@ -296,21 +299,15 @@ def _advance(params: Params, shape, state: WindowState, tick: Measurements, iter
     else:
         terms = chain.terms(poses)
     result = solve_implicit(chain, poses, FixedIterations(iterations, state.damping, terms))
-    new_state = WindowState.pack(result.poses, ticks, filled, prior_mean, prior_sqrt_info, count,
-                                 jnp.clip(result.damping, 1e-10, INITIAL_DAMPING), result.terms,
-                                 waiting=~taken, health=_health_of(state))
-    return new_state, poses
-
-
-def _health_of(state: WindowState) -> dict:
-    d = state._scalars()
-    return {name: d[name] for name, _ in _HEALTH_FIELDS}
-
-
-def _with_health(state: WindowState, health: dict) -> WindowState:
-    """``state`` with its health fields replaced by ``health``."""
-    scalars = {**state._scalars(), **health}
-    return WindowState(state.slots, _pack(_SCALAR_FIELDS + _HEALTH_FIELDS, scalars, 1)[0], state.num_fingers)
+    damping = jnp.clip(result.damping, 1e-10, INITIAL_DAMPING)
+    # The cost, at the solution, sums every factor of the window including the new prior, so
+    # a NaN or inf in the poses, the prior or any residual makes it non-finite (the damping
+    # is clipped, always finite). Checked before packing, so that the caller's choice
+    # between this state and the old one fuses with the packing.
+    finite = jnp.isfinite(result.cost)
+    new = WindowState.pack(result.poses, ticks, filled, prior_mean, prior_sqrt_info, count, damping, result.terms,
+                           waiting=~taken, health={name: jnp.zeros(shape) for name, shape in _HEALTH_FIELDS})
+    return new.slots, new.scalars[:_CORE_WIDTH], result.poses - poses, taken, finite
 
 
 def _select(pick, a: WindowState, b: WindowState) -> WindowState:
@@ -323,10 +320,12 @@ def _relocalisation(state: WindowState, tick: Measurements, params: Params, reco
     disagreeing frames ``(count (), newest (3,))``, and whether it now calls for a
     relocalisation (see :class:`Recovery`)."""
     d = state._scalars()
-    R = params.vision.sqrt_info
-    off = jnp.sqrt(jnp.sum((R @ pose_difference(tick.vision_pose, state.newest_pose)) ** 2))
+    # both whitened norms in one product: the frame against the estimate, and against the
+    # newest disagreeing frame (divided by √2: both are noisy)
+    differences = jnp.stack([pose_difference(tick.vision_pose, state.newest_pose),
+                             pose_difference(tick.vision_pose, d["outlier_pose"]) / jnp.sqrt(2.0)])
+    off, gap = jnp.sqrt(jnp.sum((differences @ params.vision.sqrt_info.T) ** 2, axis=-1))
     disagrees = tick.vision_valid & state.started & (off > recovery.relocalise_sigma)
-    gap = jnp.sqrt(jnp.sum((R @ pose_difference(tick.vision_pose, d["outlier_pose"])) ** 2) / 2.0)
     follows = (d["outlying"] > 0) & (gap <= recovery.consistency_sigma)
     count = jnp.where(disagrees, jnp.where(follows, d["outlying"] + 1, 1.0),
                       jnp.where(tick.vision_valid, 0.0, d["outlying"]))
@@ -355,33 +354,62 @@ def window_step(params: Params, shape, state: WindowState, tick: Measurements, i
     # a disagreeing frame is held out of the vision cost until it is confirmed (relocalise)
     gated = disagrees & ~relocalise
     tick = eqx.tree_at(lambda m: m.vision_valid, tick, tick.vision_valid & ~gated)
-    blank = empty_state(state.slots.shape[0], state.num_fingers or 0, jnp.zeros(3), params.initial.sqrt_info,
-                        waiting=True)
-    start = _select(restart, blank, state)
-    candidate, warm = _advance(params, shape, start, tick, iterations)
-    jump = jnp.abs(candidate.poses - warm)
-    diverged = (jnp.max(jump[:, :2]) > recovery.max_jump_m) | (jnp.max(jump[:, 2]) > recovery.max_jump_rad)
-    finite = jnp.all(jnp.isfinite(candidate.slots)) & jnp.all(jnp.isfinite(candidate.scalars))
+    def blank():
+        return empty_state(state.slots.shape[0], state.num_fingers or 0, jnp.zeros(3), params.initial.sqrt_info,
+                           waiting=True)
+
+    # a branch, not a select: the common tick does not pay for building and choosing a blank window
+    start = jax.lax.cond(restart, blank, lambda: state)
+    slots, core, moved, taken, finite = _advance(params, shape, start, tick, iterations)
+    limit = jnp.asarray([recovery.max_jump_m, recovery.max_jump_m, recovery.max_jump_rad])
+    diverged = jnp.max(jnp.abs(moved) / limit) > 1.0
     ok = finite & ~diverged
+    started = taken  # a started window takes every tick in
     status = jnp.where(~finite, NON_FINITE, jnp.where(diverged, DIVERGED, jnp.where(
-        relocalise, RELOCALISED, jnp.where(reset, RESET, jnp.where(candidate.started, OK, WAITING)))))
+        relocalise, RELOCALISED, jnp.where(reset, RESET, jnp.where(started, OK, WAITING)))))
     fault = (status != OK) & (status != WAITING)
-    kept = _select(ok, candidate, start)
-    health = {
-        "status": status, "fresh": ok & candidate.started, "last_fault": jnp.where(fault, status, d["last_fault"]),
-        "rejected": d["rejected"] + ~ok, "in_a_row": jnp.where(ok | reset, 0.0, d["in_a_row"]) + ~ok,
-        "resets": d["resets"] + reset, "relocalisations": d["relocalisations"] + relocalise,
-        "masked": d["masked"] + masked, "gated": d["gated"] + gated, "outlying": jnp.where(relocalise, 0.0, outlying), "outlier_pose": outlier_pose}
-    return _with_health(kept, health), kept.newest_pose
+    # the counters of _HEALTH_FIELDS[:9] as one multiply-add, new = old · keep + add (a few
+    # kernels instead of one per field): status, fresh, last_fault, rejected, in_a_row,
+    # resets, relocalisations, masked, gated
+    f64 = lambda *xs: jnp.stack([jnp.asarray(x, jnp.float64) for x in xs])  # noqa: E731
+    rejected = ~ok
+    keep = f64(0, 0, ~fault, 1, ~(ok | reset), 1, 1, 1, 1)
+    add = f64(status, ok & started, jnp.where(fault, status, 0), rejected, rejected, reset, relocalise, masked, gated)
+    counters = state.scalars[_CORE_WIDTH:_CORE_WIDTH + 9] * keep + add
+    health = jnp.concatenate([counters, f64(jnp.where(relocalise, 0.0, outlying)), outlier_pose])
+    # a rejected tick keeps the state it started from (the last good one, or the blank window);
+    # a branch rather than a select, so that the common tick packs its buffer once
+    slots, core = jax.lax.cond(ok, lambda: (slots, core), lambda: (start.slots, start.scalars[:_CORE_WIDTH]))
+    new = WindowState(slots, jnp.concatenate([core, health]), state.num_fingers)
+    return new, slots[-1, :3]
 
 
-@partial(jax.jit, static_argnames=("structure", "iterations", "recovery"))
-def window_step_from_leaves(leaves, structure, state: WindowState, tick: Measurements, iterations: int,
+def pack_leaves(tree) -> tuple[jax.Array, object, tuple]:
+    """``tree``'s float64 leaves in one flat buffer, with the tree definition and the leaves'
+    shapes (both static) that :func:`unpack_leaves` needs to rebuild it."""
+    leaves, structure = jax.tree_util.tree_flatten(tree)
+    buffer = jnp.concatenate([jnp.ravel(jnp.asarray(leaf, jnp.float64)) for leaf in leaves])
+    return buffer, structure, tuple(tuple(np.shape(leaf)) for leaf in leaves)
+
+
+def unpack_leaves(buffer, structure, shapes):
+    """The inverse of :func:`pack_leaves`."""
+    leaves, col = [], 0
+    for shape in shapes:
+        width = int(np.prod(shape, dtype=int))
+        leaves.append(jnp.reshape(buffer[col:col + width], shape))
+        col += width
+    return jax.tree_util.tree_unflatten(structure, leaves)
+
+
+@partial(jax.jit, static_argnames=("structure", "shapes", "iterations", "recovery"))
+def window_step_from_leaves(buffer, structure, shapes, state: WindowState, tick: Measurements, iterations: int,
                             recovery: Recovery = Recovery()):
-    """:func:`window_step` with ``(params, shape)`` given as their pytree ``leaves`` (a tuple of
-    arrays) and ``structure`` (the static tree definition), what :meth:`WindowEstimator.step`
-    calls: passing arrays saves flattening the nested parameter modules on every tick."""
-    params, shape = jax.tree_util.tree_unflatten(structure, leaves)
+    """:func:`window_step` with ``(params, shape)`` given as one buffer of their leaves
+    (:func:`pack_leaves`), what :meth:`WindowEstimator.step` calls: one array crossing the
+    jit boundary instead of sixteen, and no flattening of the nested parameter modules, on
+    every tick."""
+    params, shape = unpack_leaves(buffer, structure, shapes)
     return window_step(params, shape, state, tick, iterations, recovery)
 
 
@@ -437,7 +465,7 @@ class WindowEstimator:
     state it returns is a pytree (:class:`WindowState`).
     """
 
-    __slots__ = ("_shape", "_params", "size", "iterations", "recovery", "_leaves", "_structure")
+    __slots__ = ("_shape", "_params", "size", "iterations", "recovery", "_packed")
 
     def __init__(self, shape, params: Params, *, size: int = 200, iterations: int = 2,
                  recovery: Recovery = Recovery()):
@@ -452,8 +480,7 @@ class WindowEstimator:
                             f"{type(recovery).__name__}")
         self._shape, self._params = shape, params
         self.size, self.iterations, self.recovery = int(size), int(iterations), recovery
-        leaves, self._structure = jax.tree_util.tree_flatten((params, shape))
-        self._leaves = tuple(leaves)
+        self._packed = pack_leaves((params, shape))
 
     @property
     def shape(self):
@@ -504,9 +531,8 @@ class WindowEstimator:
         if tick.finger_pos.ndim != 2:
             raise ValueError(f"WindowEstimator.step expects one tick (finger_pos of shape (F, 2)); got "
                              f"{tick.finger_pos.shape}")
-        if tick.vision_pose.dtype != jnp.float64 or not jax.config.jax_enable_x64:
+        if not jax.config.jax_enable_x64:  # (a Measurements tick is float64 whenever it is on)
             require_float64("WindowEstimator.step")
-            raise ValueError(f"WindowEstimator.step: the tick must be float64; got {tick.vision_pose.dtype}")
 
     def step(self, state: WindowState, tick: Measurements):
         """Consume one tick; returns ``(state, newest pose (3,))``. Read ``state.health.fresh``
@@ -514,7 +540,8 @@ class WindowEstimator:
         self._check_step(state, tick)
         if state.num_fingers != tick.finger_pos.shape[0]:
             state = self._with_fingers(state, tick.finger_pos.shape[0])
-        return window_step_from_leaves(self._leaves, self._structure, state, tick, self.iterations, self.recovery)
+        buffer, structure, shapes = self._packed
+        return window_step_from_leaves(buffer, structure, shapes, state, tick, self.iterations, self.recovery)
 
     def run(self, meas: Measurements, pose0=None) -> jax.Array:
         """Estimates (T, 3), one per tick of ``meas``, starting from ``pose0`` (3,) (None: the
