@@ -10,8 +10,8 @@ Three parts, each printed and written to ``benchmarks/results/robustness.json``:
    moved by hand 60 mm and 20° while no finger touches it (the log continues with a
    second procedure from there), and a start 0.5 m off. Per case: the health record (what
    was masked, gated, rejected, reset, relocalised; whether any returned pose is NaN, and
-   the ticks whose pose, marked fresh, did not change although a tag frame was taken in:
-   frozen), the window's RMSE against the clean run's, and how soon
+   the longest run of ticks whose pose, marked fresh, did not change while two or more tag
+   frames were taken in: frozen), the window's RMSE against the clean run's, and how soon
    after the fault ends its error is back within 20 % of the clean run's (target: 2 s).
 2. **False contact**: the window (200), the EKF and the batch smoother on logs with
    false-contact bursts (``false_contact_rate_hz``) with the default contact gate
@@ -167,14 +167,16 @@ def _recovered_after(err, rot, clean, clean_rot, end):
 
 
 def _frozen_ticks(poses, health, meas):
-    """Ticks whose pose, marked fresh, is bitwise the previous one although a tag frame was
-    taken into the vision cost (not gated): a frozen estimate. (Without new information an
-    unchanged pose is the right answer, so those ticks do not count.)"""
+    """The longest run of ticks whose pose, marked fresh, stayed bitwise the same while two
+    or more tag frames were taken into the vision cost (not gated): a frozen estimate. One
+    unchanged tick is LM rejecting both of its steps, and without new information an
+    unchanged pose is the right answer; neither counts."""
     poses = np.asarray(poses)
     gated_now = np.diff(np.asarray(health.gated), prepend=0) > 0
     used_tag = np.asarray(meas.vision_valid) & ~gated_now
-    same = np.concatenate([[False], np.all(poses[1:] == poses[:-1], axis=1)])
-    return int(np.sum(same & used_tag & np.asarray(health.fresh)))
+    same = np.concatenate([[False], np.all(poses[1:] == poses[:-1], axis=1)]) & np.asarray(health.fresh)
+    runs = [(a, b) for a, b in plots._runs(same) if used_tag[a:b].sum() >= 2]
+    return max((int(b - a + 1) for a, b in runs), default=0)
 
 
 def _outcome(poses, health, truth, clean, fault, meas, offset=0):
@@ -398,7 +400,7 @@ def plot(path, meas, clean, truth, kept, seed):
 
 
 def main(argv=None):
-    args = study_arguments(__doc__, "one seed, four false-contact cases (under 5 minutes)", argv, seeds=3)
+    args = study_arguments(__doc__, "one seed, four false-contact cases (under 5 minutes)", argv)
     start, seeds, logs = time.perf_counter(), args.seed_list, SimulatedLogs(args.ticks)
     print("fault scenarios...", flush=True)
     faults = fault_scenarios(logs, seeds)
