@@ -251,11 +251,12 @@ def empty_state(size: int, num_fingers: int, pose0, initial_sqrt_info, waiting, 
         waiting=waiting, fingers_open=fingers_open, health=health)
 
 
-def _advance(params: Params, shape, state: WindowState, tick: Measurements, iterations: int):
-    """The smoother's tick proper, on a prepared ``tick``: returns the new slot buffer (N, K),
-    the new leading scalars (the fields of ``_SCALAR_FIELDS``, without the health record),
-    how far the solve moved each pose from its warm start (N, 3), whether the tick was
-    taken in () and whether everything computed is finite ().
+def _advance(params: Params, shape, state: WindowState, tick: Measurements, iterations: int, recovery: Recovery):
+    """The smoother's tick proper, on a prepared ``tick``: returns the slot buffer (N, K) and
+    the leading scalars (the fields of ``_SCALAR_FIELDS``, without the health record) after
+    the tick, or as they were if the solution was rejected; whether its cost was finite ();
+    whether it diverged (moved a pose further than ``recovery.max_jump_*``) (); and whether
+    the tick was taken in ().
 
     The new tick is appended to the N slots (the new pose warm-started from the newest);
     the oldest of the N + 1 is marginalised into a prior on the next (when it holds a
@@ -305,14 +306,18 @@ def _advance(params: Params, shape, state: WindowState, tick: Measurements, iter
     # is clipped, always finite). Checked before packing, so that the caller's choice
     # between this state and the old one fuses with the packing.
     finite = jnp.isfinite(result.cost)
-    new = WindowState.pack(result.poses, ticks, filled, prior_mean, prior_sqrt_info, count, damping, result.terms,
-                           waiting=~taken, health={name: jnp.zeros(shape) for name, shape in _HEALTH_FIELDS})
-    return new.slots, new.scalars[:_CORE_WIDTH], result.poses - poses, taken, finite
-
-
-def _select(pick, a: WindowState, b: WindowState) -> WindowState:
-    """``a`` where ``pick`` else ``b`` (two states of the same window)."""
-    return WindowState(jnp.where(pick, a.slots, b.slots), jnp.where(pick, a.scalars, b.scalars), a.num_fingers)
+    limit = jnp.asarray([recovery.max_jump_m, recovery.max_jump_m, recovery.max_jump_rad])
+    diverged = jnp.max(jnp.abs(result.poses - poses) / limit) > 1.0
+    ok = finite & ~diverged
+    # a rejected tick keeps the state it started from: chosen part by part, so that the
+    # choice fuses with packing the buffers (one pass over them)
+    pick = lambda new, old: jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, old)  # noqa: E731
+    new = WindowState.pack(
+        pick(result.poses, state.poses), pick(ticks, state.ticks), pick(filled, state.filled),
+        pick(prior_mean, state.prior_mean), pick(prior_sqrt_info, state.prior_sqrt_info), pick(count, state.count),
+        pick(damping, state.damping), pick(result.terms, state.terms), waiting=pick(~taken, ~state.started),
+        health={name: jnp.zeros(shape) for name, shape in _HEALTH_FIELDS})
+    return new.slots, new.scalars[:_CORE_WIDTH], finite, diverged, taken
 
 
 def _relocalisation(state: WindowState, tick: Measurements, params: Params, recovery: Recovery):
@@ -341,9 +346,10 @@ def window_step(params: Params, shape, state: WindowState, tick: Measurements, i
     Sensor faults in the tick are masked and counted. The window restarts empty (waiting
     for a tag pose, this tick's if it has one) when consecutive tag frames call for a
     relocalisation or after ``recovery.reset_after`` rejected ticks in a row. Then the tick
-    is taken in (:func:`_advance`) and the result checked: a solution with a non-finite
-    value anywhere, or one that moved a pose further than ``recovery.max_jump_*``, is
-    rejected, and the state the tick started from is kept. ``state.health`` records the
+    is taken in (:func:`_advance`) and the result checked: a solution whose cost is not
+    finite (it sums every factor, so a NaN anywhere shows in it), or one that moved a pose
+    further than ``recovery.max_jump_*``, is rejected, and the state the tick started from
+    is kept. ``state.health`` records the
     outcome (:mod:`jaxpush.solvers.health`); the pose returned is stale when not fresh.
     """
     tick, masked = prepare(tick, params)
@@ -354,15 +360,14 @@ def window_step(params: Params, shape, state: WindowState, tick: Measurements, i
     # a disagreeing frame is held out of the vision cost until it is confirmed (relocalise)
     gated = disagrees & ~relocalise
     tick = eqx.tree_at(lambda m: m.vision_valid, tick, tick.vision_valid & ~gated)
+
     def blank():
         return empty_state(state.slots.shape[0], state.num_fingers or 0, jnp.zeros(3), params.initial.sqrt_info,
                            waiting=True)
 
     # a branch, not a select: the common tick does not pay for building and choosing a blank window
     start = jax.lax.cond(restart, blank, lambda: state)
-    slots, core, moved, taken, finite = _advance(params, shape, start, tick, iterations)
-    limit = jnp.asarray([recovery.max_jump_m, recovery.max_jump_m, recovery.max_jump_rad])
-    diverged = jnp.max(jnp.abs(moved) / limit) > 1.0
+    slots, core, finite, diverged, taken = _advance(params, shape, start, tick, iterations, recovery)
     ok = finite & ~diverged
     started = taken  # a started window takes every tick in
     status = jnp.where(~finite, NON_FINITE, jnp.where(diverged, DIVERGED, jnp.where(
@@ -377,9 +382,6 @@ def window_step(params: Params, shape, state: WindowState, tick: Measurements, i
     add = f64(status, ok & started, jnp.where(fault, status, 0), rejected, rejected, reset, relocalise, masked, gated)
     counters = state.scalars[_CORE_WIDTH:_CORE_WIDTH + 9] * keep + add
     health = jnp.concatenate([counters, f64(jnp.where(relocalise, 0.0, outlying)), outlier_pose])
-    # a rejected tick keeps the state it started from (the last good one, or the blank window);
-    # a branch rather than a select, so that the common tick packs its buffer once
-    slots, core = jax.lax.cond(ok, lambda: (slots, core), lambda: (start.slots, start.scalars[:_CORE_WIDTH]))
     new = WindowState(slots, jnp.concatenate([core, health]), state.num_fingers)
     return new, slots[-1, :3]
 
