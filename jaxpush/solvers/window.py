@@ -73,6 +73,24 @@ def _unpack(fields, buffer) -> dict:
     return out
 
 
+def _slot_buffer(poses, ticks: Measurements, filled, terms: ChainTerms) -> jax.Array:
+    """The per-slot buffer (N, K) of :class:`WindowState` from its parts."""
+    N, F = poses.shape[0], ticks.finger_pos.shape[-2]
+    link = lambda a: jnp.concatenate([jnp.zeros((1,) + a.shape[1:], a.dtype), a])  # noqa: E731
+    return _pack(_slot_fields(F), {
+        "pose": poses, "vision_pose": ticks.vision_pose, "vision_valid": ticks.vision_valid,
+        "finger_pos": ticks.finger_pos, "finger_force": ticks.finger_force, "contact": ticks.contact,
+        "filled": filled, "H": terms.H, "g": terms.g, "cost": terms.cost, "Haa": link(terms.Haa),
+        "Hab": link(terms.Hab), "Hbb": link(terms.Hbb), "ga": link(terms.ga), "gb": link(terms.gb),
+        "link_cost": link(terms.link_cost)}, N)
+
+
+def _core_scalars(prior_mean, prior_sqrt_info, count, damping, waiting) -> jax.Array:
+    """The leading scalars (the fields of ``_SCALAR_FIELDS``) of :class:`WindowState`."""
+    return _pack(_SCALAR_FIELDS, {"prior_mean": prior_mean, "prior_sqrt_info": prior_sqrt_info, "count": count,
+                                  "damping": damping, "waiting": waiting}, 1)[0]
+
+
 class WindowState(eqx.Module):
     """Everything the window smoother carries from tick to tick, in two fixed-shape buffers.
 
@@ -100,21 +118,14 @@ class WindowState(eqx.Module):
         ``contact``. ``fingers_open``: the ticks hold no fingers yet and the first tick's
         count is to be taken (``num_fingers`` None). ``health``: the health fields (zero
         counters and status ``waiting``/``ok`` if None)."""
-        N, F = poses.shape[0], ticks.finger_pos.shape[-2]
-        link = lambda a: jnp.concatenate([jnp.zeros((1,) + a.shape[1:], a.dtype), a])  # noqa: E731
-        slots = _pack(_slot_fields(F), {
-            "pose": poses, "vision_pose": ticks.vision_pose, "vision_valid": ticks.vision_valid,
-            "finger_pos": ticks.finger_pos, "finger_force": ticks.finger_force, "contact": ticks.contact,
-            "filled": filled, "H": terms.H, "g": terms.g, "cost": terms.cost, "Haa": link(terms.Haa),
-            "Hab": link(terms.Hab), "Hbb": link(terms.Hbb), "ga": link(terms.ga), "gb": link(terms.gb),
-            "link_cost": link(terms.link_cost)}, N)
+        F = ticks.finger_pos.shape[-2]
+        slots = _slot_buffer(poses, ticks, filled, terms)
         if health is None:
             health = {name: jnp.zeros(shape) for name, shape in _HEALTH_FIELDS}
             health["status"] = jnp.where(waiting, WAITING, OK)
             health["fresh"] = ~jnp.asarray(waiting)
-        scalars = _pack(_SCALAR_FIELDS + _HEALTH_FIELDS, {"prior_mean": prior_mean, "prior_sqrt_info": prior_sqrt_info,
-                                                          "count": count, "damping": damping, "waiting": waiting,
-                                                          **health}, 1)[0]
+        scalars = jnp.concatenate([_core_scalars(prior_mean, prior_sqrt_info, count, damping, waiting),
+                                   _pack(_HEALTH_FIELDS, health, 1)[0]])
         return cls(slots, scalars, None if fingers_open else F)
 
     def _slots(self) -> dict:
@@ -312,19 +323,18 @@ def _advance(params: Params, shape, state: WindowState, tick: Measurements, iter
     # a rejected tick keeps the state it started from: chosen part by part, so that the
     # choice fuses with packing the buffers (one pass over them)
     pick = lambda new, old: jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, old)  # noqa: E731
-    new = WindowState.pack(
-        pick(result.poses, state.poses), pick(ticks, state.ticks), pick(filled, state.filled),
-        pick(prior_mean, state.prior_mean), pick(prior_sqrt_info, state.prior_sqrt_info), pick(count, state.count),
-        pick(damping, state.damping), pick(result.terms, state.terms), waiting=pick(~taken, ~state.started),
-        health={name: jnp.zeros(shape) for name, shape in _HEALTH_FIELDS})
-    return new.slots, new.scalars[:_CORE_WIDTH], finite, diverged, taken
+    slots = _slot_buffer(pick(result.poses, state.poses), pick(ticks, state.ticks), pick(filled, state.filled),
+                         pick(result.terms, state.terms))
+    core = _core_scalars(pick(prior_mean, state.prior_mean), pick(prior_sqrt_info, state.prior_sqrt_info),
+                         pick(count, state.count), pick(damping, state.damping), pick(~taken, ~state.started))
+    return slots, core, finite, diverged, taken
 
 
-def _relocalisation(state: WindowState, tick: Measurements, params: Params, recovery: Recovery):
+def _relocalisation(state: WindowState, scalars: dict, tick: Measurements, params: Params, recovery: Recovery):
     """Whether this tick's tag frame disagrees with the estimate, the updated memory of
     disagreeing frames ``(count (), newest (3,))``, and whether it now calls for a
-    relocalisation (see :class:`Recovery`)."""
-    d = state._scalars()
+    relocalisation (see :class:`Recovery`). ``scalars``: ``state._scalars()``."""
+    d = scalars
     # both whitened norms in one product: the frame against the estimate, and against the
     # newest disagreeing frame (divided by √2: both are noisy)
     differences = jnp.stack([pose_difference(tick.vision_pose, state.newest_pose),
@@ -354,7 +364,7 @@ def window_step(params: Params, shape, state: WindowState, tick: Measurements, i
     """
     tick, masked = prepare(tick, params)
     d = state._scalars()
-    disagrees, outlying, outlier_pose, relocalise = _relocalisation(state, tick, params, recovery)
+    disagrees, outlying, outlier_pose, relocalise = _relocalisation(state, d, tick, params, recovery)
     reset = d["in_a_row"] >= recovery.reset_after
     restart = relocalise | reset
     # a disagreeing frame is held out of the vision cost until it is confirmed (relocalise)
