@@ -9,9 +9,18 @@ Figures (printed and written to benchmarks/results/latency.json):
   Python loop, and the gradient through ``smooth`` (implicit differentiation) relative to
   the forward solve.
 
-Usage: ``python benchmarks/latency.py [--quick] [--one-thread]`` (``--quick``: fewer sizes and
-ticks, < 3 min; ``--one-thread``: start XLA's CPU backend with a single worker thread first,
-the calling thread beside it, see :mod:`jaxpush.realtime`, and write ``latency_one_thread.json``).
+Usage: ``python benchmarks/latency.py [--quick] [--one-thread] [--before COMMIT]`` (``--quick``:
+fewer sizes and ticks, < 3 min; ``--one-thread``: start XLA's CPU backend with a single worker
+thread first, the calling thread beside it, see :mod:`jaxpush.realtime`, and write
+``latency_one_thread.json``; ``--before``: also time the step of the package at ``COMMIT``
+against today's, below).
+
+``--before COMMIT`` (default when given bare: the tree before the health checks of
+``docs/design.md`` §7.1) imports that commit's package beside today's (:mod:`past_tree`) and
+steps both estimators on the same log, alternately tick by tick in this process, so that
+both see the same machine: on a shared VM the same code's p50 moves by tens of percent from
+one process to the next, more than the difference measured. It reports both p50 and p99
+and the rise of the p50 (target: at most 5 %).
 
 The JSON also records whether the native block-tridiagonal kernel was in use
 (``native_solver``; see :mod:`jaxpush.solvers.native`) and the N = 200 targets (p50 ≤ 0.5 ms,
@@ -92,6 +101,43 @@ def window_latency(shape, meas, params, size, iterations=2):
     }
 
 
+BEFORE_HEALTH_CHECKS = "7a15adc"  # the last commit before the window's health checks
+
+
+def before_after(commit, size, ticks=3000, iterations=2):
+    """Per-tick latency (ms) of ``WindowEstimator.step`` at ``commit`` ("before") and in this
+    tree ("after"), the two stepped alternately on the same simulated log (which of the two
+    goes first alternates too), ``size`` slots, ``ticks`` ticks each."""
+    from past_tree import import_past
+
+    past = import_past(commit)
+
+    def loop(package):
+        run = package.sim.standard_procedure("rect1", "plywood", seed=0)
+        est = package.WindowEstimator(run.shape, package.Params.default(run.shape), size=size, iterations=iterations)
+        log = [run.measurements[t] for t in range(min(ticks, len(run)))]
+        state, pose = est.step(est.init(run.measurements.vision_pose[0]), log[0])  # compile
+        return est.step, state, log
+
+    steps = {"before": loop(past), "after": loop(jaxpush)}
+    states = {key: state for key, (_, state, _) in steps.items()}
+    times = {"before": [], "after": []}
+    for t in range(1, len(steps["after"][2])):
+        for key in (("before", "after") if t % 2 else ("after", "before")):
+            step, _, log = steps[key]
+            start = time.perf_counter()
+            states[key], pose = step(states[key], log[t])
+            pose.block_until_ready()
+            times[key].append(time.perf_counter() - start)
+    before, after = (np.asarray(times[key]) * 1e3 for key in ("before", "after"))
+    return {"commit": commit, "size": size, "ticks": len(after),
+            "before_p50_ms": float(np.median(before)), "after_p50_ms": float(np.median(after)),
+            "before_p99_ms": float(np.percentile(before, 99)), "after_p99_ms": float(np.percentile(after, 99)),
+            "p50_rise": float(np.median(after) / np.median(before) - 1.0),
+            "max_pose_difference_m": float(np.max(np.abs(np.asarray(states["after"].poses)
+                                                       - np.asarray(states["before"].poses))))}
+
+
 def batch_figures(shape, params, ticks, batch, repeats=3):
     """``smooth`` after compile on a log of ``ticks``; vmap over ``batch`` logs vs a loop; gradient cost."""
     _, meas = _log(ticks)
@@ -130,13 +176,14 @@ def batch_figures(shape, params, ticks, batch, repeats=3):
     }
 
 
-def _targets(windows):
-    """The issue's per-step targets at N = 200: ``{name: (value ms, met)}``."""
+def _targets(windows, before_after=()):
+    """The issues' per-step targets at N = 200: ``{name: (value, met)}`` (ms, or the p50's rise)."""
     row = next((r for r in windows if r["size"] == 200), None)
-    if row is None:
-        return {}
-    return {"N200_p50_at_most_0.5ms": (row["p50_ms"], row["p50_ms"] <= 0.5),
-            "N200_p99_at_most_1.5ms": (row["p99_ms"], row["p99_ms"] <= 1.5)}
+    targets = {} if row is None else {"N200_p50_at_most_0.5ms": (row["p50_ms"], row["p50_ms"] <= 0.5),
+                                      "N200_p99_at_most_1.5ms": (row["p99_ms"], row["p99_ms"] <= 1.5)}
+    for r in before_after:
+        targets[f"N{r['size']}_p50_rise_at_most_5pct"] = (r["p50_rise"], r["p50_rise"] <= 0.05)
+    return targets
 
 
 def main(argv=None):
@@ -149,6 +196,9 @@ def main(argv=None):
     parser.add_argument("--sizes", type=int, nargs="+", default=None, help="window sizes (default: 50 100 200 400 "
                         "1000; --quick: 50 200)")
     parser.add_argument("--window-only", action="store_true", help="skip the batch smoother's figures")
+    parser.add_argument("--before", nargs="?", const=BEFORE_HEALTH_CHECKS, default=None, metavar="COMMIT",
+                        help="also time the step at COMMIT against today's, alternately in this process (default "
+                             f"COMMIT: {BEFORE_HEALTH_CHECKS}, before the health checks; needs git history)")
     args = parser.parse_args(argv)
     if args.one_thread:
         worker = jaxpush.realtime.use_one_cpu_thread()
@@ -178,10 +228,17 @@ def main(argv=None):
            "native_solver": native.available(), "window": windows, **batch}
     if not args.window_only:
         _print_batch(batch)
-    targets = _targets(windows)
+    if args.before:
+        for size in sizes:
+            row = before_after(args.before, size)
+            out.setdefault("before_after", []).append(row)
+            print(f"  N={size:5d}, step at {row['commit']} vs now, alternately, {row['ticks']} ticks: p50 "
+                  f"{row['before_p50_ms']:.3f} -> {row['after_p50_ms']:.3f} ms ({100 * row['p50_rise']:+.1f} %), "
+                  f"p99 {row['before_p99_ms']:.3f} -> {row['after_p99_ms']:.3f} ms")
+    targets = _targets(windows, out.get("before_after", []))
     for name, (value, ok) in targets.items():
-        print(f"target {name}: {'PASS' if ok else 'MISS'} ({value:.3f} ms)")
-    out["targets"] = {name: {"value_ms": value, "met": ok} for name, (value, ok) in targets.items()}
+        print(f"target {name}: {'PASS' if ok else 'MISS'} ({value:.3f}{'' if 'rise' in name else ' ms'})")
+    out["targets"] = {name: {"value": value, "met": ok} for name, (value, ok) in targets.items()}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=2))
     print(f"written to {args.out}")
