@@ -17,26 +17,30 @@ class Run:
     """One log at the estimator's 100 Hz ticks.
 
     - ``measurements``: a :class:`jaxpush.Measurements` of T ticks and F fingers.
-    - ``truth`` (T, 3): ground-truth object pose (x m, y m, theta rad, unwrapped).
+    - ``truth`` (T, 3): ground-truth object pose (x m, y m, theta rad, unwrapped), or None
+      for a log without ground truth.
     - ``t`` (T,): tick times (s), strictly increasing.
     - ``shape``: the object's :class:`jaxpush.Shape`.
     - ``finger_radius`` (m): radius of the cylindrical fingers.
     - ``settings``: everything that produced the log (simulator settings and seed, or
       the file it was read from and what was masked), JSON-serialisable.
     - ``name``: a short label for tables and figures.
+    - ``streams``: the sensor-level :class:`jaxpush.streams.Streams` the ticks were
+      assembled from, or None (then a log writer derives tick-level streams).
     """
 
     measurements: Measurements
-    truth: np.ndarray
+    truth: np.ndarray | None
     t: np.ndarray
     shape: Shape
     finger_radius: float
     settings: dict[str, Any] = dataclasses.field(default_factory=dict)
     name: str = ""
+    streams: Any = None
 
     def __post_init__(self):
         T = self.measurements.num_ticks
-        if np.shape(self.truth) != (T, 3):
+        if self.truth is not None and np.shape(self.truth) != (T, 3):
             raise ValueError(f"Run.truth must have shape ({T}, 3); got {np.shape(self.truth)}")
         if np.shape(self.t) != (T,):
             raise ValueError(f"Run.t must have shape ({T},); got {np.shape(self.t)}")

@@ -56,8 +56,8 @@ from jaxpush.io.health import (MIN_USABLE, STREAMS, Fault, HealthSettings, Senso
                                check_streams, clean_stream)
 from jaxpush.measurements import Measurements
 from jaxpush.run import Run
-from jaxpush.resample import interpolate_poses, zero_order_hold_index
-from jaxpush.sim.sensors import TagSettings, tag_at_ticks
+from jaxpush.sim.sensors import TagSettings, tag_frames
+from jaxpush.streams import TAG_PLACEMENTS, FingerSamples, PoseSamples, Streams, TickSettings, assemble
 
 __all__ = ["FINGER_RADIUS", "data_dir", "mitpush_dir", "read_mitpush", "load_mitpush_arrays", "write_mitpush_json",
            "parse_name", "mitpush_files"]
@@ -271,7 +271,7 @@ def _ticks_after_bad_samples(t_ticks, a, keep, bad_rows):
 
 def read_mitpush(path, vision_seed: int = 0, on_fault: str = "raise", tick_hz: float = 100.0,
                  tag_settings: TagSettings | None = None, *, shape=None,
-                 health: HealthSettings | None = None) -> Run:
+                 health: HealthSettings | None = None, tags: str = "arrival") -> Run:
     """Read one dataset file (``.h5`` or its ``.json`` twin) into a :class:`jaxpush.run.Run`.
 
     - ``vision_seed``: seeds the synthesised tag channel (see the module docstring);
@@ -303,7 +303,16 @@ def read_mitpush(path, vision_seed: int = 0, on_fault: str = "raise", tick_hz: f
       fault: the late sample is dropped and noted in ``settings["health"]["repairs"]``.
     - ``tick_hz``: estimator rate; ``tag_settings``: the synthetic tag (default
       ``TagSettings()``); ``shape``: a :class:`jaxpush.Shape` or name overriding the one in
-      the file name; ``health``: thresholds of the checks.
+      the file name; ``health``: thresholds of the checks; ``tags``: where the synthesised
+      frames go, ``"arrival"`` (the default: at the first tick after each frame arrives,
+      ``tag_settings.latency_s`` after capture, as an estimator without delay compensation
+      sees them; the figures in the README use it) or ``"capture"`` (on the tick of the
+      capture time; see :mod:`jaxpush.streams`).
+
+    The ticks are assembled from the sensor streams by :func:`jaxpush.streams.assemble`
+    (``run.streams`` holds them: the pusher's positions and the force samples as separate
+    finger samples, the synthesised tag frames and the Vicon poses, times relative to
+    ``t0_unix``); the masks above are then applied to the ticks.
 
     The run has one finger (``F = 1``) of radius 4.75 mm (``run.finger_radius``); the
     contact flags are left to ``params.contact_threshold`` except where masked.
@@ -319,6 +328,8 @@ def read_mitpush(path, vision_seed: int = 0, on_fault: str = "raise", tick_hz: f
     """
     if on_fault not in ON_FAULT:
         raise ValueError(f"on_fault must be one of {ON_FAULT}; got {on_fault!r}")
+    if tags not in TAG_PLACEMENTS:
+        raise ValueError(f"tags must be one of {TAG_PLACEMENTS}; got {tags!r}")
     if isinstance(tick_hz, bool) or not isinstance(tick_hz, (int, float, np.integer, np.floating)) \
             or not (math.isfinite(tick_hz) and tick_hz > 0):
         raise ValueError(f"tick_hz must be a positive finite number; got {tick_hz!r}")
@@ -371,28 +382,24 @@ def read_mitpush(path, vision_seed: int = 0, on_fault: str = "raise", tick_hz: f
     if not t1 > t0:  # pragma: no cover - check_streams reports it first ("no time overlap")
         raise SensorFault(path, [Fault("all", "no time overlap", "the streams share no time span", "recording")])
     T = int(math.floor((t1 - t0) * tick_hz + 1e-9)) + 1
-    t = np.arange(T) / tick_hz  # relative to t0
+    t = np.arange(T) / tick_hz  # relative to t0 (the ticks of assemble below)
     rel = {n: raw[n][:, 0] - t0 for n in STREAMS}
-
-    def held(name):
-        if name not in usable:  # ft_wrench without usable samples: masked below, zeros here
-            return np.zeros((T, 4))
-        keep = kept[name]
-        idx = zero_order_hold_index(t, rel[name][keep])
-        assert idx.min() >= 0  # every stream starts at or before the first tick
-        return raw[name][keep][idx]
-
-    tip, ft = held("tip_pose"), held("ft_wrench")
-    finger_pos = tip[:, None, 1:3].copy()
-    finger_force = ft[:, None, 1:3].copy()
-
-    # ground truth: the Vicon pose (unwrapped yaw) interpolated at the ticks
+    # the sensor streams (times relative to t0): the pusher's position and the force sensor
+    # are separate devices, so each finger sample carries one of the two
+    tip, ft = (raw[n][kept[n]] for n in ("tip_pose", "ft_wrench"))
+    if "ft_wrench" not in usable:  # masked below (touch off); a placeholder force sample at the first tick
+        ft = np.zeros((1, 4))
+        ft[0, 0] = t0
+    n_tip, n_ft = len(tip), len(ft)
+    fingers = FingerSamples(t=np.concatenate([tip[:, 0], ft[:, 0]]) - t0, finger=np.zeros(n_tip + n_ft, np.int64),
+                            position=np.concatenate([tip[:, 1:3], np.zeros((n_ft, 2))]),
+                            force=np.concatenate([np.zeros((n_tip, 2)), ft[:, 1:3]]),
+                            has_position=np.arange(n_tip + n_ft) < n_tip, has_force=np.arange(n_tip + n_ft) >= n_tip)
+    # ground truth: the Vicon pose (unwrapped yaw)
     ob_keep = kept["object_pose"]
     t_ob = rel["object_pose"][ob_keep]
     pose_ob = raw["object_pose"][ob_keep, 1:4].copy()
     pose_ob[:, 2] = np.unwrap(pose_ob[:, 2])
-    truth = interpolate_poses(t, t_ob, pose_ob)
-
     # masks
     by_stream = {n: [f for f in faults if f.stream == n] for n in STREAMS}
     stream_masked = {n: any(f.scope == "stream" for f in by_stream[n]) for n in STREAMS}
@@ -428,7 +435,6 @@ def read_mitpush(path, vision_seed: int = 0, on_fault: str = "raise", tick_hz: f
     force_off = tick_mask["ft_wrench"] | tick_mask["tip_pose"]
     if touch_off:
         force_off[:] = True
-    finger_force[force_off] = 0.0
     contact = np.zeros((T, 1), bool) if touch_off else None
 
     # synthesised vision: tag frames of the Vicon pose, none captured inside object_pose gaps
@@ -443,10 +449,16 @@ def read_mitpush(path, vision_seed: int = 0, on_fault: str = "raise", tick_hz: f
                     if j >= 0:
                         occluded[j] = True
     rng = np.random.default_rng(vision_seed)
-    vision_pose, vision_valid, tag_info = tag_at_ticks(t, t_ob, pose_ob, rng, tag,
-                                                       occluded=occluded if occluded.any() else None)
-
-    meas = Measurements(vision_pose, vision_valid, finger_pos, finger_force, contact)
+    name = " ".join([shape.name] + [f"{k}={fields[k]}" for k in ("v", "i", "s", "t") if k in fields])
+    frames, tag_info = tag_frames(t_ob, pose_ob, rng, tag, occluded=occluded if occluded.any() else None)
+    streams = Streams(fingers=fingers, tags=frames, truth=PoseSamples(t_ob, pose_ob), num_fingers=1, shape=shape,
+                      finger_radius=FINGER_RADIUS, epoch=t0, name=name)
+    assembled = assemble(streams, TickSettings(rate_hz=tick_hz, tags=tags), t_start=0.0, t_end=t1 - t0)
+    t, meas = assembled.t, assembled.measurements
+    finger_force = np.asarray(meas.finger_force).copy()
+    finger_force[force_off] = 0.0
+    meas = Measurements(meas.vision_pose, meas.vision_valid, meas.finger_pos, finger_force, contact)
+    tag_info["frames_delivered"] = int(np.asarray(meas.vision_valid).sum())
 
     summary = "; ".join(f"{f.stream}: {f.kind} -> {r['masked']}" for f, r in zip(faults, records))
     if faults:
@@ -467,8 +479,9 @@ def read_mitpush(path, vision_seed: int = 0, on_fault: str = "raise", tick_hz: f
                       "(t0_unix); finger_pos and finger_force: zero-order hold of the newest sample at or before "
                       "each tick; truth: linear interpolation of the Vicon pose (yaw unwrapped) at each tick"),
         "force_convention": "ft_wrench used as is: force the object exerts on the pusher, world frame",
-        "vision": (f"synthesised from motion capture: jaxpush.sim.sensors.tag_at_ticks on the Vicon pose, "
-                   f"numpy default_rng({vision_seed})"),
+        "vision": (f"synthesised from motion capture: jaxpush.sim.sensors.tag_frames on the Vicon pose, "
+                   f"numpy default_rng({vision_seed}), placed on the ticks by {tags!r} time (jaxpush.streams)"),
+        "ticks": assembled.settings["ticks"],
         "vision_seed": int(vision_seed),
         "tag": {**dataclasses.asdict(tag), **tag_info},
         "on_fault": on_fault,
@@ -479,6 +492,5 @@ def read_mitpush(path, vision_seed: int = 0, on_fault: str = "raise", tick_hz: f
                          "vision_capture_blocked_samples": int(occluded.sum())},
         "truth_interpolated_ticks": np.flatnonzero(tick_mask["object_pose"]).tolist(),
     }
-    name = " ".join([shape.name] + [f"{k}={fields[k]}" for k in ("v", "i", "s", "t") if k in fields])
-    return Run(measurements=meas, truth=truth, t=t, shape=shape, finger_radius=FINGER_RADIUS,
-               settings=jsonable(settings), name=name)
+    return Run(measurements=meas, truth=assembled.truth, t=t, shape=shape, finger_radius=FINGER_RADIUS,
+               settings=jsonable(settings), name=name, streams=streams)

@@ -15,12 +15,14 @@ a frame is delivered once), so ``vision_valid`` marks the ticks with a new frame
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
 from jaxpush.noise import covariance_from_sigmas
 from jaxpush.params import DEG, MM
 from jaxpush.resample import interpolate_poses, zero_order_hold_index
+from jaxpush.streams import TagSamples, TickSettings, tag_ticks
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,16 +54,15 @@ class TagSettings:
         return covariance_from_sigmas(self.sigmas, {(i, j): rho for i, j, rho in self.correlations})
 
 
-def tag_at_ticks(t_ticks, t_true, pose_true, rng: np.random.Generator, settings: TagSettings = TagSettings(),
-                 occluded=None) -> tuple[np.ndarray, np.ndarray, dict]:
-    """Simulated tag poses at the estimator ticks.
+def tag_frames(t_true, pose_true, rng: np.random.Generator, settings: TagSettings = TagSettings(),
+               occluded=None) -> tuple[TagSamples, dict]:
+    """The camera's frames over the span of the ground truth.
 
-    ``t_ticks`` (T,) tick times; ``t_true`` (M,) and ``pose_true`` (M, 3) the ground truth
-    (unwrapped yaw) at any rate; ``occluded`` (M,) bool, the tag hidden at that truth
-    sample (None: never). Returns ``vision_pose`` (T, 3) (zeros where no new frame),
-    ``vision_valid`` (T,) bool, and a dict of what was drawn (``bias``, frame counts).
+    ``t_true`` (M,) and ``pose_true`` (M, 3) the ground truth (unwrapped yaw) at any rate;
+    ``occluded`` (M,) bool, the tag hidden at that truth sample (None: never). Returns the
+    frames seen (:class:`jaxpush.streams.TagSamples`: capture and arrival times, poses) and a
+    dict of what was drawn (``bias``, frame counts).
     """
-    t_ticks = np.asarray(t_ticks, np.float64)
     t_true = np.asarray(t_true, np.float64)
     pose_true = np.asarray(pose_true, np.float64)
     t_capture = np.arange(t_true[0], t_true[-1], 1.0 / settings.rate_hz)
@@ -75,16 +76,28 @@ def tag_at_ticks(t_ticks, t_true, pose_true, rng: np.random.Generator, settings:
     if occluded is not None:
         hidden = np.asarray(occluded, bool)[np.clip(zero_order_hold_index(t_capture, t_true), 0, None)]
         seen &= ~hidden
-    t_arrive = t_capture[seen] + settings.latency_s
-    frames = frames[seen]
+    tags = TagSamples(t_capture[seen], t_capture[seen] + settings.latency_s, frames[seen])
+    info = {"bias": bias.tolist(), "frames_captured": n, "frames_occluded_or_dropped": int(n - seen.sum()),
+            "outlier_frames": int(jump[seen].sum())}
+    return tags, info
 
-    newest = zero_order_hold_index(t_ticks, t_arrive)
-    previous = np.concatenate([[-1], newest[:-1]])
-    valid = newest > previous  # a frame arrived since the last tick: deliver the newest one
-    vision_pose = np.zeros((len(t_ticks), 3))
-    vision_pose[valid] = frames[newest[valid]]
-    info = {"bias": bias.tolist(), "frames_captured": n, "frames_delivered": int(valid.sum()),
-            "frames_occluded_or_dropped": int(n - seen.sum()), "outlier_frames": int(jump[seen].sum())}
+
+def tag_at_ticks(t_ticks, t_true, pose_true, rng: np.random.Generator, settings: TagSettings = TagSettings(),
+                 occluded=None) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Simulated tag poses at the estimator ticks ``t_ticks`` (T,), as delivered: the
+    frames of :func:`tag_frames`, each tick holding the newest frame that arrived since the
+    previous tick (``jaxpush.streams`` placement ``"arrival"``). Returns ``vision_pose`` (T, 3)
+    (zeros where no new frame), ``vision_valid`` (T,) bool, and the dict of what was drawn
+    (with ``frames_delivered``).
+    """
+    t_ticks = np.asarray(t_ticks, np.float64)
+    tags, info = tag_frames(t_true, pose_true, rng, settings, occluded)
+    rate = 1.0 / float(t_ticks[1] - t_ticks[0]) if len(t_ticks) > 1 else 100.0
+    index, _ = tag_ticks(tags, t_ticks, TickSettings(rate_hz=rate, tags="arrival", max_tag_delay_s=math.inf))
+    vision_pose, valid = np.zeros((len(t_ticks), 3)), np.zeros(len(t_ticks), bool)
+    vision_pose[index[index >= 0]] = tags.pose[index >= 0]
+    valid[index[index >= 0]] = True
+    info["frames_delivered"] = int(valid.sum())
     return vision_pose, valid, info
 
 
