@@ -1,4 +1,5 @@
-"""Command line: ``jaxpush demo`` simulates the standard procedure, runs every estimator on it and draws figures."""
+"""Command line: ``jaxpush demo`` simulates the standard procedure, runs every estimator on it and draws figures;
+``jaxpush simulate``, ``convert`` and ``estimate`` write and estimate MCAP logs (:mod:`jaxpush.log_commands`)."""
 
 from __future__ import annotations
 
@@ -163,7 +164,7 @@ def main(argv=None) -> int:
     ``jaxpush: error: ...``, to stderr and raise ``SystemExit(2)``, before any simulation or
     estimation starts and without writing output files.
     """
-    from jaxpush import shapes
+    from jaxpush import log_commands, shapes
     from jaxpush.costs.motion import MOTION_FORMS
     from jaxpush.sim import SURFACES
 
@@ -181,11 +182,13 @@ def main(argv=None) -> int:
     demo.add_argument("--iterations", type=_int_at_least(1), default=2,
                       help="LM iterations per tick, >= 1 (default: %(default)s)")
     demo.add_argument("--motion-form", default="paper", choices=MOTION_FORMS)
+    log_commands.add_commands(sub, _int_at_least)
     args = parser.parse_args(argv)
     if args.command == "demo":
         _check_demo_args(demo, args)
         return _demo(args)
-    return 2
+    log_commands.check(sub.choices[args.command], args)
+    return log_commands.run(args)
 
 
 if __name__ == "__main__":

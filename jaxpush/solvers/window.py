@@ -199,10 +199,12 @@ class WindowState(eqx.Module):
         return _last_covariance(self)
 
 
-@jax.jit
-def _last_covariance(state: WindowState):
+def _newest_covariance(state: WindowState):
     D, B, g, _ = state.terms.assemble()
     return blocktri.solve_with_last_covariance(D, B, g)[1]
+
+
+_last_covariance = jax.jit(_newest_covariance)
 
 
 def _chain(poses, ticks, filled, prior_slot, prior_mean, prior_sqrt_info, params, shape) -> PoseChain:
@@ -562,16 +564,25 @@ class WindowEstimator:
 
     def run_with_health(self, meas: Measurements, pose0=None) -> tuple[jax.Array, Health]:
         """:meth:`run`, also returning the health record after every tick (fields (T,))."""
+        return self._run(meas, pose0, covariance=False)
+
+    def run_with_covariance(self, meas: Measurements, pose0=None) -> tuple[jax.Array, Health, jax.Array]:
+        """:meth:`run_with_health`, also returning the marginal covariance (T, 3, 3) of each
+        tick's newest pose (:attr:`WindowState.newest_covariance`; one more block-tridiagonal
+        solve per tick)."""
+        return self._run(meas, pose0, covariance=True)
+
+    def _run(self, meas, pose0, covariance):
         check_log_arguments("WindowEstimator.run", meas, self.params)
         pose0 = vision_baseline(meas)[0] if pose0 is None else as_pose(pose0, "pose0", "WindowEstimator.run")
         return _run(self.params, self.shape, self.init(pose0, num_fingers=meas.num_fingers), meas, self.iterations,
-                    self.recovery)
+                    self.recovery, covariance)
 
 
-@partial(jax.jit, static_argnames=("iterations", "recovery"))
-def _run(params, shape, state, meas, iterations, recovery):
+@partial(jax.jit, static_argnames=("iterations", "recovery", "covariance"))
+def _run(params, shape, state, meas, iterations, recovery, covariance=False):
     def body(state, tick):
         state, pose = window_step(params, shape, state, tick, iterations, recovery)
-        return state, (pose, state.health)
+        return state, (pose, state.health) + ((_newest_covariance(state),) if covariance else ())
 
     return jax.lax.scan(body, state, meas)[1]

@@ -1,0 +1,537 @@
+"""MCAP logs (``docs/log-format.md``): :func:`write` a run or its sensor streams, with
+estimates, and :func:`read` one back as a :class:`jaxpush.Run`.
+
+A log holds the sensor streams (``/fingers``, ``/tag``, ``/truth``, in the data schemas of
+:mod:`jaxpush.io.schemas`), how they were assembled into ticks (metadata ``jaxpush.ticks``)
+and any masks applied to the ticks (``jaxpush.masks``), so that :func:`read` gives back the
+same run: the ticks are assembled again by :func:`jaxpush.streams.assemble`. Estimates
+(``/estimate/<name>``) and Foxglove display topics (``/foxglove/...``) ride along. MCAP
+``log_time`` is when a message arrived (a tag frame's arrival), its ``timestamp`` when it was
+captured. Times are integer nanoseconds on the recording clock, so times round-trip to 1 ns.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import warnings
+from pathlib import Path
+
+import numpy as np
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
+
+from jaxpush import shapes as _shapes
+from jaxpush._json import jsonable
+from jaxpush.io import schemas as S
+from jaxpush.io.health import Fault, SensorFault, SensorFaultWarning
+from jaxpush.measurements import Measurements
+from jaxpush.run import Run
+from jaxpush.streams import FingerSamples, PoseSamples, Streams, TagSamples, TickSettings, assemble
+
+__all__ = ["Estimates", "write", "read", "add_estimates", "FINGERS", "TAG", "TRUTH"]
+
+FINGERS, TAG, TRUTH = "/fingers", "/tag", "/truth"
+DISPLAY_HZ = 20.0  # rate of the Foxglove scene, frames and poses
+FORCE_ARROW_M_PER_N = 0.02  # a 1 N force is drawn 2 cm long
+ON_FAULT = ("raise", "mask")
+_DATA_SCHEMAS = {FINGERS: ("jaxpush.FingerSample",), TAG: ("jaxpush.PlanarPose", "foxglove.PoseInFrame"),
+                 TRUTH: ("jaxpush.PlanarPose", "foxglove.PoseInFrame")}
+
+
+@dataclasses.dataclass(frozen=True)
+class Estimates:
+    """An estimator's output on a run's ticks: ``poses`` (T, 3), optional ``covariances``
+    (T, 3, 3) and ``fresh`` (T,) bool, written to ``/estimate/<name>``."""
+
+    poses: np.ndarray
+    covariances: np.ndarray | None = None
+    fresh: np.ndarray | None = None
+    name: str = "window"
+
+
+def _ns(seconds, epoch_ns: int) -> np.ndarray:
+    return epoch_ns + np.round(np.asarray(seconds, np.float64) * 1e9).astype(np.int64)
+
+
+def _seconds(ns, epoch_ns: int) -> np.ndarray:
+    return (np.asarray(ns, np.int64) - epoch_ns) / 1e9
+
+
+def _tick_streams(run: Run) -> Streams:
+    """Tick-level streams of a run that has none: every tick a finger sample (position and
+    force) and, where a tag pose arrived, a frame captured and delivered on that tick."""
+    m, T = run.measurements, len(run)
+    F = m.num_fingers
+    t = np.repeat(run.t, F)
+    valid = np.asarray(m.vision_valid)
+    fingers = FingerSamples(t, np.tile(np.arange(F), T), np.asarray(m.finger_pos).reshape(-1, 2),
+                            np.asarray(m.finger_force).reshape(-1, 2))
+    tags = TagSamples(run.t[valid], run.t[valid], np.asarray(m.vision_pose)[valid])
+    truth = None if run.truth is None else PoseSamples(run.t, run.truth)
+    return Streams(fingers, tags, truth, F, run.shape, run.finger_radius, 0.0, dict(run.settings), run.name)
+
+
+def _plan(run_or_streams):
+    """``(streams, tick settings, t_start, t_end, run)`` for writing: a run's own assembly, or
+    the default one of bare streams."""
+    if isinstance(run_or_streams, Streams):
+        streams = run_or_streams
+        t_start, t_end = streams.span()
+        return streams, TickSettings(), t_start, t_end, None
+    if not isinstance(run_or_streams, Run):
+        raise TypeError(f"write: expected a jaxpush.Run or jaxpush.streams.Streams; got {type(run_or_streams).__name__}")
+    run = run_or_streams
+    ticks = run.settings.get("ticks") if run.streams is not None else None
+    if ticks is None:
+        rate = 1.0 / float(run.t[1] - run.t[0]) if len(run) > 1 else 100.0
+        return _tick_streams(run), TickSettings(rate_hz=rate), float(run.t[0]), float(run.t[-1]), run
+    settings = TickSettings(ticks["rate_hz"], ticks["tags"], ticks["max_tag_delay_s"], ticks["contact_threshold"])
+    return run.streams, settings, float(ticks["t0"]), float(ticks["t0"] + run.t[-1]), run
+
+
+def _masks(run: Run | None, assembled: Run) -> dict:
+    """What was applied to ``run``'s ticks after assembly: forces zeroed, explicit contact flags."""
+    if run is None:
+        return {"force_zeroed": [], "contact": None}
+    a, m = assembled.measurements, run.measurements
+    for name in ("vision_pose", "vision_valid", "finger_pos"):
+        if not np.array_equal(np.asarray(getattr(a, name)), np.asarray(getattr(m, name)), equal_nan=True):
+            raise ValueError(f"write: the run's {name} differs from what its streams assemble to (a run edited "
+                             f"after assembly cannot be written with its streams)")
+    force, again = np.asarray(m.finger_force), np.asarray(a.finger_force)
+    zeroed = np.all(force == 0.0, axis=-1) & ~np.all(again == 0.0, axis=-1)
+    if not np.array_equal(np.where(zeroed[..., None], 0.0, again), force, equal_nan=True):
+        raise ValueError("write: the run's finger_force differs from what its streams assemble to, beyond zeroed "
+                         "(masked) samples")
+    same_contact = (m.contact is None) == (a.contact is None) and (
+        m.contact is None or np.array_equal(np.asarray(m.contact), np.asarray(a.contact)))
+    return {"force_zeroed": np.argwhere(zeroed).tolist(),
+            "contact": None if same_contact else np.asarray(m.contact).astype(int).tolist()}
+
+
+class _Log:
+    """Messages gathered for writing, sorted by log time at the end."""
+
+    def __init__(self):
+        self.messages, self.topics = [], {}
+
+    def add(self, topic, schema, log_ns, message):
+        self.topics.setdefault(topic, schema)
+        self.messages.append((int(log_ns), topic, S.encode(message)))
+
+    def write(self, writer: Writer):
+        """Register the schemas and channels with ``writer`` and add the messages by log time."""
+        channels = {}
+        for topic, schema in self.topics.items():
+            schema_id = writer.register_schema(name=schema, encoding="jsonschema", data=S.schema_bytes(schema))
+            channels[topic] = writer.register_channel(topic=topic, message_encoding="json", schema_id=schema_id)
+        for sequence, (log_ns, topic, data) in enumerate(sorted(self.messages, key=lambda m: m[0])):
+            writer.add_message(channels[topic], log_time=log_ns, data=data, publish_time=log_ns, sequence=sequence)
+
+
+def _planar(stamp_ns, pose, frame=S.WORLD) -> dict:
+    return {"timestamp": S.time(stamp_ns), "frame_id": frame, "x": S.finite_or_none(pose[0]),
+            "y": S.finite_or_none(pose[1]), "theta": S.finite_or_none(pose[2])}
+
+
+def _data_messages(log: _Log, streams: Streams, epoch_ns: int):
+    f = streams.fingers
+    for t_ns, i, p, force, has_p, has_f in zip(_ns(f.t, epoch_ns), f.finger, f.position, f.force, f.has_position,
+                                               f.has_force):
+        log.add(FINGERS, "jaxpush.FingerSample", t_ns, {"timestamp": S.time(t_ns), "finger": int(i),
+                                                        "position": S.xy(p) if has_p else None,
+                                                        "force": S.xy(force) if has_f else None})
+    tags = streams.tags
+    for capture, arrival, pose in zip(_ns(tags.t_capture, epoch_ns), _ns(tags.t_arrival, epoch_ns), tags.pose):
+        log.add(TAG, "jaxpush.PlanarPose", arrival, _planar(capture, pose))
+        if np.all(np.isfinite(pose)):
+            log.add("/foxglove/tag", "foxglove.PoseInFrame", arrival,
+                    {"timestamp": S.time(capture), "frame_id": S.WORLD, "pose": S.pose3(*pose)})
+    if streams.truth is not None:
+        for t_ns, pose in zip(_ns(streams.truth.t, epoch_ns), streams.truth.pose):
+            log.add(TRUTH, "jaxpush.PlanarPose", t_ns, _planar(t_ns, pose))
+
+
+def _outline(shape, pose, colour, thickness=0.002) -> dict:
+    return {"type": 1, "pose": S.pose3(*pose), "thickness": thickness, "scale_invariant": False,
+            "points": [{"x": float(x), "y": float(y), "z": 0.0} for x, y in np.asarray(shape.vertices)],
+            "color": colour, "colors": [], "indices": []}
+
+
+def _ellipse(pose, covariance, colour, sigmas=2.0, n=32) -> dict:
+    """The ``sigmas``-σ ellipse of the x, y covariance about the pose (a line loop, world frame)."""
+    values, vectors = np.linalg.eigh(0.5 * (covariance[:2, :2] + covariance[:2, :2].T))
+    a = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    points = pose[:2] + sigmas * (np.stack([np.cos(a), np.sin(a)], -1) * np.sqrt(np.maximum(values, 0))) @ vectors.T
+    return {"type": 1, "pose": S.pose3(0, 0, 0), "thickness": 0.001, "scale_invariant": False,
+            "points": [{"x": float(x), "y": float(y), "z": 0.0} for x, y in points], "color": colour,
+            "colors": [], "indices": []}
+
+
+_GREEN, _BLUE, _GREY, _RED = ({"r": r, "g": g, "b": b, "a": 1.0} for r, g, b in
+                              ((0.2, 0.7, 0.3), (0.2, 0.4, 0.9), (0.5, 0.5, 0.5), (0.9, 0.2, 0.2)))
+
+
+def _display_ticks(run: Run, epoch_ns: int, t0: float):
+    """``(tick index, log ns)`` of the ticks drawn at ``DISPLAY_HZ``."""
+    stride = max(1, int(round(1.0 / (DISPLAY_HZ * float(run.t[1] - run.t[0]))))) if len(run) > 1 else 1
+    ticks = np.arange(0, len(run), stride)
+    return zip(ticks, _ns(t0 + run.t[ticks], epoch_ns))
+
+
+def _object_display(log: _Log, run: Run, name: str, k: int, t_ns: int, pose, covariance, colour):
+    """The object's contour at ``pose`` (and the 2σ ellipse of ``covariance``), its frame and its pose."""
+    if not np.all(np.isfinite(pose)):
+        return
+    stamp = S.time(t_ns)
+    lines = [_outline(run.shape, pose, colour)]
+    if covariance is not None and np.all(np.isfinite(covariance)):
+        lines.append(_ellipse(pose, covariance, colour))
+    log.add(f"/foxglove/scene/{name}", "foxglove.SceneUpdate", t_ns, {"deletions": [], "entities": [
+        {"timestamp": stamp, "frame_id": S.WORLD, "id": f"object_{name}", "lifetime": {"sec": 0, "nsec": 0},
+         "frame_locked": False, "lines": lines}]})
+    log.add(f"/foxglove/tf/{name}", "foxglove.FrameTransforms", t_ns, {"transforms": [
+        {"timestamp": stamp, "parent_frame_id": S.WORLD, "child_frame_id": f"object_{name}",
+         "translation": {"x": float(pose[0]), "y": float(pose[1]), "z": 0.0}, "rotation": S.quaternion(float(pose[2]))}]})
+    log.add(f"/foxglove/{name}", "foxglove.PoseInFrame", t_ns,
+            {"timestamp": stamp, "frame_id": S.WORLD, "pose": S.pose3(*pose)})
+
+
+def _sensor_display(log: _Log, run: Run, epoch_ns: int, t0: float):
+    """Foxglove display of the fingers, their forces and the true object at ``DISPLAY_HZ``."""
+    m = run.measurements
+    pos, force = np.asarray(m.finger_pos), np.asarray(m.finger_force)
+    for k, t_ns in _display_ticks(run, epoch_ns, t0):
+        fingers = {"timestamp": S.time(t_ns), "frame_id": S.WORLD, "id": "fingers",
+                   "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False, "arrows": [], "cylinders": [
+                       {"pose": S.pose3(x, y, 0.0, z=0.01), "size": {"x": 2 * run.finger_radius,
+                                                                    "y": 2 * run.finger_radius, "z": 0.02},
+                        "bottom_scale": 1.0, "top_scale": 1.0, "color": _GREY} for x, y in pos[k]]}
+        for (x, y), (fx, fy) in zip(pos[k], force[k]):
+            size = math.hypot(fx, fy)
+            if math.isfinite(size) and size > 0:
+                fingers["arrows"].append({"pose": S.pose3(x, y, math.atan2(fy, fx), z=0.02),
+                                          "shaft_length": FORCE_ARROW_M_PER_N * size, "shaft_diameter": 0.002,
+                                          "head_length": 0.006, "head_diameter": 0.005, "color": _RED})
+        log.add("/foxglove/scene/fingers", "foxglove.SceneUpdate", t_ns, {"deletions": [], "entities": [fingers]})
+        if run.truth is not None:
+            _object_display(log, run, "truth", k, t_ns, run.truth[k], None, _GREEN)
+
+
+def _estimate_display(log: _Log, run: Run, epoch_ns: int, t0: float, e: Estimates):
+    """Foxglove display of one estimate (contour, covariance ellipse, frame, pose) at ``DISPLAY_HZ``."""
+    for k, t_ns in _display_ticks(run, epoch_ns, t0):
+        _object_display(log, run, e.name, k, t_ns, np.asarray(e.poses)[k],
+                        None if e.covariances is None else np.asarray(e.covariances)[k], _BLUE)
+
+
+def _estimate_messages(log: _Log, run: Run, epoch_ns: int, t0: float, e: Estimates):
+    T = len(run)
+    poses = np.asarray(e.poses, np.float64)
+    if poses.shape != (T, 3):
+        raise ValueError(f"write: estimates {e.name!r}: poses must have shape ({T}, 3); got {poses.shape}")
+    cov = None if e.covariances is None else np.asarray(e.covariances, np.float64)
+    if cov is not None and cov.shape != (T, 3, 3):
+        raise ValueError(f"write: estimates {e.name!r}: covariances must have shape ({T}, 3, 3); got {cov.shape}")
+    fresh = np.ones(T, bool) if e.fresh is None else np.asarray(e.fresh, bool)
+    for k, t_ns in enumerate(_ns(t0 + run.t, epoch_ns)):
+        message = _planar(t_ns, poses[k])
+        message["covariance"] = [] if cov is None else [S.finite_or_none(v) for v in cov[k].ravel()]
+        message["fresh"] = bool(fresh[k])
+        log.add(f"/estimate/{e.name}", "jaxpush.PlanarEstimate", t_ns, message)
+
+
+def write(path, run_or_streams, estimates: Estimates | list[Estimates] | None = None) -> Path:
+    """Write a log to ``path`` (``.mcap``): the sensor streams of ``run_or_streams`` (a
+    :class:`jaxpush.Run`, its ``run.streams`` when it has them, else tick-level streams; or
+    bare :class:`jaxpush.streams.Streams`), the assembly settings and masks that give the
+    run back, ``estimates`` on the run's ticks, and the Foxglove display topics. Returns the
+    path. Raises ``ValueError`` for estimates of the wrong shape, ``OSError`` when the file
+    cannot be written."""
+    streams, settings, t_start, t_end, run = _plan(run_or_streams)
+    estimates = [] if estimates is None else [estimates] if isinstance(estimates, Estimates) else list(estimates)
+    assembled = assemble(streams, settings, t_start=t_start, t_end=t_end)
+    if run is not None and len(assembled) != len(run):
+        raise ValueError(f"write: the run has {len(run)} ticks but its streams assemble to {len(assembled)}")
+    shown = run if run is not None else assembled
+    epoch_ns = int(round(streams.epoch * 1e9))
+    log = _Log()
+    _data_messages(log, streams, epoch_ns)
+    _sensor_display(log, shown, epoch_ns, t_start)
+    for e in estimates:
+        _estimate_messages(log, shown, epoch_ns, t_start, e)
+        _estimate_display(log, shown, epoch_ns, t_start, e)
+    described = {k: v for k, v in (run.settings if run is not None else streams.settings).items() if k != "ticks"}
+    recording = {"format_version": S.FORMAT_VERSION, "name": streams.name, "shape": streams.shape.name,
+                 "shape_vertices": json.dumps(np.asarray(streams.shape.vertices).tolist()),
+                 "finger_radius": repr(float(streams.finger_radius)), "num_fingers": str(streams.num_fingers),
+                 "epoch_ns": str(epoch_ns), "settings": json.dumps(jsonable(described))}
+    ticks = {"rate_hz": repr(float(settings.rate_hz)), "tags": settings.tags,
+             "max_tag_delay_s": repr(float(settings.max_tag_delay_s)),
+             "contact_threshold": json.dumps(settings.contact_threshold),
+             "t_start": repr(float(t_start)), "t_end": repr(float(t_end))}
+    masks = {key: json.dumps(value) for key, value in _masks(run, assembled).items()}
+    path = Path(path)
+    with open(path, "wb") as stream:
+        writer = Writer(stream, compression=CompressionType.ZSTD)
+        writer.start(profile="", library="jaxpush")
+        log.write(writer)
+        writer.add_metadata("jaxpush.recording", recording)
+        writer.add_metadata("jaxpush.ticks", ticks)
+        writer.add_metadata("jaxpush.masks", masks)
+        writer.finish()
+    return path
+
+
+def add_estimates(source, path, run: Run, estimates: Estimates | list[Estimates]) -> Path:
+    """Copy the log at ``source`` to ``path``, every schema, channel, message and metadata
+    record as it is, and add ``estimates`` on the ticks of ``run`` (the run :func:`read`
+    gave for ``source``) with their Foxglove display. Returns the path."""
+    estimates = [estimates] if isinstance(estimates, Estimates) else list(estimates)
+    ticks = run.settings["ticks"]
+    epoch_ns, t0 = int(round(float(ticks["epoch"]) * 1e9)), float(ticks["t0"])
+    log = _Log()
+    for e in estimates:
+        _estimate_messages(log, run, epoch_ns, t0, e)
+        _estimate_display(log, run, epoch_ns, t0, e)
+    path = Path(path)
+    if Path(source).resolve() == path.resolve():
+        raise ValueError(f"add_estimates: the output {path} is the input; write to another file")
+    with open(source, "rb") as src, open(path, "wb") as stream:
+        reader = make_reader(src)
+        writer = Writer(stream, compression=CompressionType.ZSTD)
+        writer.start(profile=reader.get_header().profile, library="jaxpush")
+        schemas, channels = {}, {}
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
+            if channel.id not in channels:
+                if schema is not None and schema.id not in schemas:
+                    schemas[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
+                channels[channel.id] = writer.register_channel(channel.topic, channel.message_encoding,
+                                                               schemas.get(schema.id, 0) if schema else 0,
+                                                               dict(channel.metadata))
+            writer.add_message(channels[channel.id], message.log_time, message.data, message.publish_time,
+                               message.sequence)
+        log.write(writer)
+        for record in reader.iter_metadata():
+            writer.add_metadata(record.name, dict(record.metadata))
+        writer.finish()
+    return path
+
+
+# -- reading -------------------------------------------------------------------------------
+
+class _Reader:
+    """Decodes the data channels of one file, collecting faults with the file and channel named."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.faults: list[Fault] = []
+
+    def error(self, what) -> ValueError:
+        return ValueError(f"{self.path}: {what}")
+
+    def load(self):
+        """``(metadata {name: dict}, {topic: (schema name, [(log_ns, message dict)])}, other topics)``."""
+        try:
+            with open(self.path, "rb") as stream:
+                reader = make_reader(stream)
+                metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+                data, other = {}, {}
+                for schema, channel, message in reader.iter_messages(log_time_order=False):
+                    name = schema.name if schema is not None else ""
+                    if channel.topic not in _DATA_SCHEMAS:
+                        other[channel.topic] = other.get(channel.topic, 0) + 1
+                        continue
+                    if name not in _DATA_SCHEMAS[channel.topic]:
+                        raise self.error(f"channel {channel.topic!r} has schema {name!r}; expected one of "
+                                         f"{', '.join(_DATA_SCHEMAS[channel.topic])}")
+                    if channel.message_encoding != "json":
+                        raise self.error(f"channel {channel.topic!r} uses message encoding "
+                                         f"{channel.message_encoding!r}; this reader decodes 'json'")
+                    try:
+                        decoded = json.loads(message.data)
+                    except ValueError as error:
+                        raise self.error(f"channel {channel.topic!r}: message {message.sequence} at log time "
+                                         f"{message.log_time} ns is not valid JSON ({error})") from None
+                    data.setdefault(channel.topic, (name, []))[1].append((message.log_time, message.sequence,
+                                                                          decoded))
+        except (FileNotFoundError, IsADirectoryError, PermissionError):
+            raise
+        except ValueError as error:
+            if str(error).startswith(str(self.path)):  # ours, already naming the file and channel
+                raise
+            raise self.error(f"not a readable MCAP file: truncated or corrupt ({type(error).__name__}: {error})") \
+                from None
+        except Exception as error:  # McapError, EndOfFile, struct and decompression errors of a damaged file
+            raise self.error(f"not a readable MCAP file: truncated or corrupt ({type(error).__name__}: {error})") \
+                from None
+        for topic in (FINGERS, TAG):
+            if topic not in data:
+                raise self.error(f"missing channel {topic!r} (a jaxpush log needs {FINGERS!r} and {TAG!r}; found "
+                                 f"{', '.join(sorted(set(data) | set(other))) or 'no channels'})")
+        for _, messages in data.values():  # in arrival order; the file's own order breaks ties
+            messages.sort(key=lambda m: (m[0], m[1]))
+        return metadata, data, other
+
+    def field(self, topic, message, getter):
+        try:
+            return getter(message)
+        except (KeyError, TypeError, ValueError) as error:
+            raise self.error(f"channel {topic!r}: malformed message at log time {message[0]} ns: {error!r}") from None
+
+
+def _planar_pose(schema, m) -> tuple[int, tuple[float, float, float]]:
+    if schema == "foxglove.PoseInFrame":
+        p = m["pose"]
+        return S.ns(m["timestamp"]), (float(p["position"]["x"]), float(p["position"]["y"]), S.yaw(p["orientation"]))
+    return S.ns(m["timestamp"]), tuple(S.float_or_nan(m[k]) for k in ("x", "y", "theta"))
+
+
+def _ordered(reader: _Reader, stream: str, t_ns: np.ndarray, on_fault: str) -> np.ndarray:
+    """Which samples to keep (bool (M,)) of a stream that must be strictly increasing in
+    time: duplicated and out-of-order samples are a fault (raised, or dropped and recorded)."""
+    keep = np.ones(len(t_ns), bool)
+    newest = -np.inf
+    duplicated, backwards = [], []
+    for i, t in enumerate(t_ns):
+        if t == newest:
+            duplicated.append(i)
+            keep[i] = False
+        elif t < newest:
+            backwards.append(i)
+            keep[i] = False
+        else:
+            newest = t
+    for kind, rows in (("duplicated timestamps", duplicated), ("out-of-order timestamps", backwards)):
+        if rows:
+            reader.faults.append(Fault(stream, kind, f"{len(rows)} sample(s), first at row {rows[0]} "
+                                                     f"({int(t_ns[rows[0]])} ns)", "samples", tuple(rows)))
+    if reader.faults and on_fault == "raise":
+        raise SensorFault(reader.path, reader.faults)
+    return keep
+
+
+def read(path, on_fault: str = "raise", *, shape=None, finger_radius: float | None = None,
+         ticks: TickSettings | None = None) -> Run:
+    """The :class:`jaxpush.Run` of an MCAP log (``run.truth`` when it has a ``/truth`` channel).
+
+    The ticks are assembled as the log's metadata says (``ticks`` overrides it; a log without
+    it gets ``TickSettings()``) and its masks are applied again, so a log written by
+    :func:`write` gives back the run it was written from. ``shape`` (a :class:`jaxpush.Shape`
+    or name) and ``finger_radius`` (m) are needed where the log's metadata lacks them.
+
+    Duplicated or out-of-order timestamps in a stream (per finger for ``/fingers``, by
+    capture time for ``/tag``) raise :class:`jaxpush.SensorFault` naming the file, the
+    channel and the rows; with ``on_fault="mask"`` those samples are dropped, a
+    :class:`SensorFaultWarning` is issued and ``run.settings["faults"]`` lists them. Raises
+    ``FileNotFoundError`` for a missing file and ``ValueError`` naming the file (and the
+    channel) for a truncated or corrupt file, a missing channel, an unknown schema or
+    encoding, a malformed message, or missing metadata.
+    """
+    if on_fault not in ON_FAULT:
+        raise ValueError(f"on_fault must be one of {ON_FAULT}; got {on_fault!r}")
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(2, f"no such file: {path}", str(path))
+    reader = _Reader(path)
+    metadata, data, other = reader.load()
+    recording = metadata.get("jaxpush.recording", {})
+
+    # what the log says about the recording, or what the caller passes
+    if shape is None:
+        if "shape" not in recording:
+            raise reader.error("no object shape in the metadata ('jaxpush.recording'); pass shape=")
+        name = recording["shape"]
+        shape = _shapes.get(name) if name in _shapes.names() else _shapes.polygon(
+            json.loads(recording["shape_vertices"]), name)
+    shape = _shapes.get(shape) if isinstance(shape, str) else shape
+    if finger_radius is None:
+        if "finger_radius" not in recording:
+            raise reader.error("no finger radius in the metadata ('jaxpush.recording'); pass finger_radius=")
+        finger_radius = float(recording["finger_radius"])
+    epoch_ns = int(recording.get("epoch_ns", 0))
+
+    # fingers: one stream per finger and field
+    schema, messages = data[FINGERS]
+    rows = [reader.field(FINGERS, m, lambda m: (int(m[2]["finger"]), S.ns(m[2]["timestamp"]),
+                                                 S.from_xy(m[2].get("position")), S.from_xy(m[2].get("force"))))
+            for m in messages]
+    fingers = np.array([r[0] for r in rows], np.int64)
+    if len(rows) == 0:
+        raise reader.error(f"channel {FINGERS!r} holds no messages")
+    if fingers.min() < 0:
+        raise reader.error(f"channel {FINGERS!r}: negative finger index {int(fingers.min())}")
+    num_fingers = int(recording.get("num_fingers", fingers.max() + 1))
+    if fingers.max() >= num_fingers:
+        raise reader.error(f"channel {FINGERS!r}: finger index {int(fingers.max())} out of range for "
+                           f"{num_fingers} finger(s)")
+    t_ns = np.array([r[1] for r in rows], np.int64)
+    has_p = np.array([r[2] is not None for r in rows])
+    has_f = np.array([r[3] is not None for r in rows])
+    keep_p, keep_f = has_p.copy(), has_f.copy()
+    for i in range(num_fingers):
+        for flags, kept, label in ((has_p, keep_p, "position"), (has_f, keep_f, "force")):
+            idx = np.flatnonzero((fingers == i) & flags)
+            kept[idx] = _ordered(reader, f"{FINGERS} finger {i} {label}", t_ns[idx], on_fault)
+    used = keep_p | keep_f
+    position = np.array([r[2] if r[2] is not None else (0.0, 0.0) for r in rows], np.float64).reshape(-1, 2)
+    force = np.array([r[3] if r[3] is not None else (0.0, 0.0) for r in rows], np.float64).reshape(-1, 2)
+    samples = FingerSamples(_seconds(t_ns[used], epoch_ns), fingers[used], position[used], force[used],
+                            keep_p[used], keep_f[used])
+
+    # tag frames: log time is arrival, the timestamp capture
+    schema, messages = data[TAG]
+    frames = [(m[0],) + reader.field(TAG, m, lambda m: _planar_pose(schema, m[2])) for m in messages]
+    capture = np.array([f[1] for f in frames], np.int64)
+    order = np.argsort(capture, kind="stable")
+    keep = _ordered(reader, TAG, capture[order], on_fault)
+    order = order[keep]
+    arrival = np.array([f[0] for f in frames], np.int64)
+    early = order[arrival[order] < capture[order]]
+    if early.size:
+        raise reader.error(f"channel {TAG!r}: frame captured at {int(capture[early[0]])} ns arrived earlier, at "
+                           f"{int(arrival[early[0]])} ns")
+    tags = TagSamples(_seconds(capture[order], epoch_ns), _seconds(arrival[order], epoch_ns),
+                      np.array([frames[j][2] for j in order], np.float64).reshape(-1, 3))
+
+    truth = None
+    if TRUTH in data:
+        schema, messages = data[TRUTH]
+        poses = [reader.field(TRUTH, m, lambda m: _planar_pose(schema, m[2])) for m in messages]
+        t_truth = np.array([p[0] for p in poses], np.int64)
+        keep = _ordered(reader, TRUTH, t_truth, on_fault)
+        truth = PoseSamples(_seconds(t_truth[keep], epoch_ns),
+                            np.array([p[1] for p in poses], np.float64).reshape(-1, 3)[keep])
+
+    settings = json.loads(recording.get("settings", "{}"))
+    streams = Streams(samples, tags, truth, num_fingers, shape, float(finger_radius), epoch_ns / 1e9, settings,
+                      recording.get("name", path.stem))
+    t_start = t_end = None
+    if ticks is None:
+        saved = metadata.get("jaxpush.ticks")
+        if saved is not None:
+            ticks = TickSettings(float(saved["rate_hz"]), saved["tags"], float(saved["max_tag_delay_s"]),
+                                 json.loads(saved["contact_threshold"]))
+            t_start, t_end = float(saved["t_start"]), float(saved["t_end"])
+        else:
+            ticks = TickSettings()
+    run = assemble(streams, ticks, t_start=t_start, t_end=t_end)
+    masks = metadata.get("jaxpush.masks", {})
+    zeroed = json.loads(masks.get("force_zeroed", "[]"))
+    contact = json.loads(masks.get("contact", "null"))
+    m = run.measurements
+    if zeroed or contact is not None:
+        force = np.asarray(m.finger_force).copy()
+        for k, i in zeroed:
+            force[k, i] = 0.0
+        m = Measurements(m.vision_pose, m.vision_valid, m.finger_pos, force,
+                         m.contact if contact is None else np.asarray(contact, bool))
+    faults = [f.to_dict() for f in reader.faults]
+    if faults:
+        warnings.warn(f"{path}: masked faulty data: " + "; ".join(f.describe() + " -> dropped" for f in reader.faults),
+                      SensorFaultWarning, stacklevel=2)
+    run_settings = {**run.settings, "file": str(path), "format": "mcap", "on_fault": on_fault, "faults": faults,
+                    "masked_ticks": {"finger_force": len(zeroed)}, "other_channels": other}
+    return dataclasses.replace(run, measurements=m, settings=jsonable(run_settings))

@@ -1,0 +1,160 @@
+"""Message schemas of the jaxpush log format (``docs/log-format.md``), as JSON Schema, and
+the functions that build and parse their JSON messages.
+
+Two kinds of schema:
+
+- **data** (ours, the source of every estimate): ``jaxpush.FingerSample``,
+  ``jaxpush.PlanarPose`` (tag frames, ground truth) and ``jaxpush.PlanarEstimate``. They keep
+  the planar yaw θ as a number, unwrapped, which a quaternion cannot (it forgets whole turns);
+- **display** (Foxglove's well-known schemas, so that a log opens in Foxglove with no set-up):
+  ``foxglove.PoseInFrame``, ``foxglove.FrameTransforms`` and ``foxglove.SceneUpdate``, written
+  beside the data and never read back.
+
+Times in messages are Foxglove times ``{"sec", "nsec"}`` on the recording clock; lengths m,
+angles rad, forces N. Schemas are built here from a few parts rather than stored, so that
+each part (time, vector, quaternion, pose, colour) is written once.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+FORMAT_VERSION = "1"
+WORLD = "world"  # the table frame: x, y on the table, z up
+
+# -- JSON Schema parts ---------------------------------------------------------------------
+
+_NUMBER = {"type": "number"}
+_MAYBE_NUMBER = {"type": ["number", "null"]}  # null: a non-finite value (a sensor fault, kept as NaN)
+
+
+def _object(title=None, description=None, required=True, **properties):
+    schema = {"type": "object", "properties": properties}
+    if title:
+        schema["title"] = title
+    if description:
+        schema["description"] = description
+    if required:
+        schema["required"] = list(properties)
+    return schema
+
+
+def _numbers(title, *names):
+    return _object(title, **{name: _NUMBER for name in names})
+
+
+def _array(items):
+    return {"type": "array", "items": items}
+
+
+TIME = {"type": "object", "title": "time", "properties": {"sec": {"type": "integer", "minimum": 0},
+                                                          "nsec": {"type": "integer", "minimum": 0,
+                                                                   "maximum": 999_999_999}}}
+DURATION = {"type": "object", "title": "duration", "properties": {"sec": {"type": "integer"},
+                                                                  "nsec": {"type": "integer", "minimum": 0,
+                                                                           "maximum": 999_999_999}}}
+VECTOR3 = _numbers("foxglove.Vector3", "x", "y", "z")
+QUATERNION = _numbers("foxglove.Quaternion", "x", "y", "z", "w")
+POSE = _object("foxglove.Pose", position=VECTOR3, orientation=QUATERNION)
+COLOR = _numbers("foxglove.Color", "r", "g", "b", "a")
+_XY = {"oneOf": [_numbers(None, "x", "y"), {"type": "null"}]}
+
+SCHEMAS = {
+    "jaxpush.FingerSample": _object(
+        "jaxpush.FingerSample",
+        "One finger sample: the finger centre (m) and/or the force the object exerts on the finger (N), world "
+        "frame; null where the sample does not carry it. Non-finite values are written as null inside the vector.",
+        required=False, timestamp=TIME, finger={"type": "integer", "minimum": 0}, position=_XY, force=_XY),
+    "jaxpush.PlanarPose": _object(
+        "jaxpush.PlanarPose", "A planar pose (x m, y m, theta rad about z, unwrapped) in frame_id at timestamp; "
+        "null for a non-finite value", timestamp=TIME, frame_id={"type": "string"}, x=_MAYBE_NUMBER, y=_MAYBE_NUMBER,
+        theta=_MAYBE_NUMBER),
+    "jaxpush.PlanarEstimate": _object(
+        "jaxpush.PlanarEstimate", "An estimated planar pose, its 3x3 covariance (row-major; m², m·rad, rad²) and "
+        "whether it is fresh (false: the estimator kept a stale pose, see its health record)",
+        timestamp=TIME, frame_id={"type": "string"}, x=_NUMBER, y=_NUMBER, theta=_NUMBER,
+        covariance=_array(_NUMBER), fresh={"type": "boolean"}),
+    "foxglove.PoseInFrame": _object("foxglove.PoseInFrame", timestamp=TIME, frame_id={"type": "string"}, pose=POSE),
+    "foxglove.FrameTransforms": _object("foxglove.FrameTransforms", transforms=_array(_object(
+        "foxglove.FrameTransform", timestamp=TIME, parent_frame_id={"type": "string"},
+        child_frame_id={"type": "string"}, translation=VECTOR3, rotation=QUATERNION))),
+    "foxglove.SceneUpdate": _object("foxglove.SceneUpdate", deletions=_array(_object(
+        "foxglove.SceneEntityDeletion", timestamp=TIME, type={"type": "integer"}, id={"type": "string"})),
+        entities=_array(_object(
+            "foxglove.SceneEntity", required=False, timestamp=TIME, frame_id={"type": "string"},
+            id={"type": "string"}, lifetime=DURATION, frame_locked={"type": "boolean"},
+            arrows=_array(_object("foxglove.ArrowPrimitive", pose=POSE, shaft_length=_NUMBER,
+                                  shaft_diameter=_NUMBER, head_length=_NUMBER, head_diameter=_NUMBER,
+                                  color=COLOR)),
+            cylinders=_array(_object("foxglove.CylinderPrimitive", pose=POSE, size=VECTOR3, bottom_scale=_NUMBER,
+                                     top_scale=_NUMBER, color=COLOR)),
+            lines=_array(_object("foxglove.LinePrimitive", required=False, type={"type": "integer"}, pose=POSE,
+                                 thickness=_NUMBER, scale_invariant={"type": "boolean"},
+                                 points=_array(_numbers("foxglove.Point3", "x", "y", "z")), color=COLOR,
+                                 colors=_array(COLOR), indices=_array({"type": "integer"})))))),
+}
+
+
+def schema_bytes(name: str) -> bytes:
+    """The JSON Schema of message type ``name``, as the bytes an MCAP schema record holds."""
+    return json.dumps(SCHEMAS[name], sort_keys=True).encode()
+
+
+# -- messages ------------------------------------------------------------------------------
+
+def time(ns: int) -> dict:
+    """A Foxglove time from integer nanoseconds."""
+    sec, nsec = divmod(int(ns), 1_000_000_000)
+    return {"sec": sec, "nsec": nsec}
+
+
+def ns(stamp: dict) -> int:
+    """Integer nanoseconds from a Foxglove time (raises ``KeyError``/``TypeError`` when malformed)."""
+    sec, nsec = stamp["sec"], stamp["nsec"]
+    if not (isinstance(sec, int) and isinstance(nsec, int)) or isinstance(sec, bool) or isinstance(nsec, bool):
+        raise TypeError(f"a time needs integer sec and nsec; got {stamp!r}")
+    return sec * 1_000_000_000 + nsec
+
+
+def finite_or_none(value):
+    """``value`` as a float, or None where it is not finite (JSON has no NaN)."""
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def float_or_nan(value) -> float:
+    """The inverse of :func:`finite_or_none`."""
+    return math.nan if value is None else float(value)
+
+
+def xy(vector) -> dict | None:
+    """``{"x", "y"}`` of a 2-vector (non-finite entries as null), or None."""
+    return None if vector is None else {"x": finite_or_none(vector[0]), "y": finite_or_none(vector[1])}
+
+
+def from_xy(value) -> tuple[float, float] | None:
+    """The inverse of :func:`xy` (null entries as NaN)."""
+    if value is None:
+        return None
+    return tuple(float_or_nan(value[k]) for k in ("x", "y"))
+
+
+def quaternion(theta: float) -> dict:
+    """The rotation by ``theta`` (rad) about z."""
+    return {"x": 0.0, "y": 0.0, "z": math.sin(0.5 * theta), "w": math.cos(0.5 * theta)}
+
+
+def pose3(x, y, theta, z=0.0) -> dict:
+    """A Foxglove pose at (x, y, z) turned by ``theta`` about z."""
+    return {"position": {"x": float(x), "y": float(y), "z": float(z)}, "orientation": quaternion(theta)}
+
+
+def yaw(orientation: dict) -> float:
+    """The rotation about z (rad, in (−π, π]) of a Foxglove quaternion that turns about z only."""
+    return 2.0 * math.atan2(orientation["z"], orientation["w"])
+
+
+def encode(message: dict) -> bytes:
+    """The JSON bytes of a message (float64 round-trips exactly; no NaN: see :func:`xy`)."""
+    return json.dumps(message, allow_nan=False, separators=(",", ":")).encode()

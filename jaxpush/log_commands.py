@@ -1,0 +1,170 @@
+"""The command line's log commands: ``jaxpush simulate``, ``jaxpush convert`` and
+``jaxpush estimate`` (MCAP logs, ``docs/log-format.md``). :mod:`jaxpush.cli` parses the
+arguments and calls :func:`add_commands` and :func:`run`."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+ESTIMATORS = ("window", "batch", "ekf")
+
+
+def add_commands(sub, int_at_least) -> None:
+    """Add the three commands to the ``argparse`` sub-parsers ``sub``."""
+    from jaxpush import shapes
+    from jaxpush.sim import SURFACES
+
+    simulate = sub.add_parser("simulate", help="write a simulated pushing log with ground truth (MCAP)")
+    simulate.add_argument("--shape", default="rect1", help=f"built-in shape: {', '.join(shapes.names())} "
+                                                          "(default: %(default)s)")
+    simulate.add_argument("--surface", default="plywood", help=f"table surface: {', '.join(sorted(SURFACES))} "
+                                                              "(default: %(default)s)")
+    simulate.add_argument("--seed", type=int_at_least(0), default=0, help="seed, >= 0 (default: %(default)s)")
+    simulate.add_argument("--pushes", type=int_at_least(0), default=0,
+                          help="random pushes instead of the standard procedure (0: the paper's 50 s procedure)")
+    simulate.add_argument("-o", "--output", required=True, help="the .mcap file to write")
+
+    convert = sub.add_parser("convert", help="convert an MIT pushing dataset file (.h5 or .json) to MCAP")
+    convert.add_argument("file", help="the dataset file")
+    convert.add_argument("-o", "--output", required=True, help="the .mcap file to write")
+    convert.add_argument("--vision-seed", type=int_at_least(0), default=0, help="seed of the synthesised tag")
+    convert.add_argument("--on-fault", choices=("raise", "mask"), default="raise",
+                         help="faulty streams: refuse (default) or mask them")
+    convert.add_argument("--tags", choices=("arrival", "capture"), default="arrival",
+                         help="where the tag frames go on the ticks (default: %(default)s)")
+
+    estimate = sub.add_parser("estimate", help="estimate the poses in an MCAP log; copy it with the estimates added")
+    estimate.add_argument("file", help="the .mcap log")
+    estimate.add_argument("-o", "--output", required=True, help="the .mcap file to write (the input plus estimates)")
+    estimate.add_argument("--estimator", choices=ESTIMATORS, default="window")
+    estimate.add_argument("--window", type=int_at_least(1), default=200, help="window size N (default: %(default)s)")
+    estimate.add_argument("--iterations", type=int_at_least(1), default=2, help="LM iterations per tick")
+    estimate.add_argument("--figure", default=None, help="the errors figure (default: OUTPUT with .png; written "
+                                                         "when the log has ground truth)")
+
+
+def check(parser, args) -> None:
+    """One-line usage errors (``parser.error``) before any work: unknown names, missing input
+    files, output files that cannot be written."""
+    from jaxpush import shapes
+    from jaxpush.sim import SURFACES
+
+    if args.command == "simulate":
+        if args.shape not in shapes.names():
+            parser.error(f"--shape: unknown shape {args.shape!r}; choose from: {', '.join(shapes.names())}")
+        if args.surface not in SURFACES:
+            parser.error(f"--surface: unknown surface {args.surface!r}; choose from: {', '.join(sorted(SURFACES))}")
+    else:
+        source = Path(args.file)
+        if not source.is_file():
+            parser.error(f"{args.file}: no such file")
+        if Path(args.output).resolve() == source.resolve():
+            parser.error(f"-o {args.output}: the output would overwrite the input")
+    output = Path(args.output)
+    if output.is_dir():
+        parser.error(f"-o {args.output}: is a folder; give a file name")
+    if not output.parent.exists() and str(output.parent) not in ("", "."):
+        parser.error(f"-o {args.output}: the folder {str(output.parent)!r} does not exist")
+    try:
+        existed = output.exists()
+        with open(output, "ab"):
+            pass
+        if not existed:
+            output.unlink()
+    except OSError as error:
+        parser.error(f"-o {args.output}: cannot write the file ({error.strerror or error})")
+
+
+def run(args) -> int:
+    """Run the parsed command; data errors (a faulty or unreadable file) print one line and return 2."""
+    import jaxpush
+
+    try:
+        if args.command == "simulate":
+            return _simulate(args)
+        if args.command == "convert":
+            return _convert(args)
+        return _estimate(args)
+    except (ValueError, OSError, jaxpush.SensorFault) as error:
+        print(f"jaxpush: error: {' '.join(str(error).split())}", file=__import__("sys").stderr)
+        return 2
+
+
+def _summary(run) -> str:
+    m = run.measurements
+    return (f"{len(run)} ticks ({run.t[-1]:.1f} s), {m.num_fingers} finger(s), tag on "
+            f"{np.mean(np.asarray(m.vision_valid)):.0%} of ticks" + ("" if run.truth is None else ", with ground truth"))
+
+
+def _simulate(args) -> int:
+    import jaxpush
+    from jaxpush.io import mcap
+
+    print(f"simulating {'the standard procedure' if not args.pushes else f'{args.pushes} random pushes'} on "
+          f"{args.shape}/{args.surface} (seed {args.seed})...", flush=True)
+    if args.pushes:
+        run = jaxpush.sim.random_pushes(args.shape, args.surface, seed=args.seed, num_pushes=args.pushes)
+    else:
+        run = jaxpush.sim.standard_procedure(args.shape, args.surface, seed=args.seed)
+    path = mcap.write(args.output, run)
+    print(f"{_summary(run)}; written to {path} ({path.stat().st_size / 1e6:.2f} MB)")
+    return 0
+
+
+def _convert(args) -> int:
+    import jaxpush
+    from jaxpush.io import mcap
+
+    run = jaxpush.io.read_mitpush(args.file, vision_seed=args.vision_seed, on_fault=args.on_fault, tags=args.tags)
+    path = mcap.write(args.output, run)
+    print(f"{run.name}: {_summary(run)}; written to {path} ({path.stat().st_size / 1e6:.2f} MB)")
+    return 0
+
+
+def _estimate(args) -> int:
+    from tqdm import tqdm
+
+    import jaxpush
+    from jaxpush import metrics, plots
+    from jaxpush.io import mcap
+
+    run = mcap.read(args.file)
+    params = run.default_params()
+    meas = run.measurements
+    print(f"{args.file}: {_summary(run)}", flush=True)
+    start = time.perf_counter()
+    covariances = fresh = None
+    if args.estimator == "window":
+        est = jaxpush.WindowEstimator(run.shape, params, size=args.window, iterations=args.iterations)
+        poses, health, covariances = est.run_with_covariance(meas)
+        fresh = np.asarray(health.fresh)
+    elif args.estimator == "batch":
+        result = jaxpush.smooth(meas, run.shape, params)
+        poses = result.poses
+        print(f"batch smoother: {result.status} after {int(result.iterations)} LM iterations")
+    else:
+        poses = jaxpush.ekf(meas, run.shape, params)
+    poses = np.asarray(poses)
+    seconds = time.perf_counter() - start
+    print(f"{args.estimator}: {len(run)} ticks in {seconds:.1f} s (compile included)")
+    estimates = mcap.Estimates(poses, None if covariances is None else np.asarray(covariances), fresh,
+                               name=args.estimator)
+    with tqdm(total=1, desc="writing", leave=False) as bar:
+        path = mcap.add_estimates(args.file, args.output, run, estimates)
+        bar.update()
+    print(f"written to {path}")
+    if run.truth is not None:
+        rows = {"vision only": np.asarray(jaxpush.vision_baseline(meas)), args.estimator: poses}
+        print(f"{'estimator':<14} {'trans. RMSE (mm)':>18} {'rot. RMSE (deg)':>16}")
+        for name, p in rows.items():
+            err = metrics.rmse(p, run.truth)
+            print(f"{name:<14} {err.trans_rmse_mm:>10.2f} ± {err.trans_std_mm:<5.2f} {err.rot_rmse_deg:>8.2f} ± "
+                  f"{err.rot_std_deg:<5.2f}")
+        figure = Path(args.figure) if args.figure else Path(args.output).with_suffix(".png")
+        plots.plot_errors(figure, np.asarray(run.t), run.truth, rows, vision_valid=meas.vision_valid,
+                          title=f"{run.name or Path(args.file).name}: {args.estimator}")
+        print(f"errors figure: {figure}")
+    return 0

@@ -1,0 +1,114 @@
+"""The command line's log commands (jaxpush simulate / convert / estimate), run in process
+through ``jaxpush.cli.main`` (the usage errors also as a real subprocess), and
+``jaxpush.io.mcap.add_estimates``."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+import jaxpush
+from jaxpush import cli
+from jaxpush.io import mcap as M
+
+
+def _counts(path):
+    with open(path, "rb") as stream:
+        summary = make_reader(stream).get_summary()
+    return {ch.topic: summary.statistics.channel_message_counts[cid] for cid, ch in summary.channels.items()}
+
+
+@pytest.fixture(scope="module")
+def simulated(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("cli")
+    path = folder / "push.mcap"
+    assert cli.main(["simulate", "--shape", "rect1", "--surface", "plywood", "--seed", "1", "--pushes", "1",
+                     "-o", str(path)]) == 0
+    return folder, path
+
+
+def test_simulate_writes_the_simulators_run(simulated):
+    _, path = simulated
+    run = M.read(path)
+    again = jaxpush.sim.random_pushes("rect1", "plywood", seed=1, num_pushes=1)
+    np.testing.assert_array_equal(np.asarray(run.measurements.finger_force), np.asarray(again.measurements.finger_force))
+    np.testing.assert_array_equal(run.truth, again.truth)
+
+
+def test_estimate_copies_the_log_and_adds_the_estimates(simulated, capsys):
+    folder, path = simulated
+    out = folder / "out.mcap"
+    assert cli.main(["estimate", str(path), "-o", str(out), "--window", "20"]) == 0
+    printed = capsys.readouterr().out
+    assert "trans. RMSE (mm)" in printed and "vision only" in printed and (folder / "out.png").stat().st_size > 0
+    before, after = _counts(path), _counts(out)
+    assert {k: after[k] for k in before} == before  # every input message copied
+    run = M.read(path)
+    assert after["/estimate/window"] == len(run)
+    # the estimates in the copy are the window's own, with a covariance and the health's fresh flag
+    poses, health, covariances = jaxpush.WindowEstimator(run.shape, run.default_params(), size=20).run_with_covariance(
+        run.measurements)
+    with open(out, "rb") as stream:
+        messages = [json.loads(m.data) for _, _, m in make_reader(stream).iter_messages(topics=["/estimate/window"])]
+    np.testing.assert_allclose([[m["x"], m["y"], m["theta"]] for m in messages], np.asarray(poses), rtol=0, atol=1e-12)
+    np.testing.assert_allclose([m["covariance"] for m in messages], np.asarray(covariances).reshape(-1, 9), rtol=1e-9)
+    assert [m["fresh"] for m in messages] == np.asarray(health.fresh).tolist()
+    # the RMSE printed is the window's against the truth
+    err = jaxpush.metrics.rmse(np.asarray(poses), run.truth)
+    assert f"{err.trans_rmse_mm:.2f}" in printed
+    # and the copy reads back as the same run
+    np.testing.assert_array_equal(np.asarray(M.read(out).measurements.vision_pose),
+                                  np.asarray(run.measurements.vision_pose))
+
+
+def test_window_covariance_is_the_states_newest_covariance(simulated):
+    run = M.read(simulated[1])
+    meas = run.measurements
+    est = jaxpush.WindowEstimator(run.shape, run.default_params(), size=20)
+    poses, _, covariances = est.run_with_covariance(meas)  # compiled by the test above (same shapes)
+    state = est.init(jaxpush.vision_baseline(meas)[0])
+    for t in (0, 1, 2):
+        state, _ = est.step(state, meas[t])
+        np.testing.assert_allclose(np.asarray(covariances[t]), np.asarray(state.newest_covariance), rtol=1e-9,
+                                   atol=1e-18)
+    assert np.all(np.linalg.eigvalsh(np.asarray(covariances)) > 0)
+
+
+def test_convert_gives_the_mit_readers_run(tmp_path):
+    source = jaxpush.io.mitpush_files(jaxpush.io.mitpush_dir("abs"), shapes=["hex"])[0]
+    out = tmp_path / "hex.mcap"
+    assert cli.main(["convert", str(source), "-o", str(out), "--vision-seed", "4"]) == 0
+    run, back = jaxpush.io.read_mitpush(source, vision_seed=4), M.read(out)
+    np.testing.assert_array_equal(np.asarray(run.measurements.finger_force), np.asarray(back.measurements.finger_force))
+    np.testing.assert_allclose(run.truth, back.truth, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["simulate", "--shape", "disc", "-o", "x.mcap"], "--shape: unknown shape 'disc'; choose from: "),
+    (["convert", "missing.h5", "-o", "x.mcap"], "missing.h5: no such file"),
+    (["estimate", "missing.mcap", "-o", "x.mcap"], "missing.mcap: no such file"),
+    (["simulate", "-o", "no/such/folder/x.mcap"], "the folder 'no/such/folder' does not exist"),
+])
+def test_usage_errors_are_one_line_before_any_work(tmp_path, monkeypatch, capsys, argv, message):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(argv)
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1 and not list(tmp_path.iterdir())
+
+
+def test_a_bad_log_is_one_line_from_a_real_process(tmp_path):
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"not an mcap file")
+    done = subprocess.run([sys.executable, "-m", "jaxpush.cli", "estimate", str(bad), "-o", str(tmp_path / "o.mcap")],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2
+    assert done.stderr.strip().count("\n") == 0 and "not a readable MCAP file" in done.stderr
+    assert "Traceback" not in done.stderr and not (tmp_path / "o.mcap").exists()
+    done = subprocess.run([sys.executable, "-m", "jaxpush.cli", "simulate", "--surface", "ice", "-o",
+                           str(tmp_path / "o.mcap")], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2 and "--surface: unknown surface 'ice'; choose from:" in done.stderr

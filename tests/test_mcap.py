@@ -1,0 +1,243 @@
+"""MCAP logs (jaxpush.io.mcap): round trips of simulated and MIT runs, the files checked with
+the mcap library's own reader against each channel's JSON Schema, and bad files."""
+
+import json
+import re
+import warnings
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap.writer import Writer
+
+import jaxpush
+from jaxpush.io import mcap as M
+from jaxpush.io import schemas as S
+from jaxpush.streams import TickSettings, assemble
+
+
+def _same_run(a, b, truth_atol=0.0):
+    assert len(a) == len(b)
+    for name in ("vision_pose", "vision_valid", "finger_pos", "finger_force", "contact"):
+        x, y = getattr(a.measurements, name), getattr(b.measurements, name)
+        assert (x is None) == (y is None), name
+        if x is not None:
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y), err_msg=name)
+    np.testing.assert_allclose(a.t, b.t, rtol=0, atol=1e-12)  # k / rate against the simulator's arange
+    assert (a.truth is None) == (b.truth is None)
+    if a.truth is not None:
+        np.testing.assert_allclose(a.truth, b.truth, rtol=0, atol=truth_atol)
+    assert a.shape.name == b.shape.name and a.finger_radius == b.finger_radius
+
+
+@pytest.fixture(scope="module")
+def simulated(tmp_path_factory):
+    run = jaxpush.sim.random_pushes("rect1", "plywood", seed=0, num_pushes=2)
+    estimates = M.Estimates(np.asarray(run.truth) + 1e-3, np.tile(np.diag([1e-6, 4e-6, 1e-4]), (len(run), 1, 1)),
+                            np.arange(len(run)) % 7 != 0)
+    path = M.write(tmp_path_factory.mktemp("mcap") / "sim.mcap", run, estimates)
+    return run, estimates, path
+
+
+def test_simulated_run_round_trips_identically(simulated):
+    run, _, path = simulated
+    back = M.read(path)
+    _same_run(run, back)
+    assert back.settings["procedure_name"] == run.settings["procedure_name"]  # what produced it travels along
+
+
+def _mit(name, **kwargs):
+    files = jaxpush.io.mitpush_files(jaxpush.io.mitpush_dir("abs"), shapes=[name])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", jaxpush.io.SensorFaultWarning)
+        return jaxpush.io.read_mitpush(files[0], **kwargs)
+
+
+@pytest.mark.parametrize("name, kwargs", [("hex", {"vision_seed": 2}), ("hex", {"tags": "capture"}),
+                                          ("rect1", {"on_fault": "mask"})])  # rect1: a frozen force stream, masked
+def test_mit_recording_round_trips_to_read_mitpush(tmp_path, name, kwargs):
+    run = _mit(name, **kwargs)
+    back = M.read(M.write(tmp_path / "mit.mcap", run))
+    # times travel as integer nanoseconds: the truth, interpolated between Vicon samples, moves by < 1e-9
+    _same_run(run, back, truth_atol=1e-9)
+    if name == "rect1":
+        assert run.measurements.contact is not None and not np.asarray(back.measurements.contact).any()
+
+
+def test_bare_streams_round_trip_to_their_assembly(tmp_path):
+    streams = _mit("hex").streams
+    back = M.read(M.write(tmp_path / "streams.mcap", streams))
+    _same_run(assemble(streams, TickSettings()), back, truth_atol=1e-9)
+
+
+def _check(value, schema, where):
+    """``value`` against a JSON Schema of the kinds the log uses (object, array, number,
+    integer, string, boolean, null, oneOf, type lists)."""
+    if "oneOf" in schema:
+        errors = []
+        for option in schema["oneOf"]:
+            try:
+                _check(value, option, where)
+                return
+            except AssertionError as error:
+                errors.append(error)
+        raise AssertionError(f"{where}: matches no option ({errors})")
+    types = schema.get("type")
+    types = [types] if isinstance(types, str) else types
+    kinds = {"object": dict, "array": list, "string": str, "boolean": bool, "null": type(None)}
+    ok = any((t == "number" and isinstance(value, (int, float)) and not isinstance(value, bool))
+             or (t == "integer" and isinstance(value, int) and not isinstance(value, bool))
+             or (t in kinds and isinstance(value, kinds[t])) for t in types)
+    assert ok, f"{where}: {value!r} is not {types}"
+    if isinstance(value, dict):
+        props = schema.get("properties", {})
+        for key in schema.get("required", []):
+            assert key in value, f"{where}: required field {key!r} missing"
+        for key, item in value.items():
+            assert key in props, f"{where}: field {key!r} not in the schema"
+            _check(item, props[key], f"{where}.{key}")
+    if isinstance(value, list):
+        for i, item in enumerate(value):
+            _check(item, schema["items"], f"{where}[{i}]")
+
+
+def test_every_channel_decodes_against_its_schema_with_the_mcap_reader(simulated):
+    run, estimates, path = simulated
+    expected = {"/fingers": "jaxpush.FingerSample", "/tag": "jaxpush.PlanarPose", "/truth": "jaxpush.PlanarPose",
+                "/estimate/window": "jaxpush.PlanarEstimate", "/foxglove/tag": "foxglove.PoseInFrame",
+                "/foxglove/truth": "foxglove.PoseInFrame", "/foxglove/window": "foxglove.PoseInFrame",
+                "/foxglove/scene/fingers": "foxglove.SceneUpdate", "/foxglove/scene/truth": "foxglove.SceneUpdate",
+                "/foxglove/scene/window": "foxglove.SceneUpdate", "/foxglove/tf/truth": "foxglove.FrameTransforms",
+                "/foxglove/tf/window": "foxglove.FrameTransforms"}
+    seen = {}
+    with open(path, "rb") as stream:
+        reader = make_reader(stream)
+        summary = reader.get_summary()
+        for schema, channel, message in reader.iter_messages():
+            assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
+            seen[channel.topic] = seen.get(channel.topic, 0) + 1
+            if seen[channel.topic] <= 3:
+                _check(json.loads(message.data), json.loads(schema.data), channel.topic)
+        names = {ch.topic: summary.schemas[ch.schema_id].name for ch in summary.channels.values()}
+        metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+    assert names == expected
+    assert seen["/fingers"] == len(run) * 2 and seen["/estimate/window"] == len(run)
+    assert seen["/tag"] == int(np.asarray(run.measurements.vision_valid).sum())
+    assert set(metadata) == {"jaxpush.recording", "jaxpush.ticks", "jaxpush.masks"}
+    # log time is arrival, the timestamp capture; a tag frame's yaw as a quaternion about z
+    with open(path, "rb") as stream:
+        for _, channel, message in make_reader(stream).iter_messages(topics=["/foxglove/tag"]):
+            decoded = json.loads(message.data)
+            assert S.ns(decoded["timestamp"]) <= message.log_time
+            q = decoded["pose"]["orientation"]
+            assert q["x"] == q["y"] == 0.0 and q["z"] ** 2 + q["w"] ** 2 == pytest.approx(1.0)
+            break
+
+
+def test_estimates_are_read_back_from_the_log(simulated):
+    run, estimates, path = simulated
+    with open(path, "rb") as stream:
+        messages = [json.loads(m.data) for _, _, m in make_reader(stream).iter_messages(topics=["/estimate/window"])]
+    np.testing.assert_array_equal([[m["x"], m["y"], m["theta"]] for m in messages], estimates.poses)
+    np.testing.assert_array_equal([m["covariance"] for m in messages], estimates.covariances.reshape(len(run), 9))
+    np.testing.assert_array_equal([m["fresh"] for m in messages], estimates.fresh)
+
+
+# -- bad files -----------------------------------------------------------------------------
+
+def _log(path, channels):
+    """A hand-made log: ``channels`` {topic: (schema name, [(log ns, message dict or raw bytes)])}."""
+    with open(path, "wb") as stream:
+        writer = Writer(stream)
+        writer.start()
+        for topic, (schema, messages) in channels.items():
+            data = S.schema_bytes(schema) if schema in S.SCHEMAS else b"{}"
+            cid = writer.register_channel(topic=topic, message_encoding="json", schema_id=writer.register_schema(
+                name=schema, encoding="jsonschema", data=data))
+            for log_ns, message in messages:
+                body = message if isinstance(message, bytes) else S.encode(message)
+                writer.add_message(cid, log_time=log_ns, data=body, publish_time=log_ns)
+        writer.add_metadata("jaxpush.recording", {"shape": "rect1", "finger_radius": "0.005", "num_fingers": "1"})
+        writer.finish()
+    return path
+
+
+def _finger(t_ns, x=0.0):
+    return {"timestamp": S.time(t_ns), "finger": 0, "position": {"x": x, "y": 0.0}, "force": {"x": 0.0, "y": 0.0}}
+
+
+def _tag(t_ns):
+    return {"timestamp": S.time(t_ns), "frame_id": "world", "x": 0.0, "y": 0.0, "theta": 0.0}
+
+
+_MS = 1_000_000
+_GOOD_FINGERS = ("jaxpush.FingerSample", [(k * 4 * _MS, _finger(k * 4 * _MS)) for k in range(100)])
+_GOOD_TAGS = ("jaxpush.PlanarPose", [(k * 33 * _MS + 50 * _MS, _tag(k * 33 * _MS)) for k in range(12)])
+
+
+def test_a_hand_made_log_reads_with_default_ticks(tmp_path):
+    run = M.read(_log(tmp_path / "ok.mcap", {"/fingers": _GOOD_FINGERS, "/tag": _GOOD_TAGS}))
+    assert len(run) == 40 and run.truth is None and run.settings["ticks"]["tags"] == "capture"
+    assert int(np.asarray(run.measurements.vision_valid).sum()) == 12
+
+
+@pytest.mark.parametrize("channels, message", [
+    ({"/fingers": _GOOD_FINGERS}, "missing channel '/tag'"),
+    ({"/fingers": _GOOD_FINGERS, "/tag": ("acme.TagPose", _GOOD_TAGS[1])}, "channel '/tag' has schema 'acme.TagPose'"),
+    ({"/fingers": ("jaxpush.FingerSample", [(0, b"{not json")]), "/tag": _GOOD_TAGS}, "channel '/fingers'.*not valid JSON"),
+    ({"/fingers": ("jaxpush.FingerSample", [(0, {"finger": 0})]), "/tag": _GOOD_TAGS},
+     "channel '/fingers': malformed message"),
+    ({"/fingers": ("jaxpush.FingerSample", [(0, dict(_finger(0), finger=3))]), "/tag": _GOOD_TAGS},
+     "finger index 3 out of range"),
+])
+def test_bad_channels_name_the_file_and_the_channel(tmp_path, channels, message):
+    path = _log(tmp_path / "bad.mcap", channels)
+    with pytest.raises(ValueError, match=message) as info:
+        M.read(path)
+    assert str(path) in str(info.value)
+
+
+@pytest.mark.parametrize("kind, rows", [("out-of-order timestamps", [0, 8, 4, 12]),
+                                         ("duplicated timestamps", [0, 4, 4, 8])])
+def test_bad_timestamps_raise_or_are_dropped_and_reported(tmp_path, kind, rows):
+    # the messages arrive in order, but the sensor's own clock runs backwards or repeats
+    fingers = [(k * _MS, _finger(ms * _MS, x=float(k))) for k, ms in enumerate(rows)]
+    fingers += [(k * 4 * _MS, _finger(k * 4 * _MS)) for k in range(4, 100)]
+    path = _log(tmp_path / "clock.mcap", {"/fingers": ("jaxpush.FingerSample", fingers), "/tag": _GOOD_TAGS})
+    with pytest.raises(jaxpush.SensorFault, match=re.escape(f"{path}: stream '/fingers finger 0 position': {kind}")):
+        M.read(path)
+    with pytest.warns(jaxpush.io.SensorFaultWarning, match=kind):
+        run = M.read(path, on_fault="mask")
+    faults = [f for f in run.settings["faults"] if f["kind"] == kind]
+    assert len(faults) == 2 and all(f["samples"] == [2] for f in faults)  # position and force, row 2 dropped
+
+
+def test_truncated_and_corrupt_files_are_named(tmp_path, simulated):
+    data = simulated[2].read_bytes()
+    for name, body in (("truncated.mcap", data[: len(data) // 2]), ("garbage.mcap", b"\x89MCAP0\r\n" + bytes(1000)),
+                       ("empty.mcap", b"")):
+        path = tmp_path / name
+        path.write_bytes(body)
+        with pytest.raises(ValueError, match=re.escape(f"{path}: not a readable MCAP file")):
+            M.read(path)
+    with pytest.raises(FileNotFoundError):
+        M.read(tmp_path / "missing.mcap")
+
+
+def test_a_log_without_metadata_asks_for_the_shape(tmp_path):
+    path = tmp_path / "foreign.mcap"
+    with open(path, "wb") as stream:
+        writer = Writer(stream)
+        writer.start()
+        for topic, (schema, messages) in {"/fingers": _GOOD_FINGERS, "/tag": _GOOD_TAGS}.items():
+            cid = writer.register_channel(topic=topic, message_encoding="json", schema_id=writer.register_schema(
+                name=schema, encoding="jsonschema", data=S.schema_bytes(schema)))
+            for log_ns, message in messages:
+                writer.add_message(cid, log_time=log_ns, data=S.encode(message), publish_time=log_ns)
+        writer.finish()
+    with pytest.raises(ValueError, match="no object shape.*pass shape="):
+        M.read(path)
+    with pytest.raises(ValueError, match="no finger radius.*pass finger_radius="):
+        M.read(path, shape="rect1")
+    run = M.read(path, shape="rect1", finger_radius=0.005)
+    assert run.measurements.num_fingers == 1 and len(run) == 40
