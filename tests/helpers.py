@@ -13,6 +13,11 @@ def short_log(shape_name="rect1", seed=0, num_pushes=2, push_ticks=40, gap_ticks
     return shape, sticking_pushes(shape, num_pushes=num_pushes, push_ticks=push_ticks, gap_ticks=gap_ticks, seed=seed)
 
 
+def central_difference(f, x, eps):
+    """Central-difference derivative of the scalar function ``f`` at the scalar ``x``."""
+    return (float(f(x + eps)) - float(f(x - eps))) / (2 * eps)
+
+
 def finite_difference(f, x, eps=1e-6):
     """Central-difference Jacobian of ``f`` (array -> array) at ``x`` in float64 NumPy."""
     x = np.asarray(x, np.float64)

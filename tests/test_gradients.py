@@ -1,4 +1,5 @@
-"""Implicit gradients against finite differences of the solution; vmap against loops."""
+"""Implicit gradients of the batch smoother against finite differences of the solution (the
+window's: test_gradients_window.py; vmap against loops: test_vmap.py)."""
 
 import equinox as eqx
 import jax
@@ -7,7 +8,7 @@ import numpy as np
 import pytest
 
 import jaxpush
-from helpers import short_log
+from helpers import central_difference, short_log
 
 T = 60
 
@@ -30,7 +31,7 @@ def _scalar_of_smooth(shape, weights):
 
 
 def _fd(f, x, eps):
-    return (float(f(x + eps)) - float(f(x - eps))) / (2 * eps)
+    return central_difference(f, x, eps)
 
 
 def _entry_gradient_and_fd(f, tree, grad_tree, field, index, eps):
@@ -63,36 +64,3 @@ def test_smooth_gradient_matches_finite_differences(setup):
                                ("finger_force", lambda m: m.finger_force, (t + 5, 0, 1))]:
         g, fd = _entry_gradient_and_fd(lambda m: f(params, m), meas, grad_m, field, index, 1e-5)
         np.testing.assert_allclose(g, fd, rtol=2e-3, atol=1e-8, err_msg=name)
-
-
-def test_window_run_gradient_matches_finite_differences(setup):
-    shape, meas, params, weights = setup
-    meas = meas[:40]
-    weights = weights[:40]
-    pose0 = meas.vision_pose[0]
-
-    @jax.jit
-    def f(c):
-        est = jaxpush.WindowEstimator(shape, eqx.tree_at(lambda p: p.pressure_constant, params, c),
-                                      size=8, iterations=10)
-        return jnp.sum(weights * est.run(meas, pose0))
-
-    c0 = params.pressure_constant
-    g = float(jax.grad(f)(c0))
-    fd = _fd(f, c0, 1e-6)
-    np.testing.assert_allclose(g, fd, rtol=5e-3)
-
-
-def test_vmap_equals_loop():
-    shape = jaxpush.shapes.get("rect1")
-    logs = [short_log(seed=s, num_pushes=1, push_ticks=8, gap_ticks=2)[1] for s in range(3)]
-    params = jaxpush.Params.default(shape, motion_form="safe")
-    batch = jax.tree.map(lambda *a: jnp.stack(a), *[log.measurements for log in logs])
-    smooth_batched = jax.vmap(lambda m: jaxpush.smooth(m, shape, params).poses)(batch)
-    est = jaxpush.WindowEstimator(shape, params, size=10)
-    run_batched = jax.vmap(lambda m: est.run(m, m.vision_pose[0]))(batch)
-    for i, log in enumerate(logs):
-        # batched reductions round differently, and LM's keep-or-reject decisions at round-off
-        # level amplify that: agree to 1 µm and 1 µrad (a wrong batching would be off by mm)
-        np.testing.assert_allclose(smooth_batched[i], jaxpush.smooth(log.measurements, shape, params).poses, atol=1e-6)
-        np.testing.assert_allclose(run_batched[i], est.run(log.measurements, log.measurements.vision_pose[0]), atol=1e-6)
