@@ -93,6 +93,15 @@ def run(args) -> int:
         return 2
 
 
+def _phases(names):
+    """A progress bar over the named phases of a command (the long ones: simulating, estimating),
+    on a terminal only (so that an error stays one line when stderr is a file or a pipe)."""
+    from tqdm import tqdm
+
+    return tqdm(names, desc="jaxpush", bar_format="{desc}: {n_fmt}/{total_fmt} {bar} [{elapsed}]", leave=False,
+                disable=None)
+
+
 def _summary(run) -> str:
     m = run.measurements
     return (f"{len(run)} ticks ({run.t[-1]:.1f} s), {m.num_fingers} finger(s), tag on "
@@ -105,11 +114,15 @@ def _simulate(args) -> int:
 
     print(f"simulating {'the standard procedure' if not args.pushes else f'{args.pushes} random pushes'} on "
           f"{args.shape}/{args.surface} (seed {args.seed})...", flush=True)
-    if args.pushes:
-        run = jaxpush.sim.random_pushes(args.shape, args.surface, seed=args.seed, num_pushes=args.pushes)
-    else:
-        run = jaxpush.sim.standard_procedure(args.shape, args.surface, seed=args.seed)
-    path = mcap.write(args.output, run)
+    bar = _phases(["simulate", "write"])
+    for phase in bar:
+        bar.set_description(phase)
+        if phase == "simulate" and args.pushes:
+            run = jaxpush.sim.random_pushes(args.shape, args.surface, seed=args.seed, num_pushes=args.pushes)
+        elif phase == "simulate":
+            run = jaxpush.sim.standard_procedure(args.shape, args.surface, seed=args.seed)
+        else:
+            path = mcap.write(args.output, run)
     print(f"{_summary(run)}; written to {path} ({path.stat().st_size / 1e6:.2f} MB)")
     return 0
 
@@ -124,37 +137,41 @@ def _convert(args) -> int:
     return 0
 
 
-def _estimate(args) -> int:
-    from tqdm import tqdm
+def _run_estimator(args, run, params):
+    """``(poses (T, 3), covariances (T, 3, 3) or None, fresh (T,) or None)`` of the chosen estimator."""
+    import jaxpush
 
+    meas = run.measurements
+    if args.estimator == "window":
+        est = jaxpush.WindowEstimator(run.shape, params, size=args.window, iterations=args.iterations)
+        poses, health, covariances = est.run_with_covariance(meas)
+        return np.asarray(poses), np.asarray(covariances), np.asarray(health.fresh)
+    if args.estimator == "batch":
+        result = jaxpush.smooth(meas, run.shape, params)
+        print(f"batch smoother: {result.status} after {int(result.iterations)} LM iterations")
+        return np.asarray(result.poses), None, None
+    return np.asarray(jaxpush.ekf(meas, run.shape, params)), None, None
+
+
+def _estimate(args) -> int:
     import jaxpush
     from jaxpush import metrics, plots
     from jaxpush.io import mcap
 
-    run = mcap.read(args.file)
-    params = run.default_params()
-    meas = run.measurements
-    print(f"{args.file}: {_summary(run)}", flush=True)
-    start = time.perf_counter()
-    covariances = fresh = None
-    if args.estimator == "window":
-        est = jaxpush.WindowEstimator(run.shape, params, size=args.window, iterations=args.iterations)
-        poses, health, covariances = est.run_with_covariance(meas)
-        fresh = np.asarray(health.fresh)
-    elif args.estimator == "batch":
-        result = jaxpush.smooth(meas, run.shape, params)
-        poses = result.poses
-        print(f"batch smoother: {result.status} after {int(result.iterations)} LM iterations")
-    else:
-        poses = jaxpush.ekf(meas, run.shape, params)
-    poses = np.asarray(poses)
-    seconds = time.perf_counter() - start
-    print(f"{args.estimator}: {len(run)} ticks in {seconds:.1f} s (compile included)")
-    estimates = mcap.Estimates(poses, None if covariances is None else np.asarray(covariances), fresh,
-                               name=args.estimator)
-    with tqdm(total=1, desc="writing", leave=False) as bar:
-        path = mcap.add_estimates(args.file, args.output, run, estimates)
-        bar.update()
+    bar = _phases(["read", "estimate", "write"])
+    for phase in bar:
+        bar.set_description(phase)
+        if phase == "read":
+            run = mcap.read(args.file)
+            params, meas = run.default_params(), run.measurements
+            bar.write(f"{args.file}: {_summary(run)}")
+        elif phase == "estimate":
+            start = time.perf_counter()
+            poses, covariances, fresh = _run_estimator(args, run, params)
+            bar.write(f"{args.estimator}: {len(run)} ticks in {time.perf_counter() - start:.1f} s (compile included)")
+        else:
+            estimates = mcap.Estimates(poses, covariances, fresh, name=args.estimator)
+            path = mcap.add_estimates(args.file, args.output, run, estimates)
     print(f"written to {path}")
     if run.truth is not None:
         rows = {"vision only": np.asarray(jaxpush.vision_baseline(meas)), args.estimator: poses}

@@ -226,7 +226,8 @@ def test_traced_nan_and_implausible_force_are_masked_like_missing_data(log):
     ff[finger_bad] = [2e3, 0.0]  # 2 kN: no fingertip sensor reads that
     finger_bad[pushing[0][30], pushing[1][30]] = True
     ff[pushing[0][30], pushing[1][30]] = np.nan
-    traced = jax.jit(lambda vp, ff: jaxpush.Measurements(vp, meas.vision_valid, meas.finger_pos, ff))(vp, ff)
+    contact = meas.contact_mask(params.contact_threshold)  # explicit, as by hand: one compile serves both logs
+    traced = jax.jit(lambda vp, ff: jaxpush.Measurements(vp, meas.vision_valid, meas.finger_pos, ff, contact))(vp, ff)
     by_hand = _explicitly_masked(meas, params, tag_bad, finger_bad)
     expected_count = int(tag_bad.sum() + finger_bad.sum())
 
@@ -235,13 +236,16 @@ def test_traced_nan_and_implausible_force_are_masked_like_missing_data(log):
     assert int(health.masked[-1]) == expected_count and int(health.rejected[-1]) == 0
     assert np.isfinite(np.asarray(poses)).all() and bool(health.fresh[-1])
 
-    result = jax.jit(lambda m: jaxpush.smooth(m, run.shape, params))(traced)
+    # inside the caller's jit, where the entry checks cannot see values; the log masked by hand
+    # goes through the same compiled function
+    smooth = jax.jit(lambda m: jaxpush.smooth(m, run.shape, params))
+    result = smooth(traced)
     assert result.status == "converged" and int(result.masked) == expected_count
-    np.testing.assert_allclose(result.poses, jaxpush.smooth(by_hand, run.shape, params).poses, rtol=0, atol=1e-7)
-    ekf = jax.jit(lambda m: jaxpush.ekf(m, run.shape, params, pose0=run.truth[0]))(traced)
-    np.testing.assert_allclose(ekf, jaxpush.ekf(by_hand, run.shape, params, pose0=run.truth[0]), rtol=0, atol=1e-9)
-    baseline = jax.jit(jaxpush.vision_baseline)(traced)
-    np.testing.assert_array_equal(baseline, jaxpush.vision_baseline(by_hand))
+    np.testing.assert_allclose(result.poses, smooth(by_hand).poses, rtol=0, atol=1e-7)
+    ekf = jax.jit(lambda m: jaxpush.ekf(m, run.shape, params, pose0=run.truth[0]))
+    np.testing.assert_allclose(ekf(traced), ekf(by_hand), rtol=0, atol=1e-9)
+    baseline = jax.jit(jaxpush.vision_baseline)
+    np.testing.assert_array_equal(baseline(traced), baseline(by_hand))
 
 
 @pytest.mark.parametrize("scale,unit", [(1e3, "mN passed as N"), (1e-3, "kN passed as N")])
