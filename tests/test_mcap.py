@@ -2,6 +2,7 @@
 the mcap library's own reader against each channel's JSON Schema, and bad files."""
 
 import json
+import math
 import re
 import warnings
 
@@ -57,7 +58,9 @@ def _mit(name, **kwargs):
                                           ("rect1", {"on_fault": "mask"})])  # rect1: a frozen force stream, masked
 def test_mit_recording_round_trips_to_read_mitpush(tmp_path, name, kwargs):
     run = _mit(name, **kwargs)
-    back = M.read(M.write(tmp_path / "mit.mcap", run))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", jaxpush.io.SensorFaultWarning)  # rect1's frozen force, found again
+        back = M.read(M.write(tmp_path / "mit.mcap", run), on_fault=kwargs.get("on_fault", "raise"))
     # times travel as integer nanoseconds: the truth, interpolated between Vicon samples, moves by < 1e-9
     _same_run(run, back, truth_atol=1e-9)
     if name == "rect1":
@@ -162,8 +165,12 @@ def _log(path, channels):
     return path
 
 
-def _finger(t_ns, x=0.0):
-    return {"timestamp": S.time(t_ns), "finger": 0, "position": {"x": x, "y": 0.0}, "force": {"x": 0.0, "y": 0.0}}
+def _finger(t_ns, x=0.0, force=None):
+    """A sample of finger 0 with a force that varies like a live sensor's (no two alike)."""
+    k = t_ns / 4e6
+    force = (0.5 + 0.1 * np.sin(1.3 * k), 0.1 * np.cos(0.7 * k)) if force is None else force
+    return {"timestamp": S.time(t_ns), "finger": 0, "position": {"x": x + 1e-4 * k, "y": 0.0},
+            "force": S.xy(force)}  # a non-finite value is written as null
 
 
 def _tag(t_ns):
@@ -210,6 +217,36 @@ def test_bad_timestamps_raise_or_are_dropped_and_reported(tmp_path, kind, rows):
         run = M.read(path, on_fault="mask")
     faults = [f for f in run.settings["faults"] if f["kind"] == kind]
     assert len(faults) == 2 and all(f["samples"] == [2] for f in faults)  # position and force, row 2 dropped
+
+
+def test_non_finite_values_raise_or_are_dropped_and_reported(tmp_path):
+    fingers = [(k * 4 * _MS, _finger(k * 4 * _MS, force=(math.nan, 0.0) if k == 7 else None)) for k in range(100)]
+    tags = [(t, dict(m, x=None) if i == 3 else m) for i, (t, m) in enumerate(_GOOD_TAGS[1])]
+    path = _log(tmp_path / "nan.mcap", {"/fingers": ("jaxpush.FingerSample", fingers), "/tag": ("jaxpush.PlanarPose", tags)})
+    with pytest.raises(jaxpush.SensorFault, match=re.escape(f"{path}: stream '/fingers finger 0 force': non-finite")):
+        M.read(path)
+    with pytest.warns(jaxpush.io.SensorFaultWarning, match="non-finite"):
+        run = M.read(path, on_fault="mask")
+    assert {(f["stream"], f["samples"][0]) for f in run.settings["faults"]} == {("/fingers finger 0 force", 7),
+                                                                               ("/tag", 3)}
+    # tick 3 (30 ms) would hold sample 7 (28 ms); it holds sample 6 (24 ms) instead
+    held = _finger(6 * 4 * _MS)["force"]
+    np.testing.assert_array_equal(np.asarray(run.measurements.finger_force)[3, 0], [held["x"], held["y"]])
+    assert np.isfinite(np.asarray(run.measurements.vision_pose)).all()
+    assert int(np.asarray(run.measurements.vision_valid).sum()) == len(tags) - 1
+
+
+def test_a_frozen_force_sensor_is_found_as_in_the_mit_reader(tmp_path):
+    # the pusher moves but the force reading repeats bitwise from 0.1 s on: a frozen sensor
+    fingers = [(k * 4 * _MS, _finger(k * 4 * _MS, x=0.001 * k, force=(0.3, 0.0) if k >= 25 else None))
+               for k in range(100)]
+    path = _log(tmp_path / "frozen.mcap", {"/fingers": ("jaxpush.FingerSample", fingers), "/tag": _GOOD_TAGS})
+    with pytest.raises(jaxpush.SensorFault, match=re.escape(f"{path}: stream '/fingers finger 0 force': frozen")):
+        M.read(path)
+    with pytest.warns(jaxpush.io.SensorFaultWarning, match="frozen"):
+        run = M.read(path, on_fault="mask")
+    assert not np.asarray(run.measurements.finger_force).any()  # the finger's force masked at every tick
+    assert run.settings["masked_ticks"]["touch_stream_masked"] == [0]
 
 
 def test_truncated_and_corrupt_files_are_named(tmp_path, simulated):

@@ -25,7 +25,7 @@ from mcap.writer import CompressionType, Writer
 from jaxpush import shapes as _shapes
 from jaxpush._json import jsonable
 from jaxpush.io import schemas as S
-from jaxpush.io.health import Fault, SensorFault, SensorFaultWarning
+from jaxpush.io.health import Fault, HealthSettings, SensorFault, SensorFaultWarning, check_streams
 from jaxpush.measurements import Measurements
 from jaxpush.run import Run
 from jaxpush.streams import FingerSamples, PoseSamples, Streams, TagSamples, TickSettings, assemble
@@ -413,19 +413,86 @@ def _ordered(reader: _Reader, stream: str, t_ns: np.ndarray, on_fault: str) -> n
     return keep
 
 
+def _finite(reader: _Reader, stream: str, values: np.ndarray, on_fault: str) -> np.ndarray:
+    """Which samples to keep (bool (M,)): those with non-finite values are a fault (raised,
+    or dropped and recorded; the estimators then hold the sample before)."""
+    bad = np.flatnonzero(~np.all(np.isfinite(values), axis=-1))
+    if bad.size:
+        reader.faults.append(Fault(stream, "non-finite", f"{bad.size} sample(s) with NaN or inf (first at row "
+                                                         f"{int(bad[0])})", "samples", tuple(int(i) for i in bad)))
+        if on_fault == "raise":
+            raise SensorFault(reader.path, reader.faults)
+    keep = np.ones(len(values), bool)
+    keep[bad] = False
+    return keep
+
+
+_FORCE_KINDS = ("frozen", "quantised", "implausible jumps", "saturated", "gap")
+
+
+def _force_checks(reader, fingers, t_ns, position, force, keep_p, keep_f, num_fingers, epoch_ns, on_fault,
+                  health):
+    """The MIT reader's checks of each finger's force stream (:func:`jaxpush.io.check_streams`:
+    frozen, quantised, jumping or saturated force, gaps; the pusher's positions tell when it
+    moves). Returns the fingers whose whole force stream is spoilt and, per finger, the gaps
+    ``(t_from, t_to)`` (s from the epoch); with ``on_fault="raise"`` a fault raises."""
+    off, gaps = set(), {}
+    for i in range(num_fingers):
+        p = np.flatnonzero((fingers == i) & keep_p)
+        f = np.flatnonzero((fingers == i) & keep_f)
+        if len(f) < 3:
+            continue
+        as_rows = lambda idx, values: np.column_stack([_seconds(t_ns[idx], epoch_ns), values[idx],  # noqa: E731
+                                                       np.zeros(len(idx))])
+        streams = {"ft_wrench": as_rows(f, force)}
+        if len(p) >= 2:
+            streams["tip_pose"] = as_rows(p, position)
+        found = [x for x in check_streams(streams, health) if x.stream == "ft_wrench" and x.kind in _FORCE_KINDS]
+        for x in found:
+            reader.faults.append(dataclasses.replace(x, stream=f"{FINGERS} finger {i} force"))
+            if x.scope == "stream":
+                off.add(i)
+            else:
+                gaps.setdefault(i, []).extend(x.intervals)
+    if reader.faults and on_fault == "raise":
+        raise SensorFault(reader.path, reader.faults)
+    return off, gaps
+
+
+def _ticks_without_force(run: Run, touch_off, gaps) -> np.ndarray:
+    """(T, F) bool: the ticks where a finger's force is masked (its stream spoilt, or inside a gap)."""
+    T, F = len(run), run.measurements.num_fingers
+    off = np.zeros((T, F), bool)
+    t = run.settings["ticks"]["t0"] + run.t
+    for i in touch_off:
+        off[:, i] = True
+    for i, spans in gaps.items():
+        for a, b in spans:
+            off[(t > a) & (t < b), i] = True
+    return off
+
+
 def read(path, on_fault: str = "raise", *, shape=None, finger_radius: float | None = None,
-         ticks: TickSettings | None = None) -> Run:
+         ticks: TickSettings | None = None, health: HealthSettings | None = None) -> Run:
     """The :class:`jaxpush.Run` of an MCAP log (``run.truth`` when it has a ``/truth`` channel).
 
     The ticks are assembled as the log's metadata says (``ticks`` overrides it; a log without
     it gets ``TickSettings()``) and its masks are applied again, so a log written by
     :func:`write` gives back the run it was written from. ``shape`` (a :class:`jaxpush.Shape`
-    or name) and ``finger_radius`` (m) are needed where the log's metadata lacks them.
+    or name) and ``finger_radius`` (m) are needed where the log's metadata lacks them;
+    ``health`` holds the thresholds of the force checks (:class:`jaxpush.io.HealthSettings`,
+    sized for ~250 Hz force sensors: a gap is 50 ms without a sample).
 
-    Duplicated or out-of-order timestamps in a stream (per finger for ``/fingers``, by
-    capture time for ``/tag``) raise :class:`jaxpush.SensorFault` naming the file, the
-    channel and the rows; with ``on_fault="mask"`` those samples are dropped, a
-    :class:`SensorFaultWarning` is issued and ``run.settings["faults"]`` lists them. Raises
+    Sensor faults raise :class:`jaxpush.SensorFault` naming the file, the stream (e.g.
+    ``/fingers finger 0 force``) and the fault; with ``on_fault="mask"`` they are masked, a
+    :class:`SensorFaultWarning` is issued and ``run.settings["faults"]`` lists them:
+
+    - duplicated or out-of-order timestamps in a stream (per finger and field for
+      ``/fingers``, by capture time for ``/tag``): the samples are dropped;
+    - non-finite values: the samples are dropped (the tick holds the sample before);
+    - a finger's force stream frozen, quantised, jumping or saturated (the MIT reader's
+      checks, :mod:`jaxpush.io.health`): that finger's force is zeroed at every tick (no
+      contact); a gap in it: zeroed at the ticks inside the gap. Raises
     ``FileNotFoundError`` for a missing file and ``ValueError`` naming the file (and the
     channel) for a truncated or corrupt file, a missing channel, an unknown schema or
     encoding, a malformed message, or missing metadata.
@@ -475,9 +542,15 @@ def read(path, on_fault: str = "raise", *, shape=None, finger_radius: float | No
         for flags, kept, label in ((has_p, keep_p, "position"), (has_f, keep_f, "force")):
             idx = np.flatnonzero((fingers == i) & flags)
             kept[idx] = _ordered(reader, f"{FINGERS} finger {i} {label}", t_ns[idx], on_fault)
-    used = keep_p | keep_f
     position = np.array([r[2] if r[2] is not None else (0.0, 0.0) for r in rows], np.float64).reshape(-1, 2)
     force = np.array([r[3] if r[3] is not None else (0.0, 0.0) for r in rows], np.float64).reshape(-1, 2)
+    for i in range(num_fingers):
+        for values, kept, label in ((position, keep_p, "position"), (force, keep_f, "force")):
+            idx = np.flatnonzero((fingers == i) & kept)
+            kept[idx] = _finite(reader, f"{FINGERS} finger {i} {label}", values[idx], on_fault)
+    touch_off, gaps = _force_checks(reader, fingers, t_ns, position, force, keep_p, keep_f, num_fingers, epoch_ns,
+                                    on_fault, health)
+    used = keep_p | keep_f
     samples = FingerSamples(_seconds(t_ns[used], epoch_ns), fingers[used], position[used], force[used],
                             keep_p[used], keep_f[used])
 
@@ -488,6 +561,7 @@ def read(path, on_fault: str = "raise", *, shape=None, finger_radius: float | No
     order = np.argsort(capture, kind="stable")
     keep = _ordered(reader, TAG, capture[order], on_fault)
     order = order[keep]
+    order = order[_finite(reader, TAG, np.array([frames[j][2] for j in order], np.float64).reshape(-1, 3), on_fault)]
     arrival = np.array([f[0] for f in frames], np.int64)
     early = order[arrival[order] < capture[order]]
     if early.size:
@@ -502,6 +576,7 @@ def read(path, on_fault: str = "raise", *, shape=None, finger_radius: float | No
         poses = [reader.field(TRUTH, m, lambda m: _planar_pose(schema, m[2])) for m in messages]
         t_truth = np.array([p[0] for p in poses], np.int64)
         keep = _ordered(reader, TRUTH, t_truth, on_fault)
+        keep[keep] = _finite(reader, TRUTH, np.array([p[1] for p in poses], np.float64).reshape(-1, 3)[keep], on_fault)
         truth = PoseSamples(_seconds(t_truth[keep], epoch_ns),
                             np.array([p[1] for p in poses], np.float64).reshape(-1, 3)[keep])
 
@@ -522,16 +597,21 @@ def read(path, on_fault: str = "raise", *, shape=None, finger_radius: float | No
     zeroed = json.loads(masks.get("force_zeroed", "[]"))
     contact = json.loads(masks.get("contact", "null"))
     m = run.measurements
-    if zeroed or contact is not None:
+    ticks_off = _ticks_without_force(run, touch_off, gaps)
+    if zeroed or contact is not None or ticks_off.any():
         force = np.asarray(m.finger_force).copy()
         for k, i in zeroed:
             force[k, i] = 0.0
-        m = Measurements(m.vision_pose, m.vision_valid, m.finger_pos, force,
-                         m.contact if contact is None else np.asarray(contact, bool))
+        force[ticks_off] = 0.0
+        flags = m.contact if contact is None else np.asarray(contact, bool)
+        if flags is not None:
+            flags = np.asarray(flags) & ~ticks_off
+        m = Measurements(m.vision_pose, m.vision_valid, m.finger_pos, force, flags)
     faults = [f.to_dict() for f in reader.faults]
     if faults:
         warnings.warn(f"{path}: masked faulty data: " + "; ".join(f.describe() + " -> dropped" for f in reader.faults),
                       SensorFaultWarning, stacklevel=2)
     run_settings = {**run.settings, "file": str(path), "format": "mcap", "on_fault": on_fault, "faults": faults,
-                    "masked_ticks": {"finger_force": len(zeroed)}, "other_channels": other}
+                    "masked_ticks": {"finger_force": len(zeroed) + int(ticks_off.sum()),
+                                     "touch_stream_masked": sorted(touch_off)}, "other_channels": other}
     return dataclasses.replace(run, measurements=m, settings=jsonable(run_settings))
