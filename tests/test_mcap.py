@@ -14,7 +14,7 @@ from mcap.writer import Writer
 import jaxpush
 from jaxpush.io import mcap as M
 from jaxpush.io import schemas as S
-from jaxpush.streams import TickSettings, assemble
+from jaxpush.streams import TickAssembler, TickSettings, assemble
 
 
 def _same_run(a, b, truth_atol=0.0):
@@ -278,3 +278,29 @@ def test_a_log_without_metadata_asks_for_the_shape(tmp_path):
         M.read(path, shape="rect1")
     run = M.read(path, shape="rect1", finger_radius=0.005)
     assert run.measurements.num_fingers == 1 and len(run) == 40
+
+
+def test_replaying_a_log_message_by_message_gives_the_ticks_read_gives(simulated):
+    """The messages of a log in arrival (log time) order, fed to the incremental assembler
+    as a live loop would receive them, give the ticks of read (which assembles the whole
+    recording at once)."""
+    run, _, path = simulated
+    back = M.read(path)
+    ticks = back.settings["ticks"]
+    settings = TickSettings(ticks["rate_hz"], ticks["tags"], ticks["max_tag_delay_s"], ticks["contact_threshold"])
+    assembler = TickAssembler(run.measurements.num_fingers, settings, t_start=ticks["t0"])
+    out = []
+    with open(path, "rb") as stream:
+        for _, channel, message in make_reader(stream).iter_messages(topics=["/fingers", "/tag"]):
+            m = json.loads(message.data)
+            if channel.topic == "/fingers":
+                assembler.push_finger(S.ns(m["timestamp"]) / 1e9, m["finger"], S.from_xy(m["position"]),
+                                      S.from_xy(m["force"]))
+            else:
+                assembler.push_tag(S.ns(m["timestamp"]) / 1e9, message.log_time / 1e9, (m["x"], m["y"], m["theta"]))
+            out += assembler.ready()
+    out += assembler.finish()
+    assert len(out) == len(back)
+    for name in ("vision_pose", "vision_valid", "finger_pos", "finger_force"):
+        np.testing.assert_array_equal(np.stack([np.asarray(getattr(t.measurements, name)) for t in out]),
+                                      np.asarray(getattr(back.measurements, name)), err_msg=name)
