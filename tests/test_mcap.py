@@ -196,6 +196,8 @@ def test_a_hand_made_log_reads_with_default_ticks(tmp_path):
      "channel '/fingers': malformed message"),
     ({"/fingers": ("jaxpush.FingerSample", [(0, dict(_finger(0), finger=3))]), "/tag": _GOOD_TAGS},
      "finger index 3 out of range"),
+    ({"/fingers": ("jaxpush.FingerSample", [(k * _MS, dict(_finger(k * _MS), force=None)) for k in range(9)]),
+      "/tag": _GOOD_TAGS}, "finger 0 has no force sample"),
 ])
 def test_bad_channels_name_the_file_and_the_channel(tmp_path, channels, message):
     path = _log(tmp_path / "bad.mcap", channels)

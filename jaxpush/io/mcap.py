@@ -492,10 +492,12 @@ def read(path, on_fault: str = "raise", *, shape=None, finger_radius: float | No
     - non-finite values: the samples are dropped (the tick holds the sample before);
     - a finger's force stream frozen, quantised, jumping or saturated (the MIT reader's
       checks, :mod:`jaxpush.io.health`): that finger's force is zeroed at every tick (no
-      contact); a gap in it: zeroed at the ticks inside the gap. Raises
-    ``FileNotFoundError`` for a missing file and ``ValueError`` naming the file (and the
-    channel) for a truncated or corrupt file, a missing channel, an unknown schema or
-    encoding, a malformed message, or missing metadata.
+      contact); a gap in it: zeroed at the ticks inside the gap.
+
+    Raises ``FileNotFoundError`` for a missing file and ``ValueError`` naming the file (and
+    the channel) for a truncated or corrupt file, a missing channel, an unknown schema or
+    encoding, a malformed message, missing metadata, or streams that cannot make ticks (a
+    finger without any usable sample, no common time span).
     """
     if on_fault not in ON_FAULT:
         raise ValueError(f"on_fault must be one of {ON_FAULT}; got {on_fault!r}")
@@ -581,8 +583,11 @@ def read(path, on_fault: str = "raise", *, shape=None, finger_radius: float | No
                             np.array([p[1] for p in poses], np.float64).reshape(-1, 3)[keep])
 
     settings = json.loads(recording.get("settings", "{}"))
-    streams = Streams(samples, tags, truth, num_fingers, shape, float(finger_radius), epoch_ns / 1e9, settings,
-                      recording.get("name", path.stem))
+    try:
+        streams = Streams(samples, tags, truth, num_fingers, shape, float(finger_radius), epoch_ns / 1e9, settings,
+                          recording.get("name", path.stem))
+    except ValueError as error:
+        raise reader.error(error) from None
     t_start = t_end = None
     if ticks is None:
         saved = metadata.get("jaxpush.ticks")
@@ -592,7 +597,10 @@ def read(path, on_fault: str = "raise", *, shape=None, finger_radius: float | No
             t_start, t_end = float(saved["t_start"]), float(saved["t_end"])
         else:
             ticks = TickSettings()
-    run = assemble(streams, ticks, t_start=t_start, t_end=t_end)
+    try:
+        run = assemble(streams, ticks, t_start=t_start, t_end=t_end)
+    except ValueError as error:
+        raise reader.error(error) from None
     masks = metadata.get("jaxpush.masks", {})
     zeroed = json.loads(masks.get("force_zeroed", "[]"))
     contact = json.loads(masks.get("contact", "null"))
