@@ -270,6 +270,12 @@ def _num_ticks(t_start, t_end, rate_hz) -> int:
     return int(math.floor((t_end - t_start) * rate_hz + 1e-9)) + 1
 
 
+def capture_tick(t_capture, t_first_tick: float, rate_hz: float):
+    """The index of the tick nearest each capture time (int64, same shape as ``t_capture``;
+    may fall outside the ticks), on ticks every ``1 / rate_hz`` s from ``t_first_tick``."""
+    return np.floor((np.asarray(t_capture, np.float64) - t_first_tick) * rate_hz + 0.5).astype(np.int64)
+
+
 def tag_ticks(tags: TagSamples, t_ticks, s: TickSettings):
     """The tick index (K,) of each tag frame (-1: dropped) on the ticks at ``t_ticks`` (T,)
     (every ``1 / s.rate_hz`` s), and the counts of what was placed and dropped (see the
@@ -277,8 +283,7 @@ def tag_ticks(tags: TagSamples, t_ticks, s: TickSettings):
     K, T = len(tags), len(t_ticks)
     late = tags.t_arrival - tags.t_capture > s.max_tag_delay_s
     if s.tags == "capture":
-        k = (np.floor((tags.t_capture - t_ticks[0]) * s.rate_hz + 0.5).astype(np.int64) if K
-             else np.zeros(0, np.int64))
+        k = capture_tick(tags.t_capture, t_ticks[0], s.rate_hz)
         outside = (k < 0) | (k >= T)
     else:
         # the first tick at or after arrival; a frame is due there if it is the newest to arrive by then
@@ -512,7 +517,7 @@ class TickAssembler:
         for frame in self._frames:
             t_capture, t_arrival, pose = frame
             if s.tags == "capture":
-                k = int(math.floor((t_capture - self.t_start) * s.rate_hz + 0.5))
+                k = int(capture_tick(t_capture, self.t_start, s.rate_hz))
                 key = t_capture
                 due = num_ticks is not None or self._clock > self._tick_time(k) + 0.5 / s.rate_hz + s.max_tag_delay_s
             else:
