@@ -4,6 +4,7 @@ arguments and calls :func:`add_commands` and :func:`run`."""
 
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
 
@@ -89,7 +90,7 @@ def run(args) -> int:
             return _convert(args)
         return _estimate(args)
     except (ValueError, OSError, jaxpush.SensorFault) as error:
-        print(f"jaxpush: error: {' '.join(str(error).split())}", file=__import__("sys").stderr)
+        print(f"jaxpush: error: {' '.join(str(error).split())}", file=sys.stderr)
         return 2
 
 

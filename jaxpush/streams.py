@@ -49,7 +49,7 @@ from jaxpush.run import Run
 from jaxpush.shapes import Shape
 
 __all__ = ["FingerSamples", "TagSamples", "PoseSamples", "Streams", "Tick", "TickAssembler", "TickSettings", "assemble",
-           "tag_ticks"]
+           "tag_ticks", "tags_on_ticks"]
 
 HOLD_TOLERANCE_S = 1e-9  # a sample this much after a tick counts as at it (float tick grids)
 TAG_PLACEMENTS = ("capture", "arrival")
@@ -307,6 +307,17 @@ def tag_ticks(tags: TagSamples, t_ticks, s: TickSettings):
     return index, counts
 
 
+def tags_on_ticks(tags: TagSamples, t_ticks, s: TickSettings):
+    """``vision_pose`` (T, 3) (zeros where no frame), ``vision_valid`` (T,) bool and the
+    counts of :func:`tag_ticks`: the frames placed on the ticks at ``t_ticks`` (T,)."""
+    index, counts = tag_ticks(tags, t_ticks, s)
+    vision_pose, vision_valid = np.zeros((len(t_ticks), 3)), np.zeros(len(t_ticks), bool)
+    placed = index >= 0
+    vision_pose[index[placed]] = tags.pose[placed]
+    vision_valid[index[placed]] = True
+    return vision_pose, vision_valid, counts
+
+
 def assemble(streams: Streams, settings: TickSettings = TickSettings(), *, t_start: float | None = None,
              t_end: float | None = None) -> Run:
     """The :class:`jaxpush.Run` of ``streams`` at ticks (see the module docstring).
@@ -336,11 +347,7 @@ def assemble(streams: Streams, settings: TickSettings = TickSettings(), *, t_sta
                 raise ValueError(f"assemble: finger {i} has no {field} sample at or before the first tick (t = "
                                  f"{t_start!r} s; its first is at {t[0]!r} s)")
             out[:, i] = values[idx]
-    index, counts = tag_ticks(streams.tags, t_ticks, settings)
-    vision_pose, vision_valid = np.zeros((T, 3)), np.zeros(T, bool)
-    placed = index >= 0
-    vision_pose[index[placed]] = streams.tags.pose[placed]
-    vision_valid[index[placed]] = True
+    vision_pose, vision_valid, counts = tags_on_ticks(streams.tags, t_ticks, settings)
     contact = None
     if settings.contact_threshold is not None:
         contact = np.linalg.norm(finger_force, axis=-1) >= settings.contact_threshold

@@ -22,7 +22,7 @@ import numpy as np
 from jaxpush.noise import covariance_from_sigmas
 from jaxpush.params import DEG, MM
 from jaxpush.resample import interpolate_poses, zero_order_hold_index
-from jaxpush.streams import TagSamples, TickSettings, tag_ticks
+from jaxpush.streams import TagSamples, TickSettings, tags_on_ticks
 
 
 @dataclasses.dataclass(frozen=True)
@@ -93,10 +93,8 @@ def tag_at_ticks(t_ticks, t_true, pose_true, rng: np.random.Generator, settings:
     t_ticks = np.asarray(t_ticks, np.float64)
     tags, info = tag_frames(t_true, pose_true, rng, settings, occluded)
     rate = 1.0 / float(t_ticks[1] - t_ticks[0]) if len(t_ticks) > 1 else 100.0
-    index, _ = tag_ticks(tags, t_ticks, TickSettings(rate_hz=rate, tags="arrival", max_tag_delay_s=math.inf))
-    vision_pose, valid = np.zeros((len(t_ticks), 3)), np.zeros(len(t_ticks), bool)
-    vision_pose[index[index >= 0]] = tags.pose[index >= 0]
-    valid[index[index >= 0]] = True
+    vision_pose, valid, _ = tags_on_ticks(tags, t_ticks, TickSettings(rate_hz=rate, tags="arrival",
+                                                                      max_tag_delay_s=math.inf))
     info["frames_delivered"] = int(valid.sum())
     return vision_pose, valid, info
 
