@@ -29,12 +29,14 @@ def _demo(args) -> int:
     from tqdm import tqdm
 
     import jaxpush
-    from jaxpush import plots
+    from jaxpush import log_commands, plots
 
     print(f"simulating the standard procedure on {args.shape}/{args.surface} (seed {args.seed})...", flush=True)
     run = jaxpush.sim.standard_procedure(args.shape, args.surface, seed=args.seed)
     meas, truth, shape = run.measurements, run.truth, run.shape
-    params = run.default_params(motion_form=args.motion_form)
+    params = log_commands.params_for(run, args.loaded_params, motion_form=args.motion_form or "paper")
+    if args.params:
+        print(f"parameters from {args.params}")
     contact = np.asarray(meas.contact_mask(params.contact_threshold)).any(-1)
     print(f"{len(meas)} ticks ({len(meas) / 100:.1f} s at 100 Hz); tag delivered on "
           f"{np.mean(np.asarray(meas.vision_valid)):.0%} of ticks, a finger touching on {np.mean(contact):.0%}")
@@ -144,13 +146,16 @@ def _check_demo_args(parser, args) -> None:
     or an output folder that cannot be created or written. The numeric ranges (``--window``,
     ``--iterations`` >= 1, ``--seed`` >= 0) are checked when parsing.
     """
-    from jaxpush import shapes
+    from jaxpush import log_commands, shapes
     from jaxpush.sim import SURFACES
 
     if args.shape not in shapes.names():
         parser.error(f"--shape: unknown shape {args.shape!r}; choose from: {', '.join(shapes.names())}")
     if args.surface not in SURFACES:
         parser.error(f"--surface: unknown surface {args.surface!r}; choose from: {', '.join(sorted(SURFACES))}")
+    if args.params and args.motion_form:
+        parser.error("--motion-form: the parameter file given with --params sets the motion form")
+    args.loaded_params = log_commands.load_params(parser, args.params)
     problem = _check_output_folder(Path(args.out))  # last: a rejected invocation leaves no folder behind
     if problem:
         parser.error(problem)
@@ -181,7 +186,10 @@ def main(argv=None) -> int:
     demo.add_argument("--window", type=_int_at_least(1), default=200, help="window size N, >= 1 (default: %(default)s)")
     demo.add_argument("--iterations", type=_int_at_least(1), default=2,
                       help="LM iterations per tick, >= 1 (default: %(default)s)")
-    demo.add_argument("--motion-form", default="paper", choices=MOTION_FORMS)
+    demo.add_argument("--motion-form", default=None, choices=MOTION_FORMS,
+                      help="form of the motion residual (default: paper; with --params, the file's)")
+    demo.add_argument("--params", default=None, help="parameters saved by Params.save or jaxpush calibrate "
+                                                     "(default: Params.default for the shape)")
     log_commands.add_commands(sub, _int_at_least)
     args = parser.parse_args(argv)
     if args.command == "demo":

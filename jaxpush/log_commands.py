@@ -43,13 +43,33 @@ def add_commands(sub, int_at_least) -> None:
     estimate.add_argument("--estimator", choices=ESTIMATORS, default="window")
     estimate.add_argument("--window", type=int_at_least(1), default=200, help="window size N (default: %(default)s)")
     estimate.add_argument("--iterations", type=int_at_least(1), default=2, help="LM iterations per tick")
+    estimate.add_argument("--params", default=None, help="parameters saved by Params.save or jaxpush calibrate "
+                                                         "(default: Params.default for the log's shape)")
     estimate.add_argument("--figure", default=None, help="the errors figure (default: OUTPUT with .png; written "
                                                          "when the log has ground truth)")
 
 
+def load_params(parser, path):
+    """The :class:`jaxpush.Params` in the file ``path`` (``--params``), or None for None;
+    ``parser.error`` (one line) when the file is missing or not a parameter file."""
+    from jaxpush import Params
+
+    if path is None:
+        return None
+    try:
+        return Params.load(path)
+    except (OSError, ValueError) as error:
+        parser.error(f"--params: {' '.join(str(error).split())}")
+
+
+def params_for(run, loaded, **defaults):
+    """``loaded`` (from :func:`load_params`), or without one ``run.default_params(**defaults)``."""
+    return run.default_params(**defaults) if loaded is None else loaded
+
+
 def check(parser, args) -> None:
     """One-line usage errors (``parser.error``) before any work: unknown names, missing input
-    files, output files that cannot be written."""
+    files, unreadable parameter files, output files that cannot be written."""
     from jaxpush import shapes
     from jaxpush.sim import SURFACES
 
@@ -64,6 +84,8 @@ def check(parser, args) -> None:
             parser.error(f"{args.file}: no such file")
         if Path(args.output).resolve() == source.resolve():
             parser.error(f"-o {args.output}: the output would overwrite the input")
+        if args.command == "estimate":
+            args.loaded_params = load_params(parser, args.params)
     output = Path(args.output)
     if output.is_dir():
         parser.error(f"-o {args.output}: is a folder; give a file name")
@@ -139,8 +161,10 @@ def _convert(args) -> int:
 
 
 def _run_estimator(args, run, params):
-    """``(poses (T, 3), covariances (T, 3, 3) or None, fresh (T,) or None)`` of the chosen estimator."""
+    """``(poses (T, 3), covariances (T, 3, 3), fresh (T,) or None)`` of the chosen estimator."""
     import jaxpush
+    from jaxpush.solvers.batch import smooth_with_covariance
+    from jaxpush.solvers.ekf import ekf_with_covariance
 
     meas = run.measurements
     if args.estimator == "window":
@@ -148,10 +172,11 @@ def _run_estimator(args, run, params):
         poses, health, covariances = est.run_with_covariance(meas)
         return np.asarray(poses), np.asarray(covariances), np.asarray(health.fresh)
     if args.estimator == "batch":
-        result = jaxpush.smooth(meas, run.shape, params)
+        result, covariances = smooth_with_covariance(meas, run.shape, params)
         print(f"batch smoother: {result.status} after {int(result.iterations)} LM iterations")
-        return np.asarray(result.poses), None, None
-    return np.asarray(jaxpush.ekf(meas, run.shape, params)), None, None
+        return np.asarray(result.poses), np.asarray(covariances), None
+    poses, covariances = ekf_with_covariance(meas, run.shape, params)
+    return np.asarray(poses), np.asarray(covariances), None
 
 
 def _estimate(args) -> int:
@@ -164,8 +189,10 @@ def _estimate(args) -> int:
         bar.set_description(phase)
         if phase == "read":
             run = mcap.read(args.file)
-            params, meas = run.default_params(), run.measurements
+            params, meas = params_for(run, getattr(args, "loaded_params", None)), run.measurements
             bar.write(f"{args.file}: {_summary(run)}")
+            if args.params:
+                bar.write(f"parameters from {args.params}")
         elif phase == "estimate":
             start = time.perf_counter()
             poses, covariances, fresh = _run_estimator(args, run, params)

@@ -183,6 +183,22 @@ class Params(eqx.Module):
             motion_form=motion_form,
         )
 
+    def save(self, path, **provenance):
+        """Write these parameters to ``path`` as JSON with units and ``provenance`` (``method``,
+        ``logs``, ``shape``, ``notes``; the date and version are added); exact round trip
+        through :meth:`load`. Format: ``jaxpush/params_file.py``. Returns the path."""
+        from jaxpush import params_file
+
+        return params_file.save(self, path, **provenance)
+
+    @classmethod
+    def load(cls, path) -> "Params":
+        """Parameters from a file written by :meth:`save`; ``ValueError`` naming the file and
+        the field when it is not one."""
+        from jaxpush import params_file
+
+        return params_file.load(path)
+
     @classmethod
     def paper(cls, shape=None, **kwargs) -> "Params":
         """Exactly the authors' reference values, including their stationary prior."""

@@ -180,3 +180,54 @@ def test_contact_gate_ignores_force_on_a_finger_far_from_the_object(pushing):
     np.testing.assert_allclose(gated, clean, atol=1e-9)
     ungated = np.asarray(jaxpush.smooth(noisy, shape, params.replace(contact_gate=jnp.inf)).poses)
     assert np.abs(ungated[burst, :2] - clean[burst, :2]).max() > 0.02  # dragged by more than 20 mm
+
+
+def test_ekf_covariance_is_the_batch_marginal_of_the_newest_pose_on_a_linear_gaussian_chain(linear):
+    """Linear-Gaussian: the Kalman filter's posterior at tick t is the batch smoother's
+    marginal of pose t over ticks 0..t (before, during and after the vision outage)."""
+    from jaxpush.solvers.batch import smooth_with_covariance
+    from jaxpush.solvers.ekf import ekf_with_covariance
+
+    meas, params = linear
+    shape = jaxpush.shapes.get("rect1")
+    pose0 = jnp.zeros(3)
+    means, covariances = ekf_with_covariance(meas, shape, params, pose0=pose0)
+    np.testing.assert_array_equal(means, jaxpush.ekf(meas, shape, params, pose0=pose0))
+    for t in (0, 9, 17, 39):  # the outage is ticks 13..19
+        result, marginals = smooth_with_covariance(meas[:t + 1], shape, params, init=pose0)
+        assert bool(result.converged)
+        np.testing.assert_allclose(covariances[t], marginals[-1], rtol=1e-8, atol=1e-18)
+    # the outage shows: the angle's variance grows while no tag comes, and shrinks after
+    var = np.asarray(covariances)[:, 2, 2]
+    assert np.all(np.diff(var[14:20]) > 0) and var[21] < var[19]
+
+
+def test_batch_covariances_are_the_dense_gauss_newton_inverse(pushing):
+    """On a pushing log (contact and motion factors, quadratic losses): the marginals are the
+    diagonal blocks of (JᵀJ)⁻¹, J the autodiff Jacobian of every whitened residual stacked
+    (not the solver's closed-form Jacobians, nor its block-tridiagonal algebra)."""
+    from jaxpush.solvers.batch import smooth_with_covariance
+    from jaxpush.solvers.pushing_graph import binary_residuals, unary_residuals
+
+    shape, log, params = pushing
+    params = params.replace(vision=jaxpush.NoiseModel(params.vision.sqrt_info, name="vision"))  # no Huber
+    T = 50
+    meas = log.measurements[10:10 + T]
+    result, marginals = smooth_with_covariance(meas, shape, params)
+    assert bool(result.converged)
+    pose0 = jaxpush.vision_baseline(meas)[0]
+    chain = build_chain(prepare(meas, params)[0], jnp.ones(T), jnp.arange(T) == 0, result.poses,
+                        GraphConstants(params, shape, pose0, params.initial.sqrt_info))
+
+    def residuals(flat):
+        x = flat.reshape(T, 3)
+        unary = jax.vmap(lambda p, d: unary_residuals(p, d, chain.shared)[0])(x, chain.unary_data)
+        links = jax.vmap(lambda a, b, d: binary_residuals(a, b, d, chain.shared)[0])(x[:-1], x[1:], chain.binary_data)
+        prior = params.initial.sqrt_info @ (x[0] - pose0)
+        return jnp.concatenate([unary.ravel(), links.ravel(), prior])
+
+    J = np.asarray(jax.jacfwd(residuals)(result.poses.ravel()))
+    dense = np.linalg.inv(J.T @ J)
+    blocks = np.stack([dense[3 * k:3 * k + 3, 3 * k:3 * k + 3] for k in range(T)])
+    np.testing.assert_allclose(marginals, blocks, rtol=1e-6, atol=1e-16)
+    assert np.all(np.linalg.eigvalsh(np.asarray(marginals)) > 0)

@@ -77,6 +77,27 @@ def test_window_covariance_is_the_states_newest_covariance(simulated):
     assert np.all(np.linalg.eigvalsh(np.asarray(covariances)) > 0)
 
 
+def test_estimate_with_a_parameter_file_uses_it_and_writes_the_ekf_covariance(simulated, capsys):
+    from jaxpush.solvers.ekf import ekf_with_covariance
+
+    folder, path = simulated
+    run = M.read(path)
+    params = run.default_params().replace(
+        contact_threshold=0.8, stationary=jaxpush.NoiseModel.from_sigmas([2e-3, 2e-3, 0.02], name="stationary"))
+    params.save(folder / "params.json", method="by hand")
+    out = folder / "ekf.mcap"
+    assert cli.main(["estimate", str(path), "-o", str(out), "--estimator", "ekf", "--params",
+                     str(folder / "params.json")]) == 0
+    assert "parameters from" in capsys.readouterr().out
+    poses, covariances = ekf_with_covariance(run.measurements, run.shape, params)
+    with open(out, "rb") as stream:
+        messages = [json.loads(m.data) for _, _, m in make_reader(stream).iter_messages(topics=["/estimate/ekf"])]
+    np.testing.assert_allclose([[m["x"], m["y"], m["theta"]] for m in messages], np.asarray(poses), rtol=0, atol=1e-12)
+    np.testing.assert_allclose([m["covariance"] for m in messages], np.asarray(covariances).reshape(-1, 9), rtol=1e-9)
+    default = np.asarray(jaxpush.ekf(run.measurements, run.shape, run.default_params()))
+    assert np.abs(default - np.asarray(poses)).max() > 1e-4  # the file's parameters made a difference
+
+
 def test_convert_gives_the_mit_readers_run(tmp_path):
     source = jaxpush.io.mitpush_files(jaxpush.io.mitpush_dir("abs"), shapes=["hex"])[0]
     out = tmp_path / "hex.mcap"
@@ -91,6 +112,8 @@ def test_convert_gives_the_mit_readers_run(tmp_path):
     (["convert", "missing.h5", "-o", "x.mcap"], "missing.h5: no such file"),
     (["estimate", "missing.mcap", "-o", "x.mcap"], "missing.mcap: no such file"),
     (["simulate", "-o", "no/such/folder/x.mcap"], "the folder 'no/such/folder' does not exist"),
+    (["demo", "--params", "none.json"], "--params: none.json: no such parameter file"),
+    (["demo", "--params", "none.json", "--motion-form", "safe"], "the parameter file given with --params sets"),
 ])
 def test_usage_errors_are_one_line_before_any_work(tmp_path, monkeypatch, capsys, argv, message):
     monkeypatch.chdir(tmp_path)
@@ -112,3 +135,9 @@ def test_a_bad_log_is_one_line_from_a_real_process(tmp_path):
     done = subprocess.run([sys.executable, "-m", "jaxpush.cli", "simulate", "--surface", "ice", "-o",
                            str(tmp_path / "o.mcap")], capture_output=True, text=True, timeout=300)
     assert done.returncode == 2 and "--surface: unknown surface 'ice'; choose from:" in done.stderr
+    log = tmp_path / "log.mcap"
+    log.write_bytes(b"")
+    (tmp_path / "p.json").write_text("{")
+    done = subprocess.run([sys.executable, "-m", "jaxpush.cli", "estimate", str(log), "-o", str(tmp_path / "o.mcap"),
+                           "--params", str(tmp_path / "p.json")], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2 and "--params: " in done.stderr and "p.json: not a JSON parameter file" in done.stderr

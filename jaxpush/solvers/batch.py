@@ -12,6 +12,7 @@ from jaxpush.measurements import Measurements
 from jaxpush.params import Params
 from jaxpush.solvers.arguments import as_pose, check_log_arguments
 from jaxpush.solvers.baseline import vision_baseline
+from jaxpush.solvers import blocktri
 from jaxpush.solvers.ekf import _ekf
 from jaxpush.solvers.implicit import solve_implicit
 from jaxpush.solvers.lm import CONVERGED, REASONS, ToConvergence
@@ -52,7 +53,7 @@ def initial_trajectory(meas: Measurements, shape, params: Params, init=None):
     T = meas.vision_pose.shape[-2]
     if init is None:
         pose0 = vision_baseline(meas)[0]
-        return _ekf(meas, shape, params, pose0), pose0
+        return _ekf(meas, shape, params, pose0)[0], pose0
     init = jnp.asarray(init, jnp.float64)
     if init.shape == (3,):
         init = as_pose(init, "init", "smooth")
@@ -104,3 +105,24 @@ def smooth(meas: Measurements, shape, params: Params, *, init=None, max_iteratio
         poses = eqx.branched_error_if(result.poses, result.reason != CONVERGED, result.reason, messages)
         result = eqx.tree_at(lambda r: r.poses, result, poses)
     return result
+
+
+@jax.jit
+def _marginals(meas, shape, params, poses, pose0):
+    meas, _ = prepare(meas, params)
+    T = poses.shape[0]
+    const = GraphConstants(params, shape, pose0, params.initial.sqrt_info)
+    D, B, _, _ = build_chain(meas, jnp.ones(T), jnp.arange(T) == 0, poses, const).linearize(poses)
+    return blocktri.marginal_covariances(D, B)
+
+
+def smooth_with_covariance(meas: Measurements, shape, params: Params, *, init=None,
+                           max_iterations: int = 100) -> tuple[SmoothResult, jax.Array]:
+    """:func:`smooth`, also returning each pose's marginal covariance (T, 3, 3) (m², m·rad,
+    rad²): the diagonal blocks of the inverse Gauss–Newton matrix (Huber factors at their
+    IRLS weights) at the solution, in O(T) (:func:`jaxpush.solvers.blocktri.marginal_covariances`).
+    Meaningful where ``result.converged``."""
+    check_log_arguments("smooth", meas, params)
+    init, pose0 = initial_trajectory(meas, shape, params, init)
+    result = _smooth(meas, shape, params, init, pose0, ToConvergence(max_iterations))
+    return result, _marginals(meas, shape, params, result.poses, pose0)

@@ -51,13 +51,15 @@ def _ekf_tick(carry, tick, const, Q):
     mean = mean - K @ r
     IKJ = jnp.eye(3) - K @ J
     cov = IKJ @ cov @ IKJ.T + K @ K.T
+    posterior = 0.5 * (cov + cov.T)
     rot = jnp.eye(3).at[:2, :2].set(rotation(mean[2]))
     cov = cov + rot @ Q @ rot.T
-    return (mean, 0.5 * (cov + cov.T), jnp.asarray(1.0)), mean
+    return (mean, 0.5 * (cov + cov.T), jnp.asarray(1.0)), (mean, posterior)
 
 
 @jax.jit
 def _ekf(meas, shape, params, pose0):
+    """Posterior means (T, 3) and covariances (T, 3, 3) after each tick's update."""
     meas, _ = prepare(meas, params)  # faults masked (documented in ekf)
     const = GraphConstants(params, shape, pose0, params.initial.sqrt_info)
     cov0 = params.initial.covariance
@@ -71,6 +73,12 @@ def ekf(meas: Measurements, shape, params: Params, *, pose0=None) -> jax.Array:
 
     Sensor faults (tag poses or finger data not finite, forces beyond ``params.max_force``)
     are masked, as in :func:`jaxpush.smooth`, whose result counts them."""
+    return ekf_with_covariance(meas, shape, params, pose0=pose0)[0]
+
+
+def ekf_with_covariance(meas: Measurements, shape, params: Params, *, pose0=None) -> tuple[jax.Array, jax.Array]:
+    """:func:`ekf` (T, 3), also returning each tick's posterior covariance (T, 3, 3) (after
+    the update, before the prediction; m², m·rad, rad²), linearised at the estimate."""
     check_log_arguments("ekf", meas, params)
     pose0 = vision_baseline(meas)[0] if pose0 is None else as_pose(pose0, "pose0", "ekf")
     return _ekf(meas, shape, params, pose0)

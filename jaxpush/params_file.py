@@ -1,0 +1,158 @@
+"""Parameters on disk: :class:`jaxpush.Params` as a JSON file, with units and provenance.
+
+The file (format ``jaxpush.params``, version 1)::
+
+    {"format": "jaxpush.params", "version": 1,
+     "noise_models": {"vision": {"sqrt_info": [[...], [...], [...]], "huber": 2.0,
+                                 "residual_units": ["m", "m", "rad"],
+                                 "sigmas": [...]}, ...},
+     "constants": {"pressure_constant": {"value": 0.0383, "unit": "m"}, ...},
+     "motion_form": "paper",
+     "provenance": {"method": ..., "logs": [...], "shape": ..., "date": ..., "jaxpush": ...}}
+
+``sqrt_info`` and the constants are what is read back; floats are written with Python's
+shortest round-tripping repr, so :func:`load` gives back exactly the saved values
+(``inf`` is the string ``"inf"``). ``sigmas`` (the square roots of the covariance's
+diagonal, in the residual's units) are written for people and ignored on reading.
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import math
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+
+from jaxpush.noise import NoiseModel
+from jaxpush.params import NOISE_FIELDS, RESIDUAL_DIM, Params
+
+FORMAT, VERSION = "jaxpush.params", 1
+
+RESIDUAL_UNITS = {
+    "vision": ("m", "m", "rad"),
+    "contact": ("m", "m", "m"),
+    "motion": {"paper": ("N m^2", "N m^2", "(always 0)"), "safe": ("m", "m", "m")},
+    "stationary": ("m", "m", "rad"),
+    "initial": ("m", "m", "rad"),
+}
+CONSTANT_UNITS = {"pressure_constant": "m", "finger_radius": "m", "contact_threshold": "N",
+                  "contact_gate": "m", "max_force": "N"}
+
+
+def _number(x: float):
+    x = float(x)
+    return x if math.isfinite(x) else str(x)
+
+
+def _read_number(text_or_number, where: str) -> float:
+    if isinstance(text_or_number, bool) or not isinstance(text_or_number, (int, float, str)):
+        raise ValueError(f"{where} must be a number; got {text_or_number!r}")
+    try:
+        return float(text_or_number)
+    except ValueError:
+        raise ValueError(f"{where} must be a number (or 'inf'); got {text_or_number!r}") from None
+
+
+def _units(cost: str, motion_form: str):
+    units = RESIDUAL_UNITS[cost]
+    return list(units[motion_form] if isinstance(units, dict) else units)
+
+
+def to_dict(params: Params, *, method: str | None = None, logs=(), shape: str | None = None,
+            notes: str | None = None) -> dict:
+    """The file's content (a JSON-serialisable dict) for concrete ``params``."""
+    models = {}
+    for cost in NOISE_FIELDS:
+        model = params.noise_model(cost)
+        models[cost] = {"sqrt_info": [[_number(v) for v in row] for row in np.asarray(model.sqrt_info)],
+                        "huber": _number(model.huber),
+                        "residual_units": _units(cost, params.motion_form),
+                        "sigmas": [_number(math.sqrt(max(float(v), 0.0)))
+                                   for v in np.diag(np.asarray(model.covariance))]}
+    try:
+        version = metadata.version("jaxpush")
+    except metadata.PackageNotFoundError:  # running from a source tree that is not installed
+        version = "unknown"
+    provenance = {"method": method, "logs": [str(x) for x in logs], "shape": shape,
+                  "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+                  "jaxpush": version}
+    if notes is not None:
+        provenance["notes"] = str(notes)
+    return {"format": FORMAT, "version": VERSION, "noise_models": models,
+            "constants": {name: {"value": _number(getattr(params, name)), "unit": unit}
+                          for name, unit in CONSTANT_UNITS.items()},
+            "motion_form": params.motion_form, "provenance": provenance}
+
+
+def from_dict(content: dict, where: str = "parameters") -> Params:
+    """:class:`Params` from the file's content; ``ValueError`` naming ``where`` and the field."""
+    if not isinstance(content, dict) or content.get("format") != FORMAT:
+        raise ValueError(f"{where}: not a jaxpush parameter file (no \"format\": \"{FORMAT}\")")
+    if content.get("version") != VERSION:
+        raise ValueError(f"{where}: parameter file version {content.get('version')!r} is not supported "
+                         f"(this jaxpush reads version {VERSION})")
+    for key in ("noise_models", "constants", "motion_form"):
+        if key not in content:
+            raise ValueError(f"{where}: missing {key!r}")
+    models, constants = content["noise_models"], content["constants"]
+    unknown = (set(models) - set(NOISE_FIELDS)) | (set(constants) - set(CONSTANT_UNITS))
+    if unknown:
+        raise ValueError(f"{where}: unknown field(s) {sorted(unknown)}")
+    fields = {}
+    for cost in NOISE_FIELDS:
+        entry = models.get(cost)
+        if not isinstance(entry, dict) or "sqrt_info" not in entry or "huber" not in entry:
+            raise ValueError(f"{where}: noise_models.{cost} must have 'sqrt_info' and 'huber'")
+        rows = entry["sqrt_info"]
+        if (not isinstance(rows, list) or len(rows) != RESIDUAL_DIM
+                or any(not isinstance(r, list) or len(r) != RESIDUAL_DIM for r in rows)):
+            raise ValueError(f"{where}: noise_models.{cost}.sqrt_info must be {RESIDUAL_DIM} x {RESIDUAL_DIM}")
+        sqrt_info = [[_read_number(v, f"{where}: noise_models.{cost}.sqrt_info") for v in r] for r in rows]
+        huber = _read_number(entry["huber"], f"{where}: noise_models.{cost}.huber")
+        try:
+            fields[cost] = NoiseModel(np.asarray(sqrt_info), huber, name=cost)
+        except ValueError as e:
+            raise ValueError(f"{where}: {e}") from None
+    for name in CONSTANT_UNITS:
+        entry = constants.get(name)
+        if not isinstance(entry, dict) or "value" not in entry:
+            raise ValueError(f"{where}: constants.{name} must have a 'value'")
+        if entry.get("unit", CONSTANT_UNITS[name]) != CONSTANT_UNITS[name]:
+            raise ValueError(f"{where}: constants.{name} must be in {CONSTANT_UNITS[name]}; got {entry['unit']!r}")
+        fields[name] = _read_number(entry["value"], f"{where}: constants.{name}.value")
+    try:
+        return Params(**fields, motion_form=content["motion_form"])
+    except ValueError as e:
+        raise ValueError(f"{where}: {e}") from None
+
+
+def save(params: Params, path, **provenance) -> Path:
+    """Write ``params`` to ``path`` (JSON); ``provenance``: ``method``, ``logs``, ``shape``,
+    ``notes`` (see :func:`to_dict`). Returns the path."""
+    path = Path(path)
+    path.write_text(json.dumps(to_dict(params, **provenance), indent=1) + "\n")
+    return path
+
+
+def read(path) -> dict:
+    """The parsed file at ``path``; ``ValueError`` naming the file if it is not JSON."""
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: no such parameter file") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ValueError(f"{path}: not a JSON parameter file ({e})") from None
+
+
+def load(path) -> Params:
+    """:class:`Params` from a file written by :func:`save`."""
+    return from_dict(read(path), str(path))
+
+
+def provenance(path) -> dict:
+    """The ``provenance`` record of the file at ``path`` (method, logs, shape, date, version)."""
+    return dict(read(path).get("provenance") or {})

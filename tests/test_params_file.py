@@ -1,0 +1,80 @@
+"""Params.save / Params.load: an exact round trip with units and provenance, and clear errors."""
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+import jaxpush
+from jaxpush import params_file
+
+
+def _leaves_equal(a, b):
+    return all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+
+
+@pytest.mark.parametrize("make", [
+    lambda: jaxpush.Params.default(),
+    lambda: jaxpush.Params.paper(jaxpush.shapes.get("ellip2"), motion_form="safe"),
+    # awkward values: a full random square-root information, inf thresholds, an inf gate and bound
+    lambda: jaxpush.Params.default().replace(
+        contact=jaxpush.NoiseModel(np.tril(np.random.default_rng(3).normal(size=(3, 3))) + 5 * np.eye(3), 1.345,
+                                   name="contact"),
+        contact_gate=np.inf, max_force=np.inf, pressure_constant=1 / 3, contact_threshold=0.1 + 0.2),
+])
+def test_round_trip_is_exact(tmp_path, make):
+    params = make()
+    path = params.save(tmp_path / "p.json", method="mle", logs=["a.h5", "b.mcap"], shape="rect1")
+    back = jaxpush.Params.load(path)
+    assert type(back) is jaxpush.Params and back.motion_form == params.motion_form
+    assert jax.tree.structure(back) == jax.tree.structure(params) and _leaves_equal(back, params)
+    record = params_file.provenance(path)
+    assert record["method"] == "mle" and record["logs"] == ["a.h5", "b.mcap"] and record["shape"] == "rect1"
+    assert record["date"].startswith("20") and "jaxpush" in record
+
+
+def test_the_file_states_units_and_sigmas(tmp_path):
+    params = jaxpush.Params.default()
+    content = json.loads(params.save(tmp_path / "p.json").read_text())
+    assert content["constants"]["pressure_constant"] == {"value": float(params.pressure_constant), "unit": "m"}
+    assert content["constants"]["contact_threshold"]["unit"] == "N"
+    vision = content["noise_models"]["vision"]
+    assert vision["residual_units"] == ["m", "m", "rad"]
+    np.testing.assert_allclose(vision["sigmas"], jaxpush.params.VISION_SIGMAS, rtol=1e-12)
+    assert content["noise_models"]["motion"]["residual_units"][0] == "N m^2"  # the paper form
+
+
+def _edited(tmp_path, edit):
+    content = params_file.to_dict(jaxpush.Params.default())
+    edit(content)
+    path = tmp_path / "edited.json"
+    path.write_text(json.dumps(content))
+    return path
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda c: c.update(format="other"), "not a jaxpush parameter file"),
+    (lambda c: c.update(version=7), "version 7 is not supported"),
+    (lambda c: c["noise_models"].pop("motion"), "noise_models.motion must have"),
+    (lambda c: c["noise_models"].update(tag={}), r"unknown field\(s\) \['tag'\]"),
+    (lambda c: c["noise_models"]["vision"].update(sqrt_info=[[1, 0], [0, 1]]), "vision.sqrt_info must be 3 x 3"),
+    (lambda c: c["noise_models"]["vision"].update(sqrt_info=[[0.0] * 3] * 3), "'vision': sqrt_info is singular"),
+    (lambda c: c["noise_models"]["contact"].update(huber="soft"), "contact.huber must be a number"),
+    (lambda c: c["constants"]["finger_radius"].update(unit="mm"), "finger_radius must be in m; got 'mm'"),
+    (lambda c: c["constants"]["finger_radius"].update(value=3.0), "finger_radius must be finite, >= 0 and <= 0.1"),
+    (lambda c: c.update(motion_form="quick"), "motion_form must be one of"),
+])
+def test_a_bad_file_is_refused_naming_the_file_and_the_field(tmp_path, edit, message):
+    path = _edited(tmp_path, edit)
+    with pytest.raises(ValueError, match=message) as info:
+        jaxpush.Params.load(path)
+    assert str(path) in str(info.value)
+
+
+def test_not_json_or_missing(tmp_path):
+    (tmp_path / "p.json").write_text("{\"format\": ")
+    with pytest.raises(ValueError, match="p.json: not a JSON parameter file"):
+        jaxpush.Params.load(tmp_path / "p.json")
+    with pytest.raises(FileNotFoundError, match="q.json: no such parameter file"):
+        jaxpush.Params.load(tmp_path / "q.json")
