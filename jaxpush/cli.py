@@ -34,7 +34,7 @@ def _demo(args) -> int:
     print(f"simulating the standard procedure on {args.shape}/{args.surface} (seed {args.seed})...", flush=True)
     run = jaxpush.sim.standard_procedure(args.shape, args.surface, seed=args.seed)
     meas, truth, shape = run.measurements, run.truth, run.shape
-    params = log_commands.params_for(run, args.loaded_params, motion_form=args.motion_form or "paper")
+    params = log_commands.params_for(run, args.loaded_params, motion_form=args.motion_form)
     if args.params:
         print(f"parameters from {args.params}")
     contact = np.asarray(meas.contact_mask(params.contact_threshold)).any(-1)
@@ -156,6 +156,8 @@ def _check_demo_args(parser, args) -> None:
     if args.params and args.motion_form:
         parser.error("--motion-form: the parameter file given with --params sets the motion form")
     args.loaded_params = log_commands.load_params(parser, args.params)
+    if args.motion_form is None:
+        args.motion_form = "paper" if args.loaded_params is None else args.loaded_params.motion_form
     problem = _check_output_folder(Path(args.out))  # last: a rejected invocation leaves no folder behind
     if problem:
         parser.error(problem)

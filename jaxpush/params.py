@@ -192,12 +192,14 @@ class Params(eqx.Module):
         return params_file.save(self, path, **provenance)
 
     @classmethod
-    def load(cls, path) -> "Params":
-        """Parameters from a file written by :meth:`save`; ``ValueError`` naming the file and
-        the field when it is not one."""
+    def load(cls, path, shape=None) -> "Params":
+        """Parameters from a file written by :meth:`save` or by a calibration; ``ValueError``
+        naming the file and the field when it is not one. A calibration's file holds c per
+        shape: pass ``shape`` (a :class:`jaxpush.Shape`) to get that shape's c (or, for a
+        shape it was not fitted on, its shared multiplier times the polygon's c)."""
         from jaxpush import params_file
 
-        return params_file.load(path)
+        return params_file.load(path, shape)
 
     @classmethod
     def paper(cls, shape=None, **kwargs) -> "Params":

@@ -8,7 +8,13 @@ The file (format ``jaxpush.params``, version 1)::
                                  "sigmas": [...]}, ...},
      "constants": {"pressure_constant": {"value": 0.0383, "unit": "m"}, ...},
      "motion_form": "paper",
-     "provenance": {"method": ..., "logs": [...], "shape": ..., "date": ..., "jaxpush": ...}}
+     "provenance": {"method": ..., "logs": [...], "shape": ..., "date": ..., "jaxpush": ...},
+     "shapes": {"pressure_constants": {"rect1": 0.0431, ...}, "pressure_multiplier": 1.13}}
+
+The optional ``shapes`` section (written by a calibration, :mod:`jaxpush.calibration`) makes
+the file serve every shape: loaded ``for_shape``, a shape it names gets its fitted c, any
+other ``pressure_multiplier`` × its polygon's uniform-pressure c; without a shape, or
+without the section, c is ``constants.pressure_constant``.
 
 ``sqrt_info`` and the constants are what is read back; floats are written with Python's
 shortest round-tripping repr, so :func:`load` gives back exactly the saved values
@@ -26,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxpush._json import jsonable
 from jaxpush.noise import NoiseModel
 from jaxpush.params import NOISE_FIELDS, RESIDUAL_DIM, Params
 
@@ -62,8 +69,11 @@ def _units(cost: str, motion_form: str):
 
 
 def to_dict(params: Params, *, method: str | None = None, logs=(), shape: str | None = None,
-            notes: str | None = None) -> dict:
-    """The file's content (a JSON-serialisable dict) for concrete ``params``."""
+            notes: str | None = None, pressure_constants: dict | None = None,
+            pressure_multiplier: float | None = None, report: dict | None = None) -> dict:
+    """The file's content (a JSON-serialisable dict) for concrete ``params``; with
+    ``pressure_constants`` ({shape name: c (m)}) and ``pressure_multiplier`` the ``shapes``
+    section, and ``report`` (JSON-serialisable) under ``provenance.report``."""
     models = {}
     for cost in NOISE_FIELDS:
         model = params.noise_model(cost)
@@ -81,14 +91,39 @@ def to_dict(params: Params, *, method: str | None = None, logs=(), shape: str | 
                   "jaxpush": version}
     if notes is not None:
         provenance["notes"] = str(notes)
-    return {"format": FORMAT, "version": VERSION, "noise_models": models,
-            "constants": {name: {"value": _number(getattr(params, name)), "unit": unit}
-                          for name, unit in CONSTANT_UNITS.items()},
-            "motion_form": params.motion_form, "provenance": provenance}
+    if report is not None:
+        provenance["report"] = report
+    content = {"format": FORMAT, "version": VERSION, "noise_models": models,
+               "constants": {name: {"value": _number(getattr(params, name)), "unit": unit}
+                             for name, unit in CONSTANT_UNITS.items()},
+               "motion_form": params.motion_form, "provenance": provenance}
+    if pressure_constants is not None or pressure_multiplier is not None:
+        content["shapes"] = {"pressure_constants": {str(k): _number(v) for k, v in (pressure_constants or {}).items()},
+                             "pressure_multiplier": None if pressure_multiplier is None else _number(pressure_multiplier)}
+    return content
 
 
-def from_dict(content: dict, where: str = "parameters") -> Params:
-    """:class:`Params` from the file's content; ``ValueError`` naming ``where`` and the field."""
+def shape_section(content: dict, where: str = "parameters") -> tuple[dict, float | None]:
+    """``(pressure_constants {shape name: c (m)}, pressure_multiplier or None)`` of the file's
+    ``shapes`` section (empty and None without one)."""
+    section = content.get("shapes")
+    if section is None:
+        return {}, None
+    if not isinstance(section, dict) or not isinstance(section.get("pressure_constants", {}), dict):
+        raise ValueError(f"{where}: 'shapes' must hold 'pressure_constants' {{shape name: c}}")
+    constants = {str(k): _read_number(v, f"{where}: shapes.pressure_constants.{k}")
+                 for k, v in section.get("pressure_constants", {}).items()}
+    multiplier = section.get("pressure_multiplier")
+    if multiplier is not None:
+        multiplier = _read_number(multiplier, f"{where}: shapes.pressure_multiplier")
+        if not 0 < multiplier < np.inf:
+            raise ValueError(f"{where}: shapes.pressure_multiplier must be finite and > 0; got {multiplier}")
+    return constants, multiplier
+
+
+def from_dict(content: dict, where: str = "parameters", shape=None) -> Params:
+    """:class:`Params` from the file's content (for ``shape``, a :class:`jaxpush.Shape`, if
+    the file has a ``shapes`` section); ``ValueError`` naming ``where`` and the field."""
     if not isinstance(content, dict) or content.get("format") != FORMAT:
         raise ValueError(f"{where}: not a jaxpush parameter file (no \"format\": \"{FORMAT}\")")
     if content.get("version") != VERSION:
@@ -123,17 +158,27 @@ def from_dict(content: dict, where: str = "parameters") -> Params:
         if entry.get("unit", CONSTANT_UNITS[name]) != CONSTANT_UNITS[name]:
             raise ValueError(f"{where}: constants.{name} must be in {CONSTANT_UNITS[name]}; got {entry['unit']!r}")
         fields[name] = _read_number(entry["value"], f"{where}: constants.{name}.value")
+    constants, multiplier = shape_section(content, where)
+    if shape is not None and shape.name in constants:
+        fields["pressure_constant"] = constants[shape.name]
+    elif shape is not None and multiplier is not None:
+        fields["pressure_constant"] = multiplier * float(shape.pressure_constant)
     try:
         return Params(**fields, motion_form=content["motion_form"])
     except ValueError as e:
         raise ValueError(f"{where}: {e}") from None
 
 
+def dumps(content: dict) -> str:
+    """The file's text for ``content`` (from :func:`to_dict`)."""
+    return json.dumps(jsonable(content), indent=1) + "\n"
+
+
 def save(params: Params, path, **provenance) -> Path:
     """Write ``params`` to ``path`` (JSON); ``provenance``: ``method``, ``logs``, ``shape``,
     ``notes`` (see :func:`to_dict`). Returns the path."""
     path = Path(path)
-    path.write_text(json.dumps(to_dict(params, **provenance), indent=1) + "\n")
+    path.write_text(dumps(to_dict(params, **provenance)))
     return path
 
 
@@ -148,9 +193,10 @@ def read(path) -> dict:
         raise ValueError(f"{path}: not a JSON parameter file ({e})") from None
 
 
-def load(path) -> Params:
-    """:class:`Params` from a file written by :func:`save`."""
-    return from_dict(read(path), str(path))
+def load(path, shape=None) -> Params:
+    """:class:`Params` from a file written by :func:`save`, for ``shape`` (see the ``shapes``
+    section in the module docstring)."""
+    return from_dict(read(path), str(path), shape)
 
 
 def provenance(path) -> dict:

@@ -1,0 +1,108 @@
+"""``jaxpush.calibration.fit``: learn the noise models and c from labelled logs; the
+:class:`Calibration` it returns, and its file."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+from jaxpush import params_file
+from jaxpush.calibration.likelihood import fit_motion, fit_noise_model
+from jaxpush.calibration.residuals import BUCKET, check_labelled, group_by_shape, residuals_by_cost
+from jaxpush.params import Params
+
+METHODS = ("mle",)
+MLE_COSTS = ("vision", "contact", "stationary", "motion")  # "initial" has one residual per log: kept
+
+
+@dataclasses.dataclass(frozen=True)
+class Calibration:
+    """Fitted parameters for every shape.
+
+    - ``base``: :class:`jaxpush.Params` with the fitted noise models (its
+      ``pressure_constant`` is the starting set's; use :meth:`params`).
+    - ``pressure_constants``: {shape name: c (m)} for the shapes in the data.
+    - ``pressure_multiplier``: c = multiplier × ``shape.pressure_constant`` (the polygon's
+      uniform-pressure value) for any other shape.
+    - ``method``, ``logs`` (the runs' names), ``report`` (per cost: count, ℓ before and
+      after in nats per residual, BFGS steps, converged).
+    """
+
+    base: Params
+    pressure_constants: dict
+    pressure_multiplier: float
+    method: str
+    logs: tuple = ()
+    report: dict = dataclasses.field(default_factory=dict)
+
+    def params(self, shape) -> Params:
+        """The parameters for ``shape`` (a :class:`jaxpush.Shape`), fitted or not."""
+        c = self.pressure_constants.get(shape.name, self.pressure_multiplier * float(shape.pressure_constant))
+        return self.base.replace(pressure_constant=c)
+
+    def save(self, path) -> Path:
+        """Write the calibration as a parameter file (``jaxpush/params_file.py``) that
+        :meth:`load`, ``Params.load(path, shape)`` and the command line's ``--params`` read."""
+        path = Path(path)
+        path.write_text(params_file.dumps(params_file.to_dict(
+            self.base, method=self.method, logs=self.logs, pressure_constants=self.pressure_constants,
+            pressure_multiplier=self.pressure_multiplier, report=self.report)))
+        return path
+
+    @classmethod
+    def load(cls, path) -> "Calibration":
+        """A calibration from its file; ``ValueError`` if the file has no per-shape section."""
+        content = params_file.read(path)
+        base = params_file.from_dict(content, str(path))
+        constants, multiplier = params_file.shape_section(content, str(path))
+        if multiplier is None:
+            raise ValueError(f"{path}: a parameter file without a calibration's pressure multiplier; "
+                             f"read it with Params.load")
+        record = content.get("provenance") or {}
+        return cls(base, constants, multiplier, record.get("method") or "", tuple(record.get("logs") or ()),
+                   record.get("report") or {})
+
+
+def default_base(runs) -> Params:
+    """``Params.default`` with the runs' finger radius (``ValueError`` if they differ)."""
+    radii = sorted({float(r.finger_radius) for r in runs})
+    if len(radii) != 1:
+        raise ValueError(f"fit: the runs have different finger radii {radii} (m); pass base= explicitly")
+    return runs[0].default_params()
+
+
+def fit(runs, method: str = "mle", base: Params | None = None, *, bucket: int = BUCKET) -> Calibration:
+    """Learn the noise models and the pressure constant from ``runs`` (labelled
+    :class:`jaxpush.Run` s, any mix of shapes and lengths).
+
+    ``method="mle"``: maximum likelihood of each cost's residuals at the true poses
+    (:mod:`jaxpush.calibration.likelihood`): the vision, contact and stationary models, and
+    the motion model jointly with c per shape, then the shared multiplier of the polygons'
+    c. The ``initial`` model (one residual per log) and every Huber threshold are kept from
+    ``base`` (default: :func:`default_base`).
+    """
+    if method not in METHODS:
+        raise ValueError(f"fit: method must be one of {METHODS}; got {method!r}")
+    runs = check_labelled(runs, "fit")
+    base = default_base(runs) if base is None else base
+    if not isinstance(base, Params):
+        raise ValueError(f"fit: base must be a jaxpush.Params; got {type(base).__name__}")
+    residuals = residuals_by_cost(runs, base, bucket)
+    fitted, report = {}, {}
+    for cost in MLE_COSTS[:-1]:
+        one = fit_noise_model(residuals[cost], base.noise_model(cost))
+        fitted[cost] = one.model
+        report[cost] = _report(one)
+    motion = fit_motion(group_by_shape(runs, base.contact_threshold, bucket), base)
+    fitted["motion"] = motion.fit.model
+    report["motion"] = {**_report(motion.fit), "nll_shared_multiplier": motion.nll_shared,
+                        "multiplier_converged": motion.multiplier_converged}
+    names = tuple(r.name or f"run {i}" for i, r in enumerate(runs))
+    return Calibration(base.replace(**fitted), motion.pressure_constants, motion.multiplier, method, names, report)
+
+
+def _report(one) -> dict:
+    return {"count": one.count, "nll_before": one.nll_before, "nll_after": one.nll_after, "steps": one.steps,
+            "converged": one.converged, "sigmas": np.sqrt(np.diag(np.asarray(one.model.covariance))).tolist()}
