@@ -1,81 +1,150 @@
-"""Calibrate the touch noise models and the pressure constant on real pushes, per shape.
+"""Maximum-likelihood calibration (``jaxpush.calibration.fit(runs, method="mle")``): recovery
+on simulation, accuracy from it, real logs, and its cost.
 
-For each shape of the MIT pushing dataset (hex, ellip1, ellip3), the files are split in
-two: even positions in the sorted list fit :class:`jaxpush.calibration.NoiseScales`
-(multipliers of the contact, motion and stationary weights and of ``c``) by gradient
-descent on the batch smoother's error against motion capture
-(:func:`jaxpush.calibration.fit_noise_scales`; gradients by implicit differentiation),
-and the odd positions test them: RMSE of the vision baseline, the window smoother (200)
-and the batch smoother with the default and the calibrated parameters. The tag channel is
-synthesised from the ground truth (as in ``benchmarks/real.py``) with a different seed
-for fitting and testing, so the fit cannot learn a tag draw.
+1. **Recovery on simulation.** ``--train`` labelled standard-procedure logs of rect1/plywood
+   (seeds 0..), one fit: the fitted tag σ and correlations beside the simulator's per-frame
+   noise (its per-run bias adds to the fitted second moment: the camera correction that
+   would absorb it is not built yet); c beside the simulator's true c
+   (``ModelSettings.c_scale`` × the polygon's); the contact, motion and stationary models.
+2. **Accuracy from it.** The window smoother (200) on held-out seeds (1000..) with the
+   default and the calibrated parameters (target: ≤ 4.0 mm / 1.5°), and with the calibrated
+   ones but the default stationary prior (what that prior's fit costs).
+3. **Real logs.** hex, ellip1 and ellip3 of the MIT dataset (abs), tag synthesised from
+   motion capture: fit on the even-position files of all three shapes together, test on the
+   odd ones, for ``--draws`` tag draws (targets on the held-out files: rotation no worse
+   than the tag's, translation ≤ 0.6× the tag's). Then a model fitted on two shapes is
+   tested on the third, whose c comes from the shared multiplier.
+4. **Cost.** The wall time of each fit (target for the real-data fit: under 5 minutes).
 
-Usage: ``python benchmarks/calibration.py [--quick] [--steps K]``; writes
-``benchmarks/results/calibration.json`` (``--quick``: hex only, 15 steps, written to
-``calibration_quick.json``).
+Usage: ``python benchmarks/calibration.py [--quick]``; writes
+``benchmarks/results/calibration.json`` (``--quick``: fewer logs, ``calibration_quick.json``).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
+import numpy as np
 
+import jaxpush
 import jaxpush.io as jio
-from jaxpush.calibration import fit_noise_scales
-from jaxpush.evaluation import batch_errors, batched_estimators, load_mitpush_batch
+from jaxpush.calibration import fit, residual_statistics
+from jaxpush.calibration.scoring import window_errors
+from jaxpush.evaluation import write_result
+from jaxpush.sim.objects import ModelSettings
+from jaxpush.sim.sensors import TagSettings
 
-DATA = jio.mitpush_dir("abs")
 RESULTS = Path(__file__).parent / "results"
+REAL_SHAPES = ("hex", "ellip1", "ellip3")
+
+
+def _default_for(base):
+    return lambda shape: base.replace(pressure_constant=float(shape.pressure_constant))
+
+
+def _sets(base, cal) -> dict:
+    """The parameter sets compared: the default, the calibrated, and the calibrated with the
+    default stationary prior (which tells how much of the difference is that prior's)."""
+    return {"default": _default_for(base), "calibrated": cal.params,
+            "calibrated, default S": lambda shape: cal.params(shape).replace(stationary=base.stationary)}
+
+
+def _table(rows: dict) -> dict:
+    """``{label: (B, 2) per-run RMSE}`` → mean ± std (mm, deg), printed."""
+    out = {}
+    for label, e in rows.items():
+        out[label] = {"trans_mean_mm": float(e[:, 0].mean()), "trans_std_mm": float(e[:, 0].std()),
+                      "rot_mean_deg": float(e[:, 1].mean()), "rot_std_deg": float(e[:, 1].std()), "runs": len(e)}
+        print(f"    {label:<24} {e[:, 0].mean():6.2f} ± {e[:, 0].std():5.2f} mm   "
+              f"{e[:, 1].mean():5.2f} ± {e[:, 1].std():4.2f} deg", flush=True)
+    return out
+
+
+def simulation(train: int, test: int) -> dict:
+    print(f"simulation: fitting on {train} standard-procedure logs of rect1/plywood", flush=True)
+    runs = [jaxpush.sim.standard_procedure("rect1", "plywood", seed=s) for s in range(train)]
+    start = time.perf_counter()
+    cal = fit(runs)
+    fit_s = time.perf_counter() - start
+    tag = TagSettings()
+    simulated_cov = tag.covariance()
+    fitted_cov = np.asarray(cal.base.vision.covariance)
+    sd = np.sqrt(np.diag(fitted_cov))
+    true_c = ModelSettings().c_scale * float(runs[0].shape.pressure_constant)
+    c = cal.pressure_constants["rect1"]
+    print(f"  fit in {fit_s:.1f} s; c {c * 1e3:.2f} mm against the simulator's {true_c * 1e3:.2f} mm "
+          f"({100 * (c / true_c - 1):+.1f} %); multiplier {cal.pressure_multiplier:.3f} (true "
+          f"{ModelSettings().c_scale})")
+    print(f"  tag σ fitted {np.round(sd * [1e3, 1e3, 180 / np.pi], 2)} (mm, mm, deg) against per-frame noise "
+          f"{np.round(np.array(tag.sigmas) * [1e3, 1e3, 180 / np.pi], 2)} and per-run bias σ "
+          f"{np.round(np.array(tag.bias_sigmas) * [1e3, 1e3, 180 / np.pi], 2)}")
+    stats = residual_statistics(runs, cal.params)
+    base = runs[0].default_params()
+    print(f"  window 200 on {test} held-out seeds (1000..):", flush=True)
+    held = [jaxpush.sim.standard_procedure("rect1", "plywood", seed=1000 + s) for s in range(test)]
+    table = _table(window_errors(held, _sets(base, cal)))
+    return {"train_logs": train, "test_logs": test, "fit_s": fit_s, "report": cal.report,
+            "pressure_constant": {"fitted_m": c, "true_m": true_c, "relative_error": c / true_c - 1,
+                                  "multiplier": cal.pressure_multiplier, "true_multiplier": ModelSettings().c_scale},
+            "vision": {"fitted_covariance": fitted_cov.tolist(), "fitted_sigmas": sd.tolist(),
+                       "fitted_correlation": (fitted_cov / np.outer(sd, sd)).tolist(),
+                       "simulated_noise_covariance": simulated_cov.tolist(),
+                       "simulated_bias_sigmas": list(tag.bias_sigmas)},
+            "models": {cost: {"sigmas": np.sqrt(np.diag(np.asarray(cal.base.noise_model(cost).covariance))).tolist(),
+                              "residual_mean": stats[cost].mean.tolist(),
+                              "excess_kurtosis": stats[cost].excess_kurtosis.tolist()}
+                       for cost in ("vision", "contact", "motion", "stationary")},
+            "window200_held_out": table}
+
+
+def real(draws: int, shapes) -> dict:
+    files = {s: jio.mitpush_files(jio.mitpush_dir("abs"), [s]) for s in shapes}
+    out = {"draws": {}, "transfer": {}}
+    for draw in range(draws):
+        train = [jio.read_mitpush(f, vision_seed=100 * draw + i) for s in shapes for i, f in enumerate(files[s][0::2])]
+        test = [jio.read_mitpush(f, vision_seed=100 * draw + 50 + i) for s in shapes
+                for i, f in enumerate(files[s][1::2])]
+        start = time.perf_counter()
+        cal = fit(train)
+        fit_s = time.perf_counter() - start
+        print(f"real, tag draw {draw}: fit on {len(train)} files in {fit_s:.1f} s; c "
+              + ", ".join(f"{k} {v * 1e3:.1f} mm" for k, v in cal.pressure_constants.items())
+              + f"; multiplier {cal.pressure_multiplier:.3f}", flush=True)
+        base = train[0].default_params()
+        entry = {"fit_s": fit_s, "train_files": len(train), "test_files": len(test), "report": cal.report,
+                 "pressure_constants": cal.pressure_constants, "multiplier": cal.pressure_multiplier, "shapes": {}}
+        for shape in shapes:
+            group = [r for r in test if r.shape.name == shape]
+            print(f"  {shape}, {len(group)} held-out files:")
+            entry["shapes"][shape] = _table(window_errors(group, _sets(base, cal)))
+        out["draws"][draw] = entry
+    for held_shape in shapes:
+        others = [s for s in shapes if s != held_shape]
+        train = [jio.read_mitpush(f, vision_seed=i) for s in others for i, f in enumerate(files[s][0::2])]
+        test = [jio.read_mitpush(f, vision_seed=50 + i) for i, f in enumerate(files[held_shape][1::2])]
+        cal = fit(train)
+        base = train[0].default_params()
+        print(f"transfer: fitted on {', '.join(others)}, tested on {held_shape} (c = {cal.pressure_multiplier:.3f} "
+              f"x the polygon's):")
+        out["transfer"][held_shape] = {"fitted_on": others, "multiplier": cal.pressure_multiplier,
+                                       "table": _table(window_errors(test, _sets(base, cal)))}
+    return out
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--quick", action="store_true", help="hex only, 15 steps")
-    ap.add_argument("--steps", type=int, default=None, help="Adam steps (default 40, quick 15)")
-    ap.add_argument("--data", type=Path, default=DATA)
+    ap.add_argument("--quick", action="store_true", help="4 training and 2 test simulations, one tag draw")
     args = ap.parse_args(argv)
-    steps = args.steps or (15 if args.quick else 40)
-    shapes = ("hex",) if args.quick else ("hex", "ellip1", "ellip3")
-    results = {"quick": args.quick, "steps": steps, "fitted": "batch smoother",
-               "note": "tag channel synthesised from motion capture",
-               "shapes": {}}
-    for shape_name in shapes:
-        files = jio.mitpush_files(args.data, [shape_name])
-        train, test = files[0::2], files[1::2]
-        start = time.perf_counter()
-        runs, batch = load_mitpush_batch(train, 500)
-        shape, params = runs[0].shape, runs[0].default_params()
-        print(f"{shape_name}: fitting on {len(train)} files (padded to {batch.length} ticks), testing on "
-              f"{len(test)}", flush=True)
-        scales, history = fit_noise_scales(
-            batch.meas, batch.truth, batch.valid, shape, params, steps=steps,
-            callback=lambda k, v, s, skipped: print(
-                f"  step {k:3d}: loss {v:9.3f}  " + " ".join(f"{n} x{m:.3g}" for n, m in s.as_dict().items())
-                + (f"  ({skipped} logs left out: smoother not converged or gradient not finite)" if skipped else ""),
-                flush=True))
-        fit_s = time.perf_counter() - start
-        test_runs, test_batch = load_mitpush_batch(test, 900)
-        rows, estimators = {}, batched_estimators(shape)
-        for label, p in (("default", params), ("calibrated", scales.apply(params))):
-            errors = batch_errors(test_runs, test_batch.meas, estimators, p)
-            rows[label] = {k: {"trans_mm": float(v[:, 0].mean()), "trans_std": float(v[:, 0].std()),
-                               "rot_deg": float(v[:, 1].mean()), "rot_std": float(v[:, 1].std())}
-                           for k, v in errors.items()}
-        results["shapes"][shape_name] = {"train_files": [f.name for f in train], "test_files": [f.name for f in test],
-                                         "multipliers": scales.as_dict(), "loss_history": history,
-                                         "fit_s": fit_s, "test": rows}
-        d, c = rows["default"], rows["calibrated"]
-        print(f"  test ({len(test)} files): vision {d['vision']['trans_mm']:.2f} mm {d['vision']['rot_deg']:.2f} deg")
-        for k in ("window200", "batch"):
-            print(f"    {k:9s} default {d[k]['trans_mm']:.2f} mm {d[k]['rot_deg']:.2f} deg -> calibrated "
-                  f"{c[k]['trans_mm']:.2f} mm {c[k]['rot_deg']:.2f} deg "
-                  f"(x{c[k]['trans_mm'] / d['vision']['trans_mm']:.2f} of vision)", flush=True)
-    path = RESULTS / ("calibration_quick.json" if args.quick else "calibration.json")
-    path.write_text(json.dumps(results, indent=2))
-    print(f"written {path}")
+    start = time.perf_counter()
+    result = {"quick": args.quick, "method": "mle",
+              "note": "MIT tag channel synthesised from motion capture; camera correction and end-to-end "
+                      "refinement not built yet"}
+    result["simulation"] = simulation(4 if args.quick else 20, 2 if args.quick else 5)
+    result["real"] = real(1 if args.quick else 3, REAL_SHAPES)
+    path = write_result(RESULTS, "calibration", args.quick, result, start)
+    print(f"results in {path}")
 
 
 if __name__ == "__main__":

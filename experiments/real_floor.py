@@ -14,7 +14,7 @@ tag channel synthesised from motion capture as in ``benchmarks/real.py``:
 3. **The best parameters for the window.** A grid over the multipliers of ``c``, the motion
    weight and the contact weight (:class:`jaxpush.calibration.NoiseScales`); per grid point the
    window's translation RMSE on the fit half (even files, tag seeds 500+) and on the held-out
-   half (odd files, seeds 900+), the split of ``benchmarks/calibration.py``. The point best on
+   half (odd files, seeds 900+), the split of ``benchmarks/calibration_scales.py``. The point best on
    the fit half is reported with its held-out figures.
 4. **How far the sensed force tilts from the surface normal** at the true poses, over the
    ticks in contact: the contact cost's ``B − A`` rows assume the force is along the normal

@@ -171,7 +171,7 @@ def main(argv=None) -> int:
     ``jaxpush: error: ...``, to stderr and raise ``SystemExit(2)``, before any simulation or
     estimation starts and without writing output files.
     """
-    from jaxpush import log_commands, shapes
+    from jaxpush import calibrate_command, log_commands, shapes
     from jaxpush.costs.motion import MOTION_FORMS
     from jaxpush.sim import SURFACES
 
@@ -193,10 +193,14 @@ def main(argv=None) -> int:
     demo.add_argument("--params", default=None, help="parameters saved by Params.save or jaxpush calibrate "
                                                      "(default: Params.default for the shape)")
     log_commands.add_commands(sub, _int_at_least)
+    calibrate_command.add_command(sub, _int_at_least)
     args = parser.parse_args(argv)
     if args.command == "demo":
         _check_demo_args(demo, args)
         return _demo(args)
+    if args.command == "calibrate":
+        calibrate_command.check(sub.choices["calibrate"], args)
+        return calibrate_command.run(args)
     log_commands.check(sub.choices[args.command], args)
     return log_commands.run(args)
 

@@ -122,3 +122,40 @@ def _runs(mask):
     """(start, end) index pairs of the runs of True in ``mask``."""
     edges = np.diff(np.concatenate([[0], mask.astype(int), [0]]))
     return list(zip(np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]))
+
+
+def plot_residuals(path, statistics: dict, title: str = "", axis_names=("x", "y", "θ")):
+    """The paper's Fig. 7 for every cost: per axis, the QQ plot of the whitened residuals
+    against N(0, 1) (on the diagonal when the noise model fits) above their histogram with
+    the standard normal density. ``statistics``: ``{cost: ResidualStatistics}``
+    (:func:`jaxpush.calibration.residual_statistics`); axes identically zero are left blank."""
+    plt = _pyplot()
+    costs = list(statistics)
+    fig, axes = plt.subplots(2 * len(costs), 3, figsize=(10, 3.0 * len(costs) + 0.6), squeeze=False)
+    grid = np.linspace(-4, 4, 200)
+    for row, cost in enumerate(costs):
+        s = statistics[cost]
+        for k in range(3):
+            qq, hist = axes[2 * row, k], axes[2 * row + 1, k]
+            values = s.whitened[:, k]
+            if not np.any(values):
+                qq.set_axis_off()
+                hist.set_axis_off()
+                continue
+            normal, observed = s.qq(k)
+            qq.plot(normal, observed, ".", ms=2.5, color="tab:blue")
+            qq.plot([-3, 3], [-3, 3], "k-", lw=0.8)
+            qq.set_title(f"{cost} {axis_names[k]}: n={s.count}, JB={s.jarque_bera[k]:.3g}", fontsize=8)
+            qq.set_xlabel("N(0, 1) quantile", fontsize=7)
+            qq.set_ylabel("whitened residual", fontsize=7)
+            hist.hist(np.clip(values, -4, 4), bins=60, range=(-4, 4), density=True, color="tab:blue", alpha=0.6)
+            hist.plot(grid, np.exp(-0.5 * grid**2) / np.sqrt(2 * np.pi), "k-", lw=0.8)
+            hist.set_xlabel("whitened residual (clipped to ±4)", fontsize=7)
+            for ax in (qq, hist):
+                ax.tick_params(labelsize=7)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -98,7 +98,8 @@ def fit(runs, method: str = "mle", base: Params | None = None, *, bucket: int = 
     motion = fit_motion(group_by_shape(runs, base.contact_threshold, bucket), base)
     fitted["motion"] = motion.fit.model
     report["motion"] = {**_report(motion.fit), "nll_shared_multiplier": motion.nll_shared,
-                        "multiplier_converged": motion.multiplier_converged}
+                        "multiplier_converged": motion.multiplier_converged,
+                        "pressure_constant_at_bound": list(motion.at_bound)}
     names = tuple(r.name or f"run {i}" for i, r in enumerate(runs))
     return Calibration(base.replace(**fitted), motion.pressure_constants, motion.multiplier, method, names, report)
 

@@ -35,6 +35,10 @@ from jaxpush.costs import factors
 from jaxpush.noise import NoiseModel, sqrt_information
 
 BFGS_TOLERANCE = 1e-6  # on the steps of the log-parameters (max norm): far below the statistical error; tighter can stall on round-off
+# c is searched within a factor C_RANGE of the polygon's uniform-pressure value, through
+# log c = log c_polygon + log(C_RANGE)·tanh(u): on short logs with little rotation the paper
+# form's likelihood can keep rising as c → 0 (its residual shrinks with c), which is no estimate
+C_RANGE = 4.0
 GRADIENT_TOLERANCE = 1e-5  # nats per residual per log-unit: with curvatures of 1-30, a step below 1e-5
 MAX_STEPS = 200
 
@@ -58,6 +62,21 @@ def gaussian_nll(sqrt_info, residuals, weight=None) -> jax.Array:
     w = jnp.ones(residuals.shape[:-1]) if weight is None else jnp.asarray(weight, jnp.float64)
     quad = jnp.sum(w * jnp.sum((residuals @ sqrt_info.T) ** 2, -1)) / jnp.maximum(jnp.sum(w), 1.0)
     return 0.5 * quad - jnp.linalg.slogdet(sqrt_info)[1] + 0.5 * d * jnp.log(2 * jnp.pi)
+
+
+def moment(z, weight=None) -> jax.Array:
+    """The second moment (k, k) of ``z`` (n, k), mean over the rows (``weight`` (n,) 0/1 selects some)."""
+    w = jnp.ones(z.shape[:-1]) if weight is None else jnp.asarray(weight, jnp.float64)
+    return jnp.einsum("n,ni,nj->ij", w, z, z) / jnp.maximum(jnp.sum(w), 1.0)
+
+
+def nll_of_moment(theta: dict, second_moment) -> jax.Array:
+    """ℓ () of residuals with second moment ``second_moment`` (k, k) under the square-root
+    information ``_lower(theta, k)``: ½ tr(L S Lᵀ) − log det L + (k/2) log 2π, which depends on
+    the data through S only."""
+    k = second_moment.shape[-1]
+    L = _lower(theta, k)
+    return 0.5 * jnp.sum((L @ second_moment) * L) - jnp.sum(theta["log_diag"]) + 0.5 * k * jnp.log(2 * jnp.pi)
 
 
 class FreeAxes(NamedTuple):
@@ -96,10 +115,13 @@ class FreeAxes(NamedTuple):
         cov = np.linalg.inv(np.asarray(sqrt_info).T @ np.asarray(sqrt_info))[np.ix_(self.free, self.free)]
         return float(gaussian_nll(sqrt_information(cov), jnp.asarray(residuals)[..., self.free], weight))
 
+    def normalised_moment(self, residuals, weight=None) -> jax.Array:
+        """The second moment (k, k) of the free axes of ``residuals`` (n, d), each divided by its scale."""
+        return moment(residuals[..., self.free] / self.scale, weight)
+
     def nll(self, theta: dict, residuals, weight=None) -> jax.Array:
         """ℓ of the free axes of ``residuals`` (n, d) under ``theta``."""
-        z = residuals[..., self.free] / self.scale
-        return gaussian_nll(_lower(theta, self.free.size), z, weight) + np.sum(np.log(self.scale))
+        return nll_of_moment(theta, self.normalised_moment(residuals, weight)) + np.sum(np.log(self.scale))
 
 
 class NoiseFit(NamedTuple):
@@ -135,7 +157,8 @@ def fit_noise_model(residuals, base: NoiseModel) -> NoiseFit:
     ``base``; ``base``'s Huber threshold kept)."""
     r = jnp.asarray(residuals, jnp.float64)
     axes = FreeAxes.of(residuals, base.name)
-    theta, steps, converged = _minimise(lambda th, r: axes.nll(th, r), _theta0(axes.free.size), r)
+    # ℓ depends on the data through the second moment only: one compile per dimension k
+    theta, steps, converged = _minimise(nll_of_moment, _theta0(axes.free.size), axes.normalised_moment(r))
     model = NoiseModel(axes.sqrt_info(theta, base.sqrt_info), base.huber, name=base.name)
     return NoiseFit(model, int(r.shape[0]), axes.marginal_nll(base.sqrt_info, r), axes.marginal_nll(model.sqrt_info, r),
                     steps, converged)
@@ -152,13 +175,13 @@ def _with_c(params, c):
 def _motion_residuals(truth, meas, shape, params, c):
     """Motion residuals (B, L−1, 3) at ``truth`` (B, L, 3) over ``meas`` (B, L ticks) with
     pressure constant ``c``."""
-    return evaluate_batch(truth, meas, shape, _with_c(params, c))["motion"][0][:, :, 0]
+    return evaluate_batch(truth, meas, shape, _with_c(params, c), ("motion",))["motion"][0][:, :, 0]
 
 
 def _motion_weights(group, params):
     """(B, L−1) 1.0 where the motion factor is present at the truth (it does not depend on c)."""
     b = group.batch
-    active = evaluate_batch(jnp.asarray(b.truth), b.meas, group.shape, params)["motion"][1]
+    active = evaluate_batch(jnp.asarray(b.truth), b.meas, group.shape, params, ("motion",))["motion"][1]
     return jnp.asarray(present(_MOTION, active, b.valid)[:, :, 0], jnp.float64)
 
 
@@ -166,13 +189,21 @@ class MotionFit(NamedTuple):
     """The motion model fitted with one ``pressure_constants`` (m) per shape name, the shared
     ``multiplier`` of the polygons' uniform-pressure value, and as :class:`NoiseFit` the
     motion model's fit (at the per-shape c; ``nll_before`` at the base model and the
-    polygons' c) and ℓ with the shared multiplier."""
+    polygons' c) and ℓ with the shared multiplier; ``at_bound``: the shape names (and
+    ``"multiplier"``) whose c ended within 1 % of the search range's end (``C_RANGE``), where
+    the logs do not determine it."""
 
     fit: NoiseFit
     pressure_constants: dict
     multiplier: float
     nll_shared: float
     multiplier_converged: bool
+    at_bound: tuple = ()
+
+
+def bounded_multiplier(u) -> jax.Array:
+    """The factor on the polygon's c (in [1/C_RANGE, C_RANGE]) of the unconstrained ``u``."""
+    return jnp.exp(np.log(C_RANGE) * jnp.tanh(u))
 
 
 class MotionLikelihood:
@@ -210,17 +241,22 @@ def fit_motion(groups, params) -> MotionFit:
     base, axes = params.motion, likelihood.axes
 
     def per_shape(y, data):
-        return likelihood.nll(y["theta"], [jnp.exp(v) for v in y["log_c"]], data)
+        return likelihood.nll(y["theta"], [bounded_multiplier(u) * c for u, c in zip(y["u"], likelihood.polygon_c)],
+                              data)
 
-    y0 = {"theta": _theta0(axes.free.size), "log_c": [jnp.log(jnp.asarray(c)) for c in likelihood.polygon_c]}
+    y0 = {"theta": _theta0(axes.free.size), "u": [jnp.asarray(0.0) for _ in likelihood.polygon_c]}
     y, steps, converged = _minimise(per_shape, y0, likelihood.data)
     model = NoiseModel(axes.sqrt_info(y["theta"], base.sqrt_info), base.huber, name="motion")
     fit = NoiseFit(model, likelihood.count, axes.marginal_nll(base.sqrt_info, likelihood.residuals),
                    float(per_shape(y, likelihood.data)), steps, converged)
 
-    def shared(log_s, data):
-        return likelihood.nll(y["theta"], [jnp.exp(log_s) * c for c in likelihood.polygon_c], data)
+    def shared(u, data):
+        return likelihood.nll(y["theta"], [bounded_multiplier(u) * c for c in likelihood.polygon_c], data)
 
-    log_s, _, s_converged = _minimise(shared, jnp.asarray(0.0), likelihood.data)
-    constants = {shape.name: float(jnp.exp(v)) for shape, v in zip(likelihood.shapes, y["log_c"])}
-    return MotionFit(fit, constants, float(jnp.exp(log_s)), float(shared(log_s, likelihood.data)), s_converged)
+    u, _, s_converged = _minimise(shared, jnp.asarray(0.0), likelihood.data)
+    constants = {shape.name: float(bounded_multiplier(v)) * c
+                 for shape, v, c in zip(likelihood.shapes, y["u"], likelihood.polygon_c)}
+    edge = lambda v: abs(float(jnp.tanh(v))) > 1 - 1e-2  # noqa: E731
+    at_bound = tuple(shape.name for shape, v in zip(likelihood.shapes, y["u"]) if edge(v))
+    return MotionFit(fit, constants, float(bounded_multiplier(u)), float(shared(u, likelihood.data)), s_converged,
+                     at_bound + (("multiplier",) if edge(u) else ()))

@@ -7,6 +7,7 @@ evaluation per shape and length bucket; padding is masked out.
 
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -54,14 +55,16 @@ def group_by_shape(runs, contact_threshold, bucket: int = BUCKET) -> list[ShapeG
                        tuple(r.name for r in group)) for group in order.values()]
 
 
-def _evaluate_one(truth, meas, shape, params):
-    return factors.evaluate(truth, prepare(meas, params)[0], shape, params)
+@partial(jax.jit, static_argnames="names")
+def _evaluate_batch(truth, meas, shape, params, names):
+    return jax.vmap(lambda x, m: factors.evaluate(x, prepare(m, params)[0], shape, params, names))(truth, meas)
 
 
-evaluate_batch = jax.jit(jax.vmap(_evaluate_one, in_axes=(0, 0, None, None)))
-"""Every factor kind's residuals and masks at ``truth`` (B, L, 3) over stacked ticks ``meas``
-(B, L): ``{name: (residuals (B, L or L−1, G, 3), active (B, L or L−1, G))}`` (as
-:func:`jaxpush.costs.factors.evaluate`, one log per row)."""
+def evaluate_batch(truth, meas, shape, params, names=None) -> dict:
+    """Every factor kind's (or the kinds ``names``') residuals and masks at ``truth`` (B, L, 3)
+    over stacked ticks ``meas`` (B, L): ``{name: (residuals (B, L or L−1, G, 3), active (B, L
+    or L−1, G))}`` (as :func:`jaxpush.costs.factors.evaluate`, one log per row)."""
+    return _evaluate_batch(truth, meas, shape, params, None if names is None else tuple(names))
 
 
 def present(kind: factors.FactorKind, active, valid):
@@ -71,16 +74,24 @@ def present(kind: factors.FactorKind, active, valid):
     return np.asarray(active) & np.asarray(real)[:, :, None]
 
 
+def params_of_shape(params):
+    """``params`` as a function of the shape: a :class:`jaxpush.Params` (the same for every
+    shape) or already a function ``shape -> Params`` (such as ``Calibration.params``)."""
+    return params if callable(params) else (lambda shape: params)
+
+
 def residuals_by_cost(runs, params, bucket: int = BUCKET) -> dict:
     """Every factor kind's raw residuals at the true poses of ``runs`` (labelled
     :class:`jaxpush.Run` s, any mix of shapes and lengths), where the factor is present at
     the truth (a tag arrived, a finger touches, ...): ``{name: (n, 3)}`` in the residual's
-    units, the runs in order."""
+    units, the runs grouped by shape. ``params``: a :class:`jaxpush.Params`, or a function
+    ``shape -> Params`` (the motion residual depends on each shape's c)."""
     runs = check_labelled(runs, "residuals_by_cost")
+    params_of = params_of_shape(params)
     pieces = {kind.name: [] for kind in factors.FACTORS}
-    for group in group_by_shape(runs, params.contact_threshold, bucket):
+    for group in group_by_shape(runs, params_of(runs[0].shape).contact_threshold, bucket):
         b = group.batch
-        out = evaluate_batch(jnp.asarray(b.truth), b.meas, group.shape, params)
+        out = evaluate_batch(jnp.asarray(b.truth), b.meas, group.shape, params_of(group.shape))
         for kind in factors.FACTORS:
             residuals, active = out[kind.name]
             pieces[kind.name].append(np.asarray(residuals)[present(kind, active, b.valid)])

@@ -8,7 +8,7 @@ import dataclasses
 import numpy as np
 from jax.scipy.special import ndtri
 
-from jaxpush.calibration.residuals import residuals_by_cost
+from jaxpush.calibration.residuals import params_of_shape, residuals_by_cost
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,9 +67,12 @@ class ResidualStatistics:
 def residual_statistics(runs, params) -> dict:
     """:class:`ResidualStatistics` per cost (``{name: ...}`` for each factor kind with residuals
     in the data) of ``runs`` (labelled :class:`jaxpush.Run` s, any mix of shapes) at their
-    true poses, whitened by ``params``' noise models."""
+    true poses, whitened by the noise models of ``params`` (a :class:`jaxpush.Params`, or a
+    function ``shape -> Params`` such as ``Calibration.params``: each shape's c)."""
+    runs = list(runs)
+    models = params_of_shape(params)(runs[0].shape) if runs else None
     out = {}
     for cost, raw in residuals_by_cost(runs, params).items():
         if raw.shape[0]:
-            out[cost] = ResidualStatistics.of(cost, raw, np.asarray(params.noise_model(cost).whiten(raw)))
+            out[cost] = ResidualStatistics.of(cost, raw, np.asarray(models.noise_model(cost).whiten(raw)))
     return out

@@ -162,8 +162,8 @@ def names() -> tuple[str, ...]:
 
 
 # --------------------------------------------------------------------------- eq. 1, reference form
-def evaluate(poses, meas, shape, params) -> dict:
-    """Every factor kind's reference residuals over a log, at ``poses`` (T, 3).
+def evaluate(poses, meas, shape, params, names=None) -> dict:
+    """Every factor kind's (or the kinds ``names``') reference residuals over a log, at ``poses`` (T, 3).
 
     ``meas``: T ticks with contact flags filled in (``meas.with_contact(threshold)``).
     Returns ``{name: (residuals, active)}``: for a pose kind residuals (T, G, 3) and active
@@ -172,6 +172,8 @@ def evaluate(poses, meas, shape, params) -> dict:
     """
     out = {}
     for kind in FACTORS:
+        if names is not None and kind.name not in names:
+            continue
         if kind.connects == "pose":
             def one(x, tick, kind=kind):
                 r = kind.residual((x,), tick, shape, params)

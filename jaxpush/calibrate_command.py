@@ -1,0 +1,139 @@
+"""``jaxpush calibrate LOGS... --out params.json``: learn the noise models and c from labelled
+logs (MIT ``.h5``/``.json`` recordings or the project's ``.mcap`` logs), print a before/after
+table on the training and held-out files, and draw the residual figure.
+:mod:`jaxpush.cli` parses the arguments and calls :func:`add_command`, :func:`check` and
+:func:`run`."""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+
+SUFFIXES = (".h5", ".json", ".mcap")
+
+
+def add_command(sub, int_at_least) -> None:
+    calibrate = sub.add_parser("calibrate", help="learn the noise models and c from logs with ground truth")
+    calibrate.add_argument("logs", nargs="+", help="labelled logs: MIT .h5/.json recordings or .mcap logs")
+    calibrate.add_argument("--method", choices=("mle",), default="mle",
+                           help="mle: maximum likelihood of the residuals at the truth (default)")
+    calibrate.add_argument("--out", required=True, help="the parameter file to write (JSON)")
+    calibrate.add_argument("--hold-out", type=int_at_least(0), default=2, metavar="K",
+                           help="every K-th file (the 2nd, 2K-th, ...) is held out for testing; 0: fit on all "
+                                "(default: %(default)s)")
+    calibrate.add_argument("--vision-seed", type=int_at_least(0), default=0,
+                           help="seed of the tag synthesised for MIT files (file i uses seed + i)")
+    calibrate.add_argument("--window", type=int_at_least(1), default=200, help="window size of the table's "
+                                                                               "estimator (default: %(default)s)")
+    calibrate.add_argument("--figure", default=None, help="the residual figure (default: OUT with .png)")
+
+
+def check(parser, args) -> None:
+    """Usage errors before any work: missing or unknown log files, too few files to hold
+    some out, an output that cannot be written."""
+    for name in args.logs:
+        path = Path(name)
+        if not path.is_file():
+            parser.error(f"{name}: no such file")
+        if path.suffix.lower() not in SUFFIXES:
+            parser.error(f"{name}: not a log jaxpush reads (expected {', '.join(SUFFIXES)})")
+    if args.hold_out == 1:
+        parser.error("--hold-out 1 would hold out every file; use 0 to fit on all, or K >= 2")
+    if args.hold_out and len(args.logs) < args.hold_out:
+        parser.error(f"--hold-out {args.hold_out}: needs at least {args.hold_out} files to hold one out; "
+                     f"got {len(args.logs)} (use --hold-out 0 to fit on all)")
+    out = Path(args.out)
+    if out.is_dir() or (not out.parent.exists() and str(out.parent) not in ("", ".")):
+        parser.error(f"--out {args.out}: not a file in an existing folder")
+
+
+def split(paths, every: int):
+    """``(train, held_out)``: with ``every`` = K ≥ 2, the files at positions K−1, 2K−1, ...
+    are held out; 0 holds none out."""
+    if not every:
+        return list(paths), []
+    held = set(range(every - 1, len(paths), every))
+    return [p for i, p in enumerate(paths) if i not in held], [p for i, p in enumerate(paths) if i in held]
+
+
+def read_log(path, vision_seed: int):
+    """A :class:`jaxpush.Run` from an MIT recording or an MCAP log."""
+    from jaxpush import io
+
+    path = Path(path)
+    if path.suffix.lower() == ".mcap":
+        from jaxpush.io import mcap
+
+        return mcap.read(path)
+    return io.read_mitpush(path, vision_seed=vision_seed)
+
+
+def run(args) -> int:
+    import jaxpush
+
+    try:
+        return _calibrate(args)
+    except (ValueError, OSError, jaxpush.SensorFault) as error:
+        print(f"jaxpush: error: {' '.join(str(error).split())}", file=sys.stderr)
+        return 2
+
+
+def _calibrate(args) -> int:
+    from tqdm import tqdm
+
+    from jaxpush import calibration, plots
+    from jaxpush.calibration.scoring import window_errors
+
+    train_paths, test_paths = split(args.logs, args.hold_out)
+    runs = {}
+    for i, path in enumerate(tqdm(args.logs, desc="reading", unit="log", leave=False, disable=None)):
+        runs[path] = read_log(path, args.vision_seed + i)
+        if runs[path].truth is None:
+            raise ValueError(f"{path}: has no ground truth; calibration needs labelled logs")
+    train, test = [runs[p] for p in train_paths], [runs[p] for p in test_paths]
+    shapes = sorted({r.shape.name for r in train})
+    print(f"fitting on {len(train)} log(s) ({', '.join(shapes)}), {sum(len(r) for r in train)} ticks; "
+          f"{len(test)} held out")
+    start = time.perf_counter()
+    fitted = calibration.fit(train, method=args.method)
+    print(f"{args.method} fit in {time.perf_counter() - start:.1f} s")
+    _print_fit(fitted)
+    path = fitted.save(args.out)
+    print(f"parameters written to {path}")
+
+    base = calibration.calibrate.default_base(train)
+    sets = {"default": lambda shape: base.replace(pressure_constant=float(shape.pressure_constant)),
+            "calibrated": fitted.params}
+    label = f"window {args.window}"
+    print(f"\n{'files':<10} {'estimator':<24} {'trans. RMSE (mm)':>17} {'rot. RMSE (deg)':>16}")
+    for name, group in (("training", train), ("held out", test)):
+        if not group:
+            continue
+        errors = window_errors(group, sets, size=args.window)
+        rows = {"tag": errors["tag"], f"{label}, default": errors["default"],
+                f"{label}, calibrated": errors["calibrated"]}
+        for row, e in rows.items():
+            print(f"{name:<10} {row:<24} {e[:, 0].mean():>9.2f} ± {e[:, 0].std():<5.2f} "
+                  f"{e[:, 1].mean():>8.2f} ± {e[:, 1].std():<5.2f}")
+    figure = Path(args.figure) if args.figure else Path(args.out).with_suffix(".png")
+    statistics = calibration.residual_statistics(train, fitted.params)
+    plots.plot_residuals(figure, statistics, title=f"whitened residuals at the truth, {len(train)} training logs "
+                                                   f"({args.method} fit)")
+    print(f"\nresidual figure: {figure}")
+    return 0
+
+
+def _print_fit(fitted) -> None:
+    print(f"{'cost':<11} {'residuals':>9} {'σ (fitted)':>36} {'ℓ before → after (nats)':>26}")
+    for cost, entry in fitted.report.items():
+        sigmas = "  ".join(f"{s:.3g}" for s in entry["sigmas"])
+        print(f"{cost:<11} {entry['count']:>9} {sigmas:>36} {entry['nll_before']:>12.2f} → {entry['nll_after']:.2f}"
+              + ("" if entry["converged"] else "  (not converged)"))
+    constants = ", ".join(f"{k} {v * 1e3:.2f} mm" for k, v in fitted.pressure_constants.items())
+    print(f"pressure constant c: {constants}; shared multiplier of the polygon's c: {fitted.pressure_multiplier:.3f}")
+    bound = fitted.report["motion"].get("pressure_constant_at_bound")
+    if bound:
+        print(f"warning: c of {', '.join(bound)} is at the end of its search range: these logs do not determine "
+              f"it (too little rotation or too few pushes); use more logs or set it in the parameter file")
