@@ -10,7 +10,6 @@ import sys
 import time
 from pathlib import Path
 
-
 SUFFIXES = (".h5", ".json", ".mcap")
 
 
