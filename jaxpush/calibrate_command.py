@@ -24,6 +24,8 @@ def add_command(sub, int_at_least) -> None:
                                 "(default: %(default)s)")
     calibrate.add_argument("--vision-seed", type=int_at_least(0), default=0,
                            help="seed of the tag synthesised for MIT files (file i uses seed + i)")
+    calibrate.add_argument("--camera-seed", type=int_at_least(0), default=0,
+                           help="the synthetic camera of MIT files (one for all of them: the camera is learnt)")
     calibrate.add_argument("--window", type=int_at_least(1), default=200, help="window size of the table's "
                                                                                "estimator (default: %(default)s)")
     calibrate.add_argument("--figure", default=None, help="the residual figure (default: OUT with .png)")
@@ -57,8 +59,9 @@ def split(paths, every: int):
     return [p for i, p in enumerate(paths) if i not in held], [p for i, p in enumerate(paths) if i in held]
 
 
-def read_log(path, vision_seed: int):
-    """A :class:`jaxpush.Run` from an MIT recording or an MCAP log."""
+def read_log(path, vision_seed: int, camera_seed: int = 0):
+    """A :class:`jaxpush.Run` from an MIT recording (its tag synthesised with these seeds) or
+    an MCAP log."""
     from jaxpush import io
 
     path = Path(path)
@@ -66,7 +69,7 @@ def read_log(path, vision_seed: int):
         from jaxpush.io import mcap
 
         return mcap.read(path)
-    return io.read_mitpush(path, vision_seed=vision_seed)
+    return io.read_mitpush(path, vision_seed=vision_seed, camera_seed=camera_seed)
 
 
 def run(args) -> int:
@@ -88,7 +91,7 @@ def _calibrate(args) -> int:
     train_paths, test_paths = split(args.logs, args.hold_out)
     runs = {}
     for i, path in enumerate(tqdm(args.logs, desc="reading", unit="log", leave=False, disable=None)):
-        runs[path] = read_log(path, args.vision_seed + i)
+        runs[path] = read_log(path, args.vision_seed + i, args.camera_seed)
         if runs[path].truth is None:
             raise ValueError(f"{path}: has no ground truth; calibration needs labelled logs")
     train, test = [runs[p] for p in train_paths], [runs[p] for p in test_paths]
@@ -132,6 +135,9 @@ def _print_fit(fitted) -> None:
               + ("" if entry["converged"] else "  (not converged)"))
     constants = ", ".join(f"{k} {v * 1e3:.2f} mm" for k, v in fitted.pressure_constants.items())
     print(f"pressure constant c: {constants}; shared multiplier of the polygon's c: {fitted.pressure_multiplier:.3f}")
+    camera = fitted.base.camera_correction
+    print(f"camera correction: x {camera[0] * 1e3:+.2f} mm, y {camera[1] * 1e3:+.2f} mm, "
+          f"θ {float(camera[2]) * 180 / 3.141592653589793:+.3f}°")
     bound = fitted.report["motion"].get("pressure_constant_at_bound")
     if bound:
         print(f"warning: c of {', '.join(bound)} is at the end of its search range: these logs do not determine "

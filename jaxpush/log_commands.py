@@ -26,12 +26,16 @@ def add_commands(sub, int_at_least) -> None:
     simulate.add_argument("--seed", type=int_at_least(0), default=0, help="seed, >= 0 (default: %(default)s)")
     simulate.add_argument("--pushes", type=int_at_least(0), default=0,
                           help="random pushes instead of the standard procedure (0: the paper's 50 s procedure)")
+    simulate.add_argument("--camera-seed", type=int_at_least(0), default=0,
+                          help="the camera's extrinsic error, shared by the logs of one camera (default: %(default)s)")
     simulate.add_argument("-o", "--output", required=True, help="the .mcap file to write")
 
     convert = sub.add_parser("convert", help="convert an MIT pushing dataset file (.h5 or .json) to MCAP")
     convert.add_argument("file", help="the dataset file")
     convert.add_argument("-o", "--output", required=True, help="the .mcap file to write")
     convert.add_argument("--vision-seed", type=int_at_least(0), default=0, help="seed of the synthesised tag")
+    convert.add_argument("--camera-seed", type=int_at_least(0), default=0,
+                         help="the synthetic camera's extrinsic error, shared by the files of one session")
     convert.add_argument("--on-fault", choices=("raise", "mask"), default="raise",
                          help="faulty streams: refuse (default) or mask them")
     convert.add_argument("--tags", choices=("arrival", "capture"), default="arrival",
@@ -141,9 +145,11 @@ def _simulate(args) -> int:
     for phase in bar:
         bar.set_description(phase)
         if phase == "simulate" and args.pushes:
-            run = jaxpush.sim.random_pushes(args.shape, args.surface, seed=args.seed, num_pushes=args.pushes)
+            run = jaxpush.sim.random_pushes(args.shape, args.surface, seed=args.seed, num_pushes=args.pushes,
+                                            camera_seed=args.camera_seed)
         elif phase == "simulate":
-            run = jaxpush.sim.standard_procedure(args.shape, args.surface, seed=args.seed)
+            run = jaxpush.sim.standard_procedure(args.shape, args.surface, seed=args.seed,
+                                                 camera_seed=args.camera_seed)
         else:
             path = mcap.write(args.output, run)
     print(f"{_summary(run)}; written to {path} ({path.stat().st_size / 1e6:.2f} MB)")
@@ -154,7 +160,8 @@ def _convert(args) -> int:
     import jaxpush
     from jaxpush.io import mcap
 
-    run = jaxpush.io.read_mitpush(args.file, vision_seed=args.vision_seed, on_fault=args.on_fault, tags=args.tags)
+    run = jaxpush.io.read_mitpush(args.file, vision_seed=args.vision_seed, on_fault=args.on_fault, tags=args.tags,
+                                  camera_seed=args.camera_seed)
     path = mcap.write(args.output, run)
     print(f"{run.name}: {_summary(run)}; written to {path} ({path.stat().st_size / 1e6:.2f} MB)")
     return 0

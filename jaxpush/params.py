@@ -70,6 +70,13 @@ class Params(eqx.Module):
       estimators mask that finger at that tick (no contact, no motion input) and count it.
     - ``motion_form`` (static): ``"paper"`` or ``"safe"`` (``jaxpush/costs/motion.py``).
 
+    The camera (3,):
+
+    - ``camera_correction`` (m, m, rad): a planar rigid transform applied to every tag pose
+      before it is used, ``compose(correction, tag)``: it undoes the camera's constant
+      extrinsic error, the same for every log recorded with that camera. Zero by default;
+      learnt by :func:`jaxpush.calibration.fit`. |x|, |y| ≤ 0.5 m and |θ| ≤ π.
+
     The constructor checks every field (concrete values only: inside ``jit``/``grad`` the
     value checks are skipped) and raises ``ValueError`` naming it. ``params.replace(...)``
     gives a checked copy with some fields changed.
@@ -85,10 +92,12 @@ class Params(eqx.Module):
     contact_threshold: jax.Array
     contact_gate: jax.Array
     max_force: jax.Array
+    camera_correction: jax.Array
     motion_form: str = eqx.field(static=True)
 
     def __init__(self, *, vision, contact, motion, stationary, initial, pressure_constant, finger_radius,
-                 contact_threshold, contact_gate, max_force=MAX_FORCE, motion_form="paper"):
+                 contact_threshold, contact_gate, max_force=MAX_FORCE, camera_correction=(0.0, 0.0, 0.0),
+                 motion_form="paper"):
         for name, model in zip(NOISE_FIELDS, (vision, contact, motion, stationary, initial)):
             if not isinstance(model, NoiseModel):
                 raise ValueError(f"Params.{name} must be a jaxpush.NoiseModel; got {type(model).__name__}")
@@ -102,6 +111,15 @@ class Params(eqx.Module):
         self.contact_threshold = _scalar("contact_threshold", contact_threshold)
         self.contact_gate = _scalar("contact_gate", contact_gate)
         self.max_force = _scalar("max_force", max_force)
+        self.camera_correction = jnp.asarray(camera_correction, dtype=jnp.float64)
+        if self.camera_correction.shape != (3,):
+            raise ValueError(f"Params.camera_correction must be a planar transform (x, y, theta), shape (3,); "
+                             f"got shape {self.camera_correction.shape}")
+        if is_concrete(self.camera_correction):
+            e = np.asarray(self.camera_correction)
+            if not (np.all(np.isfinite(e)) and np.all(np.abs(e[:2]) <= 0.5) and abs(e[2]) <= np.pi):
+                raise ValueError(f"Params.camera_correction must be finite with |x|, |y| <= 0.5 (m; a length in "
+                                 f"mm?) and |theta| <= pi (rad); got {e.tolist()}")
         if motion_form not in MOTION_FORMS:
             raise ValueError(f"Params.motion_form must be one of {MOTION_FORMS}; got {motion_form!r}")
         self.motion_form = motion_form

@@ -7,6 +7,7 @@ The file (format ``jaxpush.params``, version 1)::
                                  "residual_units": ["m", "m", "rad"],
                                  "sigmas": [...]}, ...},
      "constants": {"pressure_constant": {"value": 0.0383, "unit": "m"}, ...},
+     "camera_correction": {"value": [0.0, 0.0, 0.0], "unit": ["m", "m", "rad"]},
      "motion_form": "paper",
      "provenance": {"method": ..., "logs": [...], "shape": ..., "date": ..., "jaxpush": ...},
      "shapes": {"pressure_constants": {"rect1": 0.0431, ...}, "pressure_multiplier": 1.13}}
@@ -45,6 +46,7 @@ RESIDUAL_UNITS = {
     "stationary": ("m", "m", "rad"),
     "initial": ("m", "m", "rad"),
 }
+CAMERA_UNITS = ("m", "m", "rad")
 CONSTANT_UNITS = {"pressure_constant": "m", "finger_radius": "m", "contact_threshold": "N",
                   "contact_gate": "m", "max_force": "N"}
 
@@ -96,6 +98,8 @@ def to_dict(params: Params, *, method: str | None = None, logs=(), shape: str | 
     content = {"format": FORMAT, "version": VERSION, "noise_models": models,
                "constants": {name: {"value": _number(getattr(params, name)), "unit": unit}
                              for name, unit in CONSTANT_UNITS.items()},
+               "camera_correction": {"value": [_number(v) for v in np.asarray(params.camera_correction)],
+                                     "unit": list(CAMERA_UNITS)},
                "motion_form": params.motion_form, "provenance": provenance}
     if pressure_constants is not None or pressure_multiplier is not None:
         content["shapes"] = {"pressure_constants": {str(k): _number(v) for k, v in (pressure_constants or {}).items()},
@@ -158,6 +162,12 @@ def from_dict(content: dict, where: str = "parameters", shape=None) -> Params:
         if entry.get("unit", CONSTANT_UNITS[name]) != CONSTANT_UNITS[name]:
             raise ValueError(f"{where}: constants.{name} must be in {CONSTANT_UNITS[name]}; got {entry['unit']!r}")
         fields[name] = _read_number(entry["value"], f"{where}: constants.{name}.value")
+    camera = content.get("camera_correction", {"value": [0.0, 0.0, 0.0]})  # absent in files before it existed
+    if (not isinstance(camera, dict) or not isinstance(camera.get("value"), list) or len(camera["value"]) != 3
+            or camera.get("unit", list(CAMERA_UNITS)) != list(CAMERA_UNITS)):
+        raise ValueError(f"{where}: camera_correction must be {{\"value\": [x, y, theta], \"unit\": "
+                         f"{list(CAMERA_UNITS)}}}")
+    fields["camera_correction"] = [_read_number(v, f"{where}: camera_correction.value") for v in camera["value"]]
     constants, multiplier = shape_section(content, where)
     if shape is not None and shape.name in constants:
         fields["pressure_constant"] = constants[shape.name]

@@ -18,10 +18,11 @@ def test_calibrate_writes_the_fit_of_the_training_files(tmp_path, capsys):
     assert "fitting on 2 log(s) (hex)" in printed and "1 held out" in printed
     assert "held out   window 20, calibrated" in printed and (tmp_path / "params.png").stat().st_size > 0
     # the file is the fit of the first two files (the third is held out), with their tag seeds:
-    # its vision and stationary models are the second moments of their residuals (closed form)
+    # its vision and stationary models are the second moments of their residuals (closed form),
+    # the tags' with the camera correction it learnt
     train = [calibrate_command.read_log(f, i) for i, f in enumerate(files[:2])]
-    raw = residuals_by_cost(train, train[0].default_params())
     saved = Calibration.load(out)
+    raw = residuals_by_cost(train, train[0].default_params().replace(camera_correction=saved.base.camera_correction))
     assert saved.logs == tuple(r.name for r in train)
     for cost in ("vision", "stationary"):
         np.testing.assert_allclose(saved.base.noise_model(cost).covariance, raw[cost].T @ raw[cost] / len(raw[cost]),

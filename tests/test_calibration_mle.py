@@ -100,6 +100,21 @@ def test_fit_recovers_the_simulators_pressure_constant(simulated, calibration):
     np.testing.assert_allclose(calibration.base.stationary.covariance, raw.T @ raw / len(raw), rtol=1e-4)
 
 
+def test_fit_learns_the_camera_correction(simulated, calibration):
+    """The three logs share camera 0: the learnt correction undoes its extrinsic error
+    (within the per-run bias, σ 1 mm and 0.1° per run) and the corrected tags centre on the truth."""
+    from jaxpush.geometry import compose
+    from jaxpush.sim.sensors import camera_error
+
+    E = camera_error(simulated[0].settings["camera_seed"])
+    assert np.hypot(*E[:2]) > 5e-3  # a visible error to undo
+    left = np.asarray(compose(jnp.asarray(calibration.base.camera_correction), jnp.asarray(E)))
+    assert np.hypot(*left[:2]) < 2e-3 and abs(left[2]) < np.radians(0.3)
+    corrected = residual_statistics(simulated, calibration.params)["vision"].mean
+    raw = residual_statistics(simulated, simulated[0].default_params())["vision"].mean
+    assert np.hypot(*corrected[:2]) < 1.5e-3 < np.hypot(*raw[:2])
+
+
 def test_calibration_params_for_any_shape_and_its_file(tmp_path, calibration):
     rect1, hexagon = jaxpush.shapes.get("rect1"), jaxpush.shapes.get("hex")
     assert float(calibration.params(rect1).pressure_constant) == calibration.pressure_constants["rect1"]

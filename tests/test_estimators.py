@@ -231,3 +231,23 @@ def test_batch_covariances_are_the_dense_gauss_newton_inverse(pushing):
     blocks = np.stack([dense[3 * k:3 * k + 3, 3 * k:3 * k + 3] for k in range(T)])
     np.testing.assert_allclose(marginals, blocks, rtol=1e-6, atol=1e-16)
     assert np.all(np.linalg.eigvalsh(np.asarray(marginals)) > 0)
+
+
+def test_the_camera_correction_undoes_a_camera_transform(pushing):
+    """Tags seen through a camera off by a rigid transform E, with camera_correction = E⁻¹:
+    every estimator gives what it gives on the original tags."""
+    from jaxpush.geometry import compose
+
+    shape, log, params = pushing
+    meas = log.measurements[:60]
+    E = jnp.array([0.012, -0.007, 0.05])
+    E_inverse = jnp.concatenate([-jaxpush.geometry.unrotate(E[2], E[:2]), -E[2:]])
+    seen = eqx.tree_at(lambda m: m.vision_pose, meas, compose(E, meas.vision_pose))
+    corrected = params.replace(camera_correction=E_inverse)
+    assert np.abs(np.asarray(seen.vision_pose - meas.vision_pose)).max() > 5e-3
+    np.testing.assert_allclose(jaxpush.smooth(seen, shape, corrected).poses, jaxpush.smooth(meas, shape, params).poses,
+                               atol=1e-9)
+    np.testing.assert_allclose(jaxpush.ekf(seen, shape, corrected), jaxpush.ekf(meas, shape, params), atol=1e-9)
+    est, corrected_est = (jaxpush.WindowEstimator(shape, p, size=16) for p in (params, corrected))
+    np.testing.assert_allclose(corrected_est.run(seen), est.run(meas), atol=1e-9)
+    np.testing.assert_allclose(jaxpush.vision_baseline(seen, E_inverse), jaxpush.vision_baseline(meas), atol=1e-12)

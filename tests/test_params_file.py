@@ -21,7 +21,8 @@ def _leaves_equal(a, b):
     lambda: jaxpush.Params.default().replace(
         contact=jaxpush.NoiseModel(np.tril(np.random.default_rng(3).normal(size=(3, 3))) + 5 * np.eye(3), 1.345,
                                    name="contact"),
-        contact_gate=np.inf, max_force=np.inf, pressure_constant=1 / 3, contact_threshold=0.1 + 0.2),
+        contact_gate=np.inf, max_force=np.inf, pressure_constant=1 / 3, contact_threshold=0.1 + 0.2,
+        camera_correction=[0.1 / 3, -2e-3, np.pi / 7]),
 ])
 def test_round_trip_is_exact(tmp_path, make):
     params = make()
@@ -64,6 +65,8 @@ def _edited(tmp_path, edit):
     (lambda c: c["constants"]["finger_radius"].update(unit="mm"), "finger_radius must be in m; got 'mm'"),
     (lambda c: c["constants"]["finger_radius"].update(value=3.0), "finger_radius must be finite, >= 0 and <= 0.1"),
     (lambda c: c.update(motion_form="quick"), "motion_form must be one of"),
+    (lambda c: c["camera_correction"].update(value=[0.0, 0.0]), "camera_correction must be"),
+    (lambda c: c["camera_correction"].update(value=[5.0, 0.0, 0.0]), r"camera_correction must be finite with \|x\|"),
 ])
 def test_a_bad_file_is_refused_naming_the_file_and_the_field(tmp_path, edit, message):
     path = _edited(tmp_path, edit)

@@ -132,3 +132,27 @@ def test_false_contact_bursts_are_off_by_default_and_seeded():
     assert ghost.sum() > 5
     clean = jaxpush.sim.random_pushes("rect1", seed=1, num_pushes=1)
     assert clean.settings["drawn"]["fingers"]["false_contact_bursts"] == 0
+
+
+def test_the_tag_bias_belongs_to_the_camera():
+    """Runs with one camera seed share its extrinsic error; the tag frames are the truth seen
+    through it, plus a per-run bias, noise and rare outliers."""
+    from jaxpush.sim.sensors import camera_error, seen_through
+
+    a, b = (jaxpush.sim.random_pushes("rect1", seed=s, num_pushes=1, camera_seed=7) for s in (1, 3))
+    other = jaxpush.sim.random_pushes("rect1", seed=1, num_pushes=1, camera_seed=8)
+    assert a.settings["drawn"]["camera"] == b.settings["drawn"]["camera"] == camera_error(7).tolist()
+    assert other.settings["drawn"]["camera"] != a.settings["drawn"]["camera"]
+    assert a.settings["drawn"]["tag_bias"] != b.settings["drawn"]["tag_bias"]
+    for run in (a, b):
+        valid = np.asarray(run.measurements.vision_valid)
+        assert valid.sum() > 100
+        seen = seen_through(camera_error(7), run.truth[valid])
+        error = np.median(np.asarray(run.measurements.vision_pose)[valid] - seen, axis=0)
+        # what is left is the per-run bias (σ 1 mm, 0.1°) and the median of the noise
+        assert np.all(np.abs(error[:2]) < 4e-3) and abs(error[2]) < np.radians(1.0)
+    # the same seeds and camera give the same run; the camera seed is validated
+    again = jaxpush.sim.random_pushes("rect1", seed=1, num_pushes=1, camera_seed=7)
+    np.testing.assert_array_equal(np.asarray(again.measurements.vision_pose), np.asarray(a.measurements.vision_pose))
+    with pytest.raises(ValueError, match="camera_seed must be an integer >= 0"):
+        jaxpush.sim.random_pushes("rect1", seed=1, num_pushes=1, camera_seed=-1)

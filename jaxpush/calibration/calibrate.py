@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxpush import params_file
-from jaxpush.calibration.likelihood import fit_motion, fit_noise_model
+from jaxpush.calibration.likelihood import fit_motion, fit_noise_model, fit_vision, tag_pairs
 from jaxpush.calibration.residuals import BUCKET, check_labelled, group_by_shape, residuals_by_cost
 from jaxpush.params import Params
 
@@ -73,15 +73,17 @@ def default_base(runs) -> Params:
     return runs[0].default_params()
 
 
-def fit(runs, method: str = "mle", base: Params | None = None, *, bucket: int = BUCKET) -> Calibration:
+def fit(runs, method: str = "mle", base: Params | None = None, *, camera: bool = True,
+        bucket: int = BUCKET) -> Calibration:
     """Learn the noise models and the pressure constant from ``runs`` (labelled
     :class:`jaxpush.Run` s, any mix of shapes and lengths).
 
     ``method="mle"``: maximum likelihood of each cost's residuals at the true poses
-    (:mod:`jaxpush.calibration.likelihood`): the vision, contact and stationary models, and
-    the motion model jointly with c per shape, then the shared multiplier of the polygons'
-    c. The ``initial`` model (one residual per log) and every Huber threshold are kept from
-    ``base`` (default: :func:`default_base`).
+    (:mod:`jaxpush.calibration.likelihood`): the vision model jointly with the camera
+    correction (``camera=False``: the base's correction kept), the contact and stationary
+    models, and the motion model jointly with c per shape, then the shared multiplier of
+    the polygons' c. The ``initial`` model (one residual per log) and every Huber threshold
+    are kept from ``base`` (default: :func:`default_base`).
     """
     if method not in METHODS:
         raise ValueError(f"fit: method must be one of {METHODS}; got {method!r}")
@@ -91,7 +93,11 @@ def fit(runs, method: str = "mle", base: Params | None = None, *, bucket: int = 
         raise ValueError(f"fit: base must be a jaxpush.Params; got {type(base).__name__}")
     residuals = residuals_by_cost(runs, base, bucket)
     fitted, report = {}, {}
-    for cost in MLE_COSTS[:-1]:
+    if camera:
+        vision = fit_vision(*tag_pairs(runs), base.vision, base.camera_correction)
+        fitted["vision"], fitted["camera_correction"] = vision.fit.model, vision.camera_correction
+        report["vision"] = {**_report(vision.fit), "camera_correction": vision.camera_correction.tolist()}
+    for cost in MLE_COSTS[1 if camera else 0:-1]:
         one = fit_noise_model(residuals[cost], base.noise_model(cost))
         fitted[cost] = one.model
         report[cost] = _report(one)

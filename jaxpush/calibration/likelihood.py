@@ -32,6 +32,7 @@ import optimistix as optx
 
 from jaxpush.calibration.residuals import evaluate_batch, present
 from jaxpush.costs import factors
+from jaxpush.geometry import compose, pose_difference
 from jaxpush.noise import NoiseModel, sqrt_information
 
 BFGS_TOLERANCE = 1e-6  # on the steps of the log-parameters (max norm): far below the statistical error; tighter can stall on round-off
@@ -162,6 +163,49 @@ def fit_noise_model(residuals, base: NoiseModel) -> NoiseFit:
     model = NoiseModel(axes.sqrt_info(theta, base.sqrt_info), base.huber, name=base.name)
     return NoiseFit(model, int(r.shape[0]), axes.marginal_nll(base.sqrt_info, r), axes.marginal_nll(model.sqrt_info, r),
                     steps, converged)
+
+
+# --------------------------------------------------------------------------- vision and the camera
+def tag_pairs(runs) -> tuple[np.ndarray, np.ndarray]:
+    """``(truth (n, 3), tags (n, 3))``: every valid, finite tag pose of ``runs`` as recorded
+    (before any camera correction) and the true pose at its tick."""
+    truth, tags = [], []
+    for run in runs:
+        pose, valid = np.asarray(run.measurements.vision_pose), np.asarray(run.measurements.vision_valid)
+        valid = valid & np.all(np.isfinite(pose), axis=-1)
+        truth.append(np.asarray(run.truth)[valid])
+        tags.append(pose[valid])
+    return np.concatenate(truth), np.concatenate(tags)
+
+
+class VisionFit(NamedTuple):
+    """The vision model fitted jointly with the ``camera_correction`` (3,) (m, m, rad)."""
+
+    fit: NoiseFit
+    camera_correction: np.ndarray
+
+
+def fit_vision(truth, tags, base: NoiseModel, camera0=(0.0, 0.0, 0.0)) -> VisionFit:
+    """Maximum likelihood of the tag residuals ``wrap(truth − correction ∘ tag)`` (``truth``,
+    ``tags`` (n, 3)) in the vision model and the camera correction (a planar rigid transform
+    of the tag poses, ``Params.camera_correction``), from ``base`` and ``camera0``."""
+    truth, tags = jnp.asarray(truth, jnp.float64), jnp.asarray(tags, jnp.float64)
+
+    def residuals(camera):
+        return pose_difference(truth, compose(camera, tags))
+
+    start = np.asarray(residuals(jnp.asarray(camera0, jnp.float64)))
+    axes = FreeAxes.of(start, base.name)
+
+    def objective(y, data):
+        return axes.nll(y["theta"], residuals(y["camera"]))
+
+    y0 = {"theta": _theta0(axes.free.size), "camera": jnp.asarray(camera0, jnp.float64)}
+    y, steps, converged = _minimise(objective, y0)
+    model = NoiseModel(axes.sqrt_info(y["theta"], base.sqrt_info), base.huber, name=base.name)
+    fit = NoiseFit(model, int(truth.shape[0]), axes.marginal_nll(base.sqrt_info, start),
+                   axes.marginal_nll(model.sqrt_info, residuals(y["camera"])), steps, converged)
+    return VisionFit(fit, np.asarray(y["camera"]))
 
 
 # --------------------------------------------------------------------------- motion and c

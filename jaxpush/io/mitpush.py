@@ -27,8 +27,9 @@ normal of the polygon at the pusher (the median cosine is 0.97-1.0), i.e. it poi
 the object toward the pusher, as :class:`jaxpush.Measurements` expects.
 
 **Vision.** The dataset has no camera. A 30 Hz tag channel is synthesised from the Vicon
-pose with :func:`jaxpush.sim.sensors.tag_at_ticks` (bias, noise, latency, dropouts,
-outliers of :class:`jaxpush.sim.sensors.TagSettings`), seeded by ``vision_seed``.
+pose with :func:`jaxpush.sim.sensors.tag_frames` (the camera's extrinsic error, seeded by
+``camera_seed`` and shared by every file read with it; the per-run bias, noise, latency,
+dropouts and outliers of :class:`jaxpush.sim.sensors.TagSettings`, seeded by ``vision_seed``).
 
 **Health.** Every stream is checked first (:mod:`jaxpush.io.health`). Faults raise
 :class:`jaxpush.SensorFault` naming the file, the stream and the fault or, with
@@ -56,7 +57,7 @@ from jaxpush.io.health import (MIN_USABLE, STREAMS, Fault, HealthSettings, Senso
                                check_streams, clean_stream)
 from jaxpush.measurements import Measurements
 from jaxpush.run import Run
-from jaxpush.sim.sensors import TagSettings, tag_frames
+from jaxpush.sim.sensors import TagSettings, camera_error, tag_frames
 from jaxpush.streams import TAG_PLACEMENTS, FingerSamples, PoseSamples, Streams, TickSettings, assemble
 
 __all__ = ["FINGER_RADIUS", "data_dir", "mitpush_dir", "read_mitpush", "load_mitpush_arrays", "write_mitpush_json",
@@ -271,10 +272,13 @@ def _ticks_after_bad_samples(t_ticks, a, keep, bad_rows):
 
 def read_mitpush(path, vision_seed: int = 0, on_fault: str = "raise", tick_hz: float = 100.0,
                  tag_settings: TagSettings | None = None, *, shape=None,
-                 health: HealthSettings | None = None, tags: str = "arrival") -> Run:
+                 health: HealthSettings | None = None, tags: str = "arrival", camera_seed: int = 0) -> Run:
     """Read one dataset file (``.h5`` or its ``.json`` twin) into a :class:`jaxpush.run.Run`.
 
-    - ``vision_seed``: seeds the synthesised tag channel (see the module docstring);
+    - ``vision_seed``: seeds the synthesised tag channel of this run (see the module
+      docstring); ``camera_seed``: the synthetic camera's extrinsic error
+      (:func:`jaxpush.sim.sensors.camera_error`), shared by every file read with it, as
+      the files of one recording session share a camera;
     - ``on_fault``: ``"raise"`` raises :class:`jaxpush.SensorFault` (naming the file, the
       stream and the fault) when :func:`jaxpush.io.check_streams` finds anything;
       ``"mask"`` masks the faulty data instead, warns (:class:`SensorFaultWarning`) and
@@ -450,7 +454,8 @@ def read_mitpush(path, vision_seed: int = 0, on_fault: str = "raise", tick_hz: f
                         occluded[j] = True
     rng = np.random.default_rng(vision_seed)
     name = " ".join([shape.name] + [f"{k}={fields[k]}" for k in ("v", "i", "s", "t") if k in fields])
-    frames, tag_info = tag_frames(t_ob, pose_ob, rng, tag, occluded=occluded if occluded.any() else None)
+    frames, tag_info = tag_frames(t_ob, pose_ob, rng, tag, occluded=occluded if occluded.any() else None,
+                                  camera=camera_error(camera_seed, tag))
     streams = Streams(fingers=fingers, tags=frames, truth=PoseSamples(t_ob, pose_ob), num_fingers=1, shape=shape,
                       finger_radius=FINGER_RADIUS, epoch=t0, name=name)
     assembled = assemble(streams, TickSettings(rate_hz=tick_hz, tags=tags), t_start=0.0, t_end=t1 - t0)
@@ -483,6 +488,7 @@ def read_mitpush(path, vision_seed: int = 0, on_fault: str = "raise", tick_hz: f
                    f"numpy default_rng({vision_seed}), placed on the ticks by {tags!r} time (jaxpush.streams)"),
         "ticks": assembled.settings["ticks"],
         "vision_seed": int(vision_seed),
+        "camera_seed": int(camera_seed),
         "tag": {**dataclasses.asdict(tag), **tag_info},
         "on_fault": on_fault,
         "health": {"checks": dataclasses.asdict(hs), "found": [f.to_dict() for f in faults],

@@ -56,7 +56,7 @@ from jaxpush.run import Run
 from jaxpush.sim import physics
 from jaxpush.sim.objects import ModelSettings, object_mass, surface_friction
 from jaxpush.resample import interpolate_poses
-from jaxpush.sim.sensors import (FingerSensorSettings, OcclusionSettings, TagSettings, fingers_at_ticks,
+from jaxpush.sim.sensors import (FingerSensorSettings, OcclusionSettings, TagSettings, camera_error, fingers_at_ticks,
                                  occluded_by_gripper, tag_at_ticks)
 
 TICK = 0.01  # s, the estimator's 100 Hz
@@ -257,7 +257,7 @@ STANDARD_STROKES = (
 )
 
 
-def _finish(name, shape, surface, seed, groups, traj: physics.Trajectory, extra) -> Run:
+def _finish(name, shape, surface, seed, groups, traj: physics.Trajectory, extra, camera_seed) -> Run:
     model, tag, fingers_s, occl = groups["model"], groups["tag"], groups["fingers"], groups["occlusion"]
     seq = np.random.SeedSequence(seed)
     rng_tag, rng_fingers = (np.random.default_rng(s) for s in seq.spawn(3)[1:])
@@ -270,7 +270,8 @@ def _finish(name, shape, surface, seed, groups, traj: physics.Trajectory, extra)
     tag_xy = traj.pose[:, :2] + R @ centroid
     lifted = ~traj.active.any(axis=1)
     occluded = occluded_by_gripper(tag_xy, traj.fingers, lifted, occl)
-    vision_pose, vision_valid, tag_info = tag_at_ticks(t_ticks, traj.t, traj.pose, rng_tag, tag, occluded)
+    camera = camera_error(camera_seed, tag)
+    vision_pose, vision_valid, tag_info = tag_at_ticks(t_ticks, traj.t, traj.pose, rng_tag, tag, occluded, camera)
     touching = traj.mode != physics.SEPARATE
     finger_pos, finger_force, finger_info = fingers_at_ticks(t_ticks, traj.t, traj.fingers, traj.force,
                                                             touching, rng_fingers, fingers_s)
@@ -278,9 +279,10 @@ def _finish(name, shape, surface, seed, groups, traj: physics.Trajectory, extra)
     mode_steps = {m: int(np.sum(traj.mode == k)) for k, m in enumerate(physics.MODES)}
     settings = {
         "procedure_name": name, "shape": shape.name, "surface": surface, "seed": int(seed),
+        "camera_seed": int(camera_seed),
         **{group: jsonable(obj) for group, obj in groups.items()},
         **extra,
-        "drawn": {"tag": tag_info, "tag_bias": tag_info["bias"], "fingers": finger_info},
+        "drawn": {"tag": tag_info, "camera": tag_info["camera"], "tag_bias": tag_info["bias"], "fingers": finger_info},
         "summary": {"duration_s": float(t_end), "mode_steps": mode_steps,
                     "two_finger_contact_steps": int(np.sum(touching.sum(1) == 2)),
                     "occluded_fraction": float(occluded.mean()), "fallback_steps": int(traj.fallbacks)},
@@ -320,7 +322,8 @@ def _concat(parts):
     return physics.Trajectory(**fields, fallbacks=sum(tr.fallbacks for tr in parts))
 
 
-def standard_trajectory(shape="rect1", surface="plywood", seed=0, **settings) -> tuple[Run, physics.Trajectory]:
+def standard_trajectory(shape="rect1", surface="plywood", seed=0, camera_seed=0,
+                        **settings) -> tuple[Run, physics.Trajectory]:
     """:func:`standard_procedure` that also returns the physics-rate :class:`physics.Trajectory`
     (contact modes, true forces, contact points) for inspection and tests."""
     shape, groups, phys, extra = _setup(shape, surface, settings)
@@ -345,21 +348,23 @@ def standard_trajectory(shape="rect1", surface="plywood", seed=0, **settings) ->
     path.move(_stroke_fingers(park, R @ _unit(0.0), True, p.finger_spacing), speed=p.reposition_speed, active=False)
     path.wait(p.dwell_end, active=False)
     traj = _simulate_path(poly, pose0, path, phys)
-    run = _finish("standard", shape, surface, seed, groups, traj, extra)
+    run = _finish("standard", shape, surface, seed, groups, traj, extra, camera_seed)
     return run, traj
 
 
-def standard_procedure(shape="rect1", surface="plywood", seed=0, **settings) -> Run:
+def standard_procedure(shape="rect1", surface="plywood", seed=0, camera_seed=0, **settings) -> Run:
     """The paper's standard pushing procedure (about 50 s) as a :class:`jaxpush.run.Run`.
 
     ``shape`` a built-in name or a :class:`jaxpush.Shape`; ``surface`` one of abs, delrin,
-    plywood, pu; ``seed`` seeds every sensor draw (the physics is deterministic); keyword
-    settings as described in the module docstring.
+    plywood, pu; ``seed`` seeds every sensor draw of the run (the physics is deterministic);
+    ``camera_seed`` the camera's extrinsic error (:func:`jaxpush.sim.sensors.camera_error`),
+    shared by every run recorded with that camera; keyword settings as described in the
+    module docstring.
     """
-    return standard_trajectory(shape, surface, seed, **settings)[0]
+    return standard_trajectory(shape, surface, seed, camera_seed, **settings)[0]
 
 
-def random_trajectory(shape="rect1", surface="plywood", seed=0, num_pushes=6, **settings):
+def random_trajectory(shape="rect1", surface="plywood", seed=0, num_pushes=6, camera_seed=0, **settings):
     """:func:`random_pushes` that also returns the physics-rate trajectory."""
     if not (isinstance(num_pushes, (int, np.integer)) and num_pushes >= 1):
         raise ValueError(f"num_pushes must be a positive integer; got {num_pushes!r}")
@@ -396,15 +401,15 @@ def random_trajectory(shape="rect1", surface="plywood", seed=0, num_pushes=6, **
     traj = _concat(parts)
     extra["strokes"] = strokes
     extra["num_pushes"] = int(num_pushes)
-    run = _finish("random", shape, surface, seed, groups, traj, extra)
+    run = _finish("random", shape, surface, seed, groups, traj, extra, camera_seed)
     return run, traj
 
 
-def random_pushes(shape="rect1", surface="plywood", seed=0, num_pushes=6, **settings) -> Run:
+def random_pushes(shape="rect1", surface="plywood", seed=0, num_pushes=6, camera_seed=0, **settings) -> Run:
     """``num_pushes`` random one- and two-finger pushes as a :class:`jaxpush.run.Run`.
 
     Each push comes from a random direction at the object's current pose, with a random
     lateral offset, tilt (one finger) and push length (20–60 mm); ``seed`` seeds the pushes
-    and the sensors. Settings as for :func:`standard_procedure`.
+    and the sensors, ``camera_seed`` the camera. Settings as for :func:`standard_procedure`.
     """
-    return random_trajectory(shape, surface, seed, num_pushes, **settings)[0]
+    return random_trajectory(shape, surface, seed, num_pushes, camera_seed, **settings)[0]

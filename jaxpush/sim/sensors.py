@@ -4,8 +4,10 @@ Every model draws from a ``numpy.random.Generator`` the caller seeds, so a run i
 reproducible. Times are seconds, poses (x m, y m, theta rad).
 
 The camera (:class:`TagSettings`, :func:`tag_at_ticks`) captures a tag pose every
-``1/rate_hz`` s. Each frame is the true pose at the capture time plus a per-run
-calibration bias, Gaussian noise with the reference covariance (``docs/design.md``, "Reference values")
+``1/rate_hz`` s. Each frame is the true pose at the capture time seen through the camera's
+extrinsic error (a planar rigid transform of the world, :func:`camera_error`, drawn from a
+camera seed shared by every log recorded with that camera), plus a smaller per-run bias,
+Gaussian noise with the reference covariance (``docs/design.md``, "Reference values")
 and, rarely, an outlier jump; it is lost when the tag is occluded at capture time or by
 a random dropout, and it reaches the estimator ``latency_s`` later. At each 100 Hz tick
 the newest frame that has arrived since the previous tick is delivered (zero-order hold;
@@ -32,8 +34,12 @@ class TagSettings:
     - ``rate_hz``: frame rate.
     - ``sigmas`` (m, m, rad) and ``correlations`` {(i, j): rho}: per-frame noise, the
       authors' measured tag covariance by default.
-    - ``bias_sigmas`` (m, m, rad): standard deviation of the per-run calibration bias
-      (drawn once per run, constant during it).
+    - ``camera_sigmas`` (m, m, rad): standard deviation of the camera's extrinsic error,
+      a rigid transform (x, y, θ) of the world drawn once per camera seed
+      (:func:`camera_error`), the same for every run with that camera.
+    - ``bias_sigmas`` (m, m, rad): standard deviation of the per-run part of the tag's
+      bias (drawn once per run, constant during it): what moves between runs (the tag's
+      placement on the object, the camera settling).
     - ``latency_s``: delay from capture to arrival.
     - ``dropout``: probability that a visible frame is lost anyway.
     - ``outlier_rate``: probability that a delivered frame is a jump, offset by a draw of
@@ -43,7 +49,8 @@ class TagSettings:
     rate_hz: float = 30.0
     sigmas: tuple[float, float, float] = (4.80 * MM, 2.69 * MM, 2.95 * DEG)
     correlations: tuple[tuple[int, int, float], ...] = ((0, 2, 0.30), (1, 2, 0.21))
-    bias_sigmas: tuple[float, float, float] = (4.5 * MM, 4.5 * MM, 0.5 * DEG)
+    camera_sigmas: tuple[float, float, float] = (4.5 * MM, 4.5 * MM, 0.5 * DEG)
+    bias_sigmas: tuple[float, float, float] = (1.0 * MM, 1.0 * MM, 0.1 * DEG)
     latency_s: float = 0.05
     dropout: float = 0.02
     outlier_rate: float = 0.005
@@ -54,14 +61,38 @@ class TagSettings:
         return covariance_from_sigmas(self.sigmas, {(i, j): rho for i, j, rho in self.correlations})
 
 
+CAMERA_STREAM = 0x5CA3  # the camera's draws: a stream of their own, apart from every run's seed
+
+
+def camera_error(camera_seed: int, settings: TagSettings = TagSettings()) -> np.ndarray:
+    """The camera's extrinsic error (3,) (x m, y m, θ rad) for ``camera_seed``: the planar
+    rigid transform E through which it sees the world (a tag at pose p is seen at E ∘ p).
+    ``Params.camera_correction`` = E⁻¹ undoes it."""
+    if isinstance(camera_seed, bool) or not isinstance(camera_seed, (int, np.integer)) or camera_seed < 0:
+        raise ValueError(f"camera_seed must be an integer >= 0; got {camera_seed!r}")
+    rng = np.random.default_rng(np.random.SeedSequence([int(camera_seed), CAMERA_STREAM]))
+    return rng.normal(0.0, settings.camera_sigmas)
+
+
+def seen_through(camera, poses) -> np.ndarray:
+    """``camera ∘ poses``: poses (..., 3) in the world, as a camera with extrinsic error
+    ``camera`` (3,) reports them."""
+    c, s = np.cos(camera[2]), np.sin(camera[2])
+    poses = np.asarray(poses, np.float64)
+    x = camera[0] + c * poses[..., 0] - s * poses[..., 1]
+    y = camera[1] + s * poses[..., 0] + c * poses[..., 1]
+    return np.stack([x, y, poses[..., 2] + camera[2]], -1)
+
+
 def tag_frames(t_true, pose_true, rng: np.random.Generator, settings: TagSettings = TagSettings(),
-               occluded=None) -> tuple[TagSamples, dict]:
+               occluded=None, camera=(0.0, 0.0, 0.0)) -> tuple[TagSamples, dict]:
     """The camera's frames over the span of the ground truth.
 
     ``t_true`` (M,) and ``pose_true`` (M, 3) the ground truth (unwrapped yaw) at any rate;
-    ``occluded`` (M,) bool, the tag hidden at that truth sample (None: never). Returns the
-    frames seen (:class:`jaxpush.streams.TagSamples`: capture and arrival times, poses) and a
-    dict of what was drawn (``bias``, frame counts).
+    ``occluded`` (M,) bool, the tag hidden at that truth sample (None: never); ``camera`` (3,)
+    the camera's extrinsic error (:func:`camera_error`). Returns the frames seen
+    (:class:`jaxpush.streams.TagSamples`: capture and arrival times, poses) and a dict of
+    what was drawn (``camera``, the per-run ``bias``, frame counts).
     """
     t_true = np.asarray(t_true, np.float64)
     pose_true = np.asarray(pose_true, np.float64)
@@ -70,20 +101,21 @@ def tag_frames(t_true, pose_true, rng: np.random.Generator, settings: TagSetting
     bias = rng.normal(0.0, settings.bias_sigmas)
     noise = rng.multivariate_normal(np.zeros(3), settings.covariance(), n)
     jump = rng.random(n) < settings.outlier_rate
-    frames = interpolate_poses(t_capture, t_true, pose_true) + bias + noise
+    camera = np.asarray(camera, np.float64)
+    frames = seen_through(camera, interpolate_poses(t_capture, t_true, pose_true)) + bias + noise
     frames[jump] += rng.normal(0.0, settings.outlier_sigmas, (int(jump.sum()), 3))
     seen = rng.random(n) >= settings.dropout
     if occluded is not None:
         hidden = np.asarray(occluded, bool)[np.clip(zero_order_hold_index(t_capture, t_true), 0, None)]
         seen &= ~hidden
     tags = TagSamples(t_capture[seen], t_capture[seen] + settings.latency_s, frames[seen])
-    info = {"bias": bias.tolist(), "frames_captured": n, "frames_occluded_or_dropped": int(n - seen.sum()),
+    info = {"camera": camera.tolist(), "bias": bias.tolist(), "frames_captured": n, "frames_occluded_or_dropped": int(n - seen.sum()),
             "outlier_frames": int(jump[seen].sum())}
     return tags, info
 
 
 def tag_at_ticks(t_ticks, t_true, pose_true, rng: np.random.Generator, settings: TagSettings = TagSettings(),
-                 occluded=None) -> tuple[np.ndarray, np.ndarray, dict]:
+                 occluded=None, camera=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray, dict]:
     """Simulated tag poses at the estimator ticks ``t_ticks`` (T,), as delivered: the
     frames of :func:`tag_frames`, each tick holding the newest frame that arrived since the
     previous tick (``jaxpush.streams`` placement ``"arrival"``). Returns ``vision_pose`` (T, 3)
@@ -91,7 +123,7 @@ def tag_at_ticks(t_ticks, t_true, pose_true, rng: np.random.Generator, settings:
     (with ``frames_delivered``).
     """
     t_ticks = np.asarray(t_ticks, np.float64)
-    tags, info = tag_frames(t_true, pose_true, rng, settings, occluded)
+    tags, info = tag_frames(t_true, pose_true, rng, settings, occluded, camera)
     rate = 1.0 / float(t_ticks[1] - t_ticks[0]) if len(t_ticks) > 1 else 100.0
     vision_pose, valid, _ = tags_on_ticks(tags, t_ticks, TickSettings(rate_hz=rate, tags="arrival",
                                                                       max_tag_delay_s=math.inf))

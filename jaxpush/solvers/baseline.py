@@ -5,15 +5,18 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxpush._tracing import is_concrete
+from jaxpush.geometry import compose
 from jaxpush.measurements import Measurements
 
 
-def vision_baseline(meas: Measurements) -> jax.Array:
+def vision_baseline(meas: Measurements, camera_correction=None) -> jax.Array:
     """Pose estimate (T, 3): the most recent valid tag pose at every tick.
 
     Ticks before the first valid tag take the first valid one (documented degradation).
     Tag poses that are not finite count as missing (so a traced NaN cannot propagate).
-    Raises ``ValueError`` for an empty log or, when concrete, one with no valid tag pose.
+    ``camera_correction`` (3,) (``Params.camera_correction``) is applied to the tag poses
+    when given. Raises ``ValueError`` for an empty log or, when concrete, one with no
+    valid tag pose.
     """
     T = meas.require_log("vision_baseline")
     valid = meas.vision_valid & jnp.all(jnp.isfinite(meas.vision_pose), axis=-1)
@@ -21,4 +24,5 @@ def vision_baseline(meas: Measurements) -> jax.Array:
         raise ValueError("vision_baseline: the log has no valid tag pose")
     latest = jax.lax.cummax(jnp.where(valid, jnp.arange(T), -1))
     first = jnp.argmax(valid)
-    return meas.vision_pose[jnp.where(latest < 0, first, latest)]
+    held = meas.vision_pose[jnp.where(latest < 0, first, latest)]
+    return held if camera_correction is None else compose(jnp.asarray(camera_correction, jnp.float64), held)

@@ -52,7 +52,7 @@ def initial_trajectory(meas: Measurements, shape, params: Params, init=None):
     that first tag pose."""
     T = meas.vision_pose.shape[-2]
     if init is None:
-        pose0 = vision_baseline(meas)[0]
+        pose0 = vision_baseline(meas, params.camera_correction)[0]
         return _ekf(meas, shape, params, pose0)[0], pose0
     init = jnp.asarray(init, jnp.float64)
     if init.shape == (3,):

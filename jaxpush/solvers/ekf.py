@@ -80,5 +80,5 @@ def ekf_with_covariance(meas: Measurements, shape, params: Params, *, pose0=None
     """:func:`ekf` (T, 3), also returning each tick's posterior covariance (T, 3, 3) (after
     the update, before the prediction; m², m·rad, rad²), linearised at the estimate."""
     check_log_arguments("ekf", meas, params)
-    pose0 = vision_baseline(meas)[0] if pose0 is None else as_pose(pose0, "pose0", "ekf")
+    pose0 = vision_baseline(meas, params.camera_correction)[0] if pose0 is None else as_pose(pose0, "pose0", "ekf")
     return _ekf(meas, shape, params, pose0)

@@ -17,6 +17,7 @@ import jax.numpy as jnp
 
 from jaxpush.costs.factors import FactorKind, kinds
 from jaxpush.costs.prior import pose_prior_residual
+from jaxpush.geometry import compose
 from jaxpush.measurements import Measurements
 from jaxpush.params import Params
 from jaxpush.solvers.chain import PoseChain
@@ -57,8 +58,11 @@ def prepare(meas: Measurements, params: Params) -> tuple[Measurements, jax.Array
     poses that are not finite are marked missing, and fingers whose data are not finite or
     whose force exceeds ``params.max_force`` are taken out of their tick
     (:meth:`Measurements.without_faults`); masked values are zeroed, so no NaN can leak
-    through a mask, concrete or traced. ``masked`` has the shape of ``vision_valid``."""
-    return meas.with_contact(params.contact_threshold).without_faults(params.max_force)
+    through a mask, concrete or traced. Last, the tag poses are corrected by the camera,
+    ``compose(params.camera_correction, tag)``. ``masked`` has the shape of ``vision_valid``."""
+    clean, masked = meas.with_contact(params.contact_threshold).without_faults(params.max_force)
+    corrected = jnp.where(clean.vision_valid[..., None], compose(params.camera_correction, clean.vision_pose), 0.0)
+    return eqx.tree_at(lambda m: m.vision_pose, clean, corrected), masked
 
 
 def whitened_rows(kind: FactorKind, poses, tick: Measurements, const: GraphConstants, weight):

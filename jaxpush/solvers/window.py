@@ -574,7 +574,7 @@ class WindowEstimator:
 
     def _run(self, meas, pose0, covariance):
         check_log_arguments("WindowEstimator.run", meas, self.params)
-        pose0 = vision_baseline(meas)[0] if pose0 is None else as_pose(pose0, "pose0", "WindowEstimator.run")
+        pose0 = vision_baseline(meas, self.params.camera_correction)[0] if pose0 is None else as_pose(pose0, "pose0", "WindowEstimator.run")
         return _run(self.params, self.shape, self.init(pose0, num_fingers=meas.num_fingers), meas, self.iterations,
                     self.recovery, covariance)
 
