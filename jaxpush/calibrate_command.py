@@ -14,11 +14,16 @@ SUFFIXES = (".h5", ".json", ".mcap")
 
 
 def add_command(sub, int_at_least) -> None:
+    from jaxpush.calibration.calibrate import MLE_COSTS
+
     calibrate = sub.add_parser("calibrate", help="learn the noise models and c from logs with ground truth")
     calibrate.add_argument("logs", nargs="+", help="labelled logs: MIT .h5/.json recordings or .mcap logs")
     calibrate.add_argument("--method", choices=("mle",), default="mle",
                            help="mle: maximum likelihood of the residuals at the truth (default)")
     calibrate.add_argument("--out", required=True, help="the parameter file to write (JSON)")
+    calibrate.add_argument("--costs", default=",".join(MLE_COSTS),
+                           help="the costs to fit, comma-separated; the others keep the defaults "
+                                "(default: %(default)s)")
     calibrate.add_argument("--hold-out", type=int_at_least(0), default=2, metavar="K",
                            help="every K-th file (the 2nd, 2K-th, ...) is held out for testing; 0: fit on all "
                                 "(default: %(default)s)")
@@ -40,6 +45,12 @@ def check(parser, args) -> None:
             parser.error(f"{name}: no such file")
         if path.suffix.lower() not in SUFFIXES:
             parser.error(f"{name}: not a log jaxpush reads (expected {', '.join(SUFFIXES)})")
+    from jaxpush.calibration.calibrate import MLE_COSTS
+
+    args.cost_list = tuple(c.strip() for c in args.costs.split(",") if c.strip())
+    unknown = [c for c in args.cost_list if c not in MLE_COSTS]
+    if unknown or not args.cost_list:
+        parser.error(f"--costs: choose from {', '.join(MLE_COSTS)}; got {args.costs!r}")
     if args.hold_out == 1:
         parser.error("--hold-out 1 would hold out every file; use 0 to fit on all, or K >= 2")
     if args.hold_out and len(args.logs) < args.hold_out:
@@ -99,7 +110,7 @@ def _calibrate(args) -> int:
     print(f"fitting on {len(train)} log(s) ({', '.join(shapes)}), {sum(len(r) for r in train)} ticks; "
           f"{len(test)} held out")
     start = time.perf_counter()
-    fitted = calibration.fit(train, method=args.method)
+    fitted = calibration.fit(train, method=args.method, costs=args.cost_list)
     print(f"{args.method} fit in {time.perf_counter() - start:.1f} s")
     _print_fit(fitted)
     path = fitted.save(args.out)
@@ -138,7 +149,7 @@ def _print_fit(fitted) -> None:
     camera = fitted.base.camera_correction
     print(f"camera correction: x {camera[0] * 1e3:+.2f} mm, y {camera[1] * 1e3:+.2f} mm, "
           f"θ {float(camera[2]) * 180 / 3.141592653589793:+.3f}°")
-    bound = fitted.report["motion"].get("pressure_constant_at_bound")
+    bound = fitted.report.get("motion", {}).get("pressure_constant_at_bound")
     if bound:
         print(f"warning: c of {', '.join(bound)} is at the end of its search range: these logs do not determine "
               f"it (too little rotation or too few pushes); use more logs or set it in the parameter file")

@@ -11,16 +11,17 @@ from jaxpush.calibration.residuals import residuals_by_cost
 
 
 def test_calibrate_writes_the_fit_of_the_training_files(tmp_path, capsys):
-    files = [str(f) for f in jaxpush.io.mitpush_files(jaxpush.io.mitpush_dir("abs"), shapes=["hex"])[:3]]
+    # one file to fit, one held out: both tables' windows share one compile (same batch and length)
+    files = [str(f) for f in jaxpush.io.mitpush_files(jaxpush.io.mitpush_dir("abs"), shapes=["hex"])[:2]]
     out = tmp_path / "params.json"
-    assert cli.main(["calibrate", *files, "--hold-out", "3", "--out", str(out), "--window", "20"]) == 0
+    assert cli.main(["calibrate", *files, "--hold-out", "2", "--out", str(out), "--window", "20"]) == 0
     printed = capsys.readouterr().out
-    assert "fitting on 2 log(s) (hex)" in printed and "1 held out" in printed
+    assert "fitting on 1 log(s) (hex)" in printed and "1 held out" in printed
     assert "held out   window 20, calibrated" in printed and (tmp_path / "params.png").stat().st_size > 0
-    # the file is the fit of the first two files (the third is held out), with their tag seeds:
+    # the file is the fit of the first file (the second is held out), with its tag seed:
     # its vision and stationary models are the second moments of their residuals (closed form),
     # the tags' with the camera correction it learnt
-    train = [calibrate_command.read_log(f, i) for i, f in enumerate(files[:2])]
+    train = [calibrate_command.read_log(files[0], 0)]
     saved = Calibration.load(out)
     raw = residuals_by_cost(train, train[0].default_params().replace(camera_correction=saved.base.camera_correction))
     assert saved.logs == tuple(r.name for r in train)

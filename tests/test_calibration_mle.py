@@ -147,6 +147,19 @@ def test_residual_statistics(simulated, calibration):
     assert np.isnan(stats["motion"].skewness[2])  # the paper form's third row is identically zero
 
 
+def test_costs_not_fitted_keep_the_base(simulated):
+    base = simulated[0].default_params()
+    only = fit(simulated[:1], costs=("contact",))
+    assert set(only.report) == {"contact"}
+    for cost in ("vision", "motion", "stationary", "initial"):
+        np.testing.assert_array_equal(only.base.noise_model(cost).sqrt_info, base.noise_model(cost).sqrt_info)
+    np.testing.assert_array_equal(only.base.camera_correction, base.camera_correction)
+    assert only.pressure_multiplier == 1.0
+    assert only.pressure_constants == {"rect1": float(simulated[0].shape.pressure_constant)}
+    with pytest.raises(ValueError, match="costs must be a non-empty subset"):
+        fit(simulated[:1], costs=("initial",))
+
+
 def test_fit_refuses_unlabelled_runs_and_unknown_methods(simulated):
     run = simulated[0]
     unlabelled = jaxpush.Run(run.measurements, None, run.t, run.shape, run.finger_radius, name="blind")

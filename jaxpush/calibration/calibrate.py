@@ -73,7 +73,7 @@ def default_base(runs) -> Params:
     return runs[0].default_params()
 
 
-def fit(runs, method: str = "mle", base: Params | None = None, *, camera: bool = True,
+def fit(runs, method: str = "mle", base: Params | None = None, *, costs=MLE_COSTS, camera: bool = True,
         bucket: int = BUCKET) -> Calibration:
     """Learn the noise models and the pressure constant from ``runs`` (labelled
     :class:`jaxpush.Run` s, any mix of shapes and lengths).
@@ -82,32 +82,43 @@ def fit(runs, method: str = "mle", base: Params | None = None, *, camera: bool =
     (:mod:`jaxpush.calibration.likelihood`): the vision model jointly with the camera
     correction (``camera=False``: the base's correction kept), the contact and stationary
     models, and the motion model jointly with c per shape, then the shared multiplier of
-    the polygons' c. The ``initial`` model (one residual per log) and every Huber threshold
-    are kept from ``base`` (default: :func:`default_base`).
+    the polygons' c. ``costs``: the costs fitted (a subset of ``MLE_COSTS``); the others
+    keep ``base``'s models (without ``"motion"``, c is the polygon's: multiplier 1). The
+    ``initial`` model (one residual per log) and every Huber threshold are kept from
+    ``base`` (default: :func:`default_base`).
     """
     if method not in METHODS:
         raise ValueError(f"fit: method must be one of {METHODS}; got {method!r}")
+    costs = tuple(costs)
+    unknown = [c for c in costs if c not in MLE_COSTS]
+    if unknown or not costs:
+        raise ValueError(f"fit: costs must be a non-empty subset of {MLE_COSTS}; got {costs}")
     runs = check_labelled(runs, "fit")
     base = default_base(runs) if base is None else base
     if not isinstance(base, Params):
         raise ValueError(f"fit: base must be a jaxpush.Params; got {type(base).__name__}")
-    residuals = residuals_by_cost(runs, base, bucket)
     fitted, report = {}, {}
-    if camera:
+    if "vision" in costs and camera:
         vision = fit_vision(*tag_pairs(runs), base.vision, base.camera_correction)
         fitted["vision"], fitted["camera_correction"] = vision.fit.model, vision.camera_correction
         report["vision"] = {**_report(vision.fit), "camera_correction": vision.camera_correction.tolist()}
-    for cost in MLE_COSTS[1 if camera else 0:-1]:
+    scalar = [c for c in costs if c != "motion" and c not in fitted]
+    residuals = residuals_by_cost(runs, base, bucket) if scalar else {}
+    for cost in scalar:
         one = fit_noise_model(residuals[cost], base.noise_model(cost))
         fitted[cost] = one.model
         report[cost] = _report(one)
-    motion = fit_motion(group_by_shape(runs, base.contact_threshold, bucket), base)
-    fitted["motion"] = motion.fit.model
-    report["motion"] = {**_report(motion.fit), "nll_shared_multiplier": motion.nll_shared,
-                        "multiplier_converged": motion.multiplier_converged,
-                        "pressure_constant_at_bound": list(motion.at_bound)}
+    if "motion" in costs:
+        motion = fit_motion(group_by_shape(runs, base.contact_threshold, bucket), base)
+        fitted["motion"] = motion.fit.model
+        report["motion"] = {**_report(motion.fit), "nll_shared_multiplier": motion.nll_shared,
+                            "multiplier_converged": motion.multiplier_converged,
+                            "pressure_constant_at_bound": list(motion.at_bound)}
+        constants, multiplier = motion.pressure_constants, motion.multiplier
+    else:
+        constants, multiplier = {r.shape.name: float(r.shape.pressure_constant) for r in runs}, 1.0
     names = tuple(r.name or f"run {i}" for i, r in enumerate(runs))
-    return Calibration(base.replace(**fitted), motion.pressure_constants, motion.multiplier, method, names, report)
+    return Calibration(base.replace(**fitted), constants, multiplier, method, names, report)
 
 
 def _report(one) -> dict:
