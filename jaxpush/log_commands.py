@@ -7,6 +7,7 @@ from __future__ import annotations
 import sys
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -53,22 +54,43 @@ def add_commands(sub, int_at_least) -> None:
                                                          "when the log has ground truth)")
 
 
-def load_params(parser, path):
-    """The :class:`jaxpush.Params` in the file ``path`` (``--params``), or None for None;
-    ``parser.error`` (one line) when the file is missing or not a parameter file."""
-    from jaxpush import Params
+class ParameterFile(NamedTuple):
+    """A ``--params`` file, read and checked: its ``path``, parsed ``content`` and ``params``
+    (without a shape: its own ``pressure_constant``)."""
+
+    path: str
+    content: dict
+    params: object
+
+    @property
+    def motion_form(self) -> str:
+        return self.params.motion_form
+
+    def for_shape(self, shape):
+        """The parameters for ``shape``: a calibration's file holds c per shape."""
+        from jaxpush import params_file
+
+        return params_file.from_dict(self.content, self.path, shape)
+
+
+def load_params(parser, path) -> ParameterFile | None:
+    """The parameter file ``path`` (``--params``), or None for None; ``parser.error`` (one
+    line) when the file is missing or not a parameter file."""
+    from jaxpush import params_file
 
     if path is None:
         return None
     try:
-        return Params.load(path)
+        content = params_file.read(path)
+        return ParameterFile(str(path), content, params_file.from_dict(content, str(path)))
     except (OSError, ValueError) as error:
         parser.error(f"--params: {' '.join(str(error).split())}")
 
 
-def params_for(run, loaded, **defaults):
-    """``loaded`` (from :func:`load_params`), or without one ``run.default_params(**defaults)``."""
-    return run.default_params(**defaults) if loaded is None else loaded
+def params_for(run, loaded: ParameterFile | None, **defaults):
+    """The parameters of ``loaded`` for the run's shape, or without a file
+    ``run.default_params(**defaults)``."""
+    return run.default_params(**defaults) if loaded is None else loaded.for_shape(run.shape)
 
 
 def check(parser, args) -> None:

@@ -11,7 +11,7 @@ import pytest
 from mcap.reader import make_reader
 
 import jaxpush
-from jaxpush import cli
+from jaxpush import cli, params_file
 from jaxpush.io import mcap as M
 
 
@@ -84,7 +84,10 @@ def test_estimate_with_a_parameter_file_uses_it_and_writes_the_ekf_covariance(si
     run = M.read(path)
     params = run.default_params().replace(
         contact_threshold=0.8, stationary=jaxpush.NoiseModel.from_sigmas([2e-3, 2e-3, 0.02], name="stationary"))
-    params.save(folder / "params.json", method="by hand")
+    # a calibration's file: c per shape (the log's rect1 gets its own), a multiplier for others
+    params_file.save(params, folder / "params.json", method="by hand", pressure_constants={"rect1": 0.045},
+                             pressure_multiplier=1.3)
+    params = params.replace(pressure_constant=0.045)
     out = folder / "ekf.mcap"
     assert cli.main(["estimate", str(path), "-o", str(out), "--estimator", "ekf", "--params",
                      str(folder / "params.json")]) == 0
