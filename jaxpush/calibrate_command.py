@@ -6,7 +6,7 @@ table on the training and held-out files, and draw the residual figure.
 
 from __future__ import annotations
 
-import sys
+import math
 import time
 from pathlib import Path
 
@@ -84,13 +84,10 @@ def read_log(path, vision_seed: int, camera_seed: int = 0):
 
 
 def run(args) -> int:
-    import jaxpush
+    """Run ``jaxpush calibrate``; data errors print one line and return 2."""
+    from jaxpush.log_commands import with_one_line_errors
 
-    try:
-        return _calibrate(args)
-    except (ValueError, OSError, jaxpush.SensorFault) as error:
-        print(f"jaxpush: error: {' '.join(str(error).split())}", file=sys.stderr)
-        return 2
+    return with_one_line_errors(_calibrate, args)
 
 
 def _calibrate(args) -> int:
@@ -148,7 +145,7 @@ def _print_fit(fitted) -> None:
     print(f"pressure constant c: {constants}; shared multiplier of the polygon's c: {fitted.pressure_multiplier:.3f}")
     camera = fitted.base.camera_correction
     print(f"camera correction: x {camera[0] * 1e3:+.2f} mm, y {camera[1] * 1e3:+.2f} mm, "
-          f"θ {float(camera[2]) * 180 / 3.141592653589793:+.3f}°")
+          f"θ {math.degrees(float(camera[2])):+.3f}°")
     bound = fitted.report.get("motion", {}).get("pressure_constant_at_bound")
     if bound:
         print(f"warning: c of {', '.join(bound)} is at the end of its search range: these logs do not determine "

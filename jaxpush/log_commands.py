@@ -129,14 +129,17 @@ def check(parser, args) -> None:
 
 def run(args) -> int:
     """Run the parsed command; data errors (a faulty or unreadable file) print one line and return 2."""
+    commands = {"simulate": _simulate, "convert": _convert, "estimate": _estimate}
+    return with_one_line_errors(commands[args.command], args)
+
+
+def with_one_line_errors(command, args) -> int:
+    """``command(args)``; a data error (``ValueError``, ``OSError``, ``SensorFault``: a faulty
+    or unreadable file) prints one line, ``jaxpush: error: ...``, to stderr and returns 2."""
     import jaxpush
 
     try:
-        if args.command == "simulate":
-            return _simulate(args)
-        if args.command == "convert":
-            return _convert(args)
-        return _estimate(args)
+        return command(args)
     except (ValueError, OSError, jaxpush.SensorFault) as error:
         print(f"jaxpush: error: {' '.join(str(error).split())}", file=sys.stderr)
         return 2
