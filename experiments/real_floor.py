@@ -12,9 +12,9 @@ tag channel synthesised from motion capture as in ``benchmarks/real.py``:
 2. **The same runs without the bias** (``TagSettings(bias_sigmas=(0, 0, 0))``): RMSE of vision,
    window 200 and batch, and the window/vision ratio.
 3. **The best parameters for the window.** A grid over the multipliers of ``c``, the motion
-   weight and the contact weight (:class:`jaxpush.calibration.NoiseScales`); per grid point the
+   weight and the contact weight (``NoiseModel.scaled``); per grid point the
    window's translation RMSE on the fit half (even files, tag seeds 500+) and on the held-out
-   half (odd files, seeds 900+), the split of ``benchmarks/calibration_scales.py``. The point best on
+   half (odd files, seeds 900+). The point best on
    the fit half is reported with its held-out figures.
 4. **How far the sensed force tilts from the surface normal** at the true poses, over the
    ticks in contact: the contact cost's ``B − A`` rows assume the force is along the normal
@@ -46,7 +46,6 @@ import numpy as np
 
 import jaxpush
 import jaxpush.io as jio
-from jaxpush.calibration import NoiseScales
 from jaxpush.evaluation import batch_errors, batched_estimators, estimate_all, load_mitpush_batch, pad, padded_length
 from jaxpush.geometry import rotate, to_object
 from jaxpush.sim.sensors import TagSettings
@@ -158,8 +157,8 @@ def sweep(shape_name, data, grid):
     window = {"window200": batched_estimators(fit_runs[0].shape)["window200"]}
     points = []
     for c, motion, contact in itertools.product(*grid.values()):
-        scales = NoiseScales({"contact": jnp.log(contact), "motion": jnp.log(motion), "stationary": 0.0}, jnp.log(c))
-        p = scales.apply(base)
+        p = base.replace(contact=base.contact.scaled(contact), motion=base.motion.scaled(motion),
+                         pressure_constant=base.pressure_constant * c)
         point = {"pressure_constant": c, "motion": motion, "contact": contact}
         for half, runs, meas in (("fit", fit_runs, fit.meas), ("held_out", test_runs, test.meas)):
             e = batch_errors(runs, meas, window, p)
@@ -259,7 +258,7 @@ def main(argv=None):
     stem = "real_floor_quick" if args.quick else "real_floor"
     out = {"quick": args.quick, "seeds": args.seeds, "jax": jax.__version__, "elapsed_s": elapsed,
            "vision": "synthesised 30 Hz tag, jaxpush.sim.sensors.TagSettings (bias off in 'without_bias')",
-           "params": "run.default_params(); the grid scales it with jaxpush.calibration.NoiseScales",
+           "params": "run.default_params(); the grid scales its contact and motion models and c",
            "error_split": split, "grid": grids}
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / f"{stem}.json").write_text(json.dumps(out, indent=1))

@@ -15,11 +15,15 @@ SUFFIXES = (".h5", ".json", ".mcap")
 
 def add_command(sub, int_at_least) -> None:
     from jaxpush.calibration.calibrate import MLE_COSTS
+    from jaxpush.calibration.end_to_end import MAX_STEPS
 
     calibrate = sub.add_parser("calibrate", help="learn the noise models and c from logs with ground truth")
     calibrate.add_argument("logs", nargs="+", help="labelled logs: MIT .h5/.json recordings or .mcap logs")
-    calibrate.add_argument("--method", choices=("mle",), default="mle",
-                           help="mle: maximum likelihood of the residuals at the truth (default)")
+    calibrate.add_argument("--method", choices=("mle", "e2e"), default="mle",
+                           help="mle: maximum likelihood of the residuals at the truth (default); e2e: then "
+                                "refined end to end, the batch smoother's error against the truth minimised")
+    calibrate.add_argument("--steps", type=int_at_least(1), default=MAX_STEPS,
+                           help="e2e: the most BFGS steps (default: %(default)s)")
     calibrate.add_argument("--out", required=True, help="the parameter file to write (JSON)")
     calibrate.add_argument("--costs", default=",".join(MLE_COSTS),
                            help="the costs to fit, comma-separated; the others keep the defaults "
@@ -103,36 +107,65 @@ def _calibrate(args) -> int:
         if runs[path].truth is None:
             raise ValueError(f"{path}: has no ground truth; calibration needs labelled logs")
     train, test = [runs[p] for p in train_paths], [runs[p] for p in test_paths]
+    base = calibration.calibrate.default_base(train)
     shapes = sorted({r.shape.name for r in train})
     print(f"fitting on {len(train)} log(s) ({', '.join(shapes)}), {sum(len(r) for r in train)} ticks; "
           f"{len(test)} held out")
     start = time.perf_counter()
-    fitted = calibration.fit(train, method=args.method, costs=args.cost_list)
-    print(f"{args.method} fit in {time.perf_counter() - start:.1f} s")
+    fitted = calibration.fit(train, method="mle", costs=args.cost_list)
+    print(f"mle fit in {time.perf_counter() - start:.1f} s")
     _print_fit(fitted)
+    sets = {"default": lambda shape: base.replace(pressure_constant=float(shape.pressure_constant)),
+            "mle": fitted.params}
+    history = None
+    if args.method == "e2e":
+        start = time.perf_counter()
+        print(f"\nend-to-end refinement (batch smoother, at most {args.steps} BFGS steps):")
+        fitted = calibration.calibrate.refined(fitted, train, held_out=test, max_steps=args.steps,
+                                               callback=_print_step)
+        entry = fitted.report["e2e"]
+        print(f"e2e refinement in {time.perf_counter() - start:.1f} s ({entry['steps']} steps, "
+              f"{'converged' if entry['converged'] else 'step limit reached'})")
+        _print_refinement(fitted)
+        sets["e2e"] = fitted.params
+        history = entry["history"]
     path = fitted.save(args.out)
     print(f"parameters written to {path}")
 
-    base = calibration.calibrate.default_base(train)
-    sets = {"default": lambda shape: base.replace(pressure_constant=float(shape.pressure_constant)),
-            "calibrated": fitted.params}
     label = f"window {args.window}"
     print(f"\n{'files':<10} {'estimator':<24} {'trans. RMSE (mm)':>17} {'rot. RMSE (deg)':>16}")
     for name, group in (("training", train), ("held out", test)):
         if not group:
             continue
-        errors = window_errors(group, sets, size=args.window)
-        rows = {"tag": errors["tag"], f"{label}, default": errors["default"],
-                f"{label}, calibrated": errors["calibrated"]}
+        errors = window_errors(group, sets, size=args.window, batch=args.method == "e2e")
+        rows = {"tag": errors["tag"], **{f"{label}, {s}": errors[s] for s in sets}}
+        if args.method == "e2e":
+            rows.update({f"batch, {s}": errors[f"{s}, batch"] for s in sets})
         for row, e in rows.items():
             print(f"{name:<10} {row:<24} {e[:, 0].mean():>9.2f} ± {e[:, 0].std():<5.2f} "
                   f"{e[:, 1].mean():>8.2f} ± {e[:, 1].std():<5.2f}")
     figure = Path(args.figure) if args.figure else Path(args.out).with_suffix(".png")
     statistics = calibration.residual_statistics(train, fitted.params)
     plots.plot_residuals(figure, statistics, title=f"whitened residuals at the truth, {len(train)} training logs "
-                                                   f"({args.method} fit)")
-    print(f"\nresidual figure: {figure}")
+                                                   f"({args.method} fit)", history=history)
+    print(f"\nfigure (residuals{', loss curve' if history else ''}): {figure}")
     return 0
+
+
+def _print_step(entry) -> None:
+    held = "" if entry["held_out"] is None else f", held out {entry['held_out']:.3g}"
+    print(f"  step {entry['step']:>3}: loss {entry['loss_mm_deg']:.4g} mm² + deg² per tick{held}"
+          + (f" ({entry['not_converged']} log(s) without a gradient)" if entry["not_converged"] else ""), flush=True)
+
+
+def _print_refinement(fitted) -> None:
+    entry = fitted.report["e2e"]
+    for cost, sigmas in entry["sigmas"].items():
+        factors = "  ".join(f"{1 / m:.3g}" for m in entry["axis_multipliers"][cost])
+        print(f"  {cost:<11} σ {'  '.join(f'{s:.3g}' for s in sigmas):>36}   (× {factors} of the mle σ)")
+    camera = entry["camera_change"]
+    print(f"  c × {entry['pressure_factor']:.3f}; camera correction moved by x {camera[0] * 1e3:+.2f} mm, "
+          f"y {camera[1] * 1e3:+.2f} mm, θ {math.degrees(camera[2]):+.3f}°")
 
 
 def _print_fit(fitted) -> None:

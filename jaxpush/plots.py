@@ -124,14 +124,37 @@ def _runs(mask):
     return list(zip(np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]))
 
 
-def plot_residuals(path, statistics: dict, title: str = "", axis_names=("x", "y", "θ")):
+def _loss_curve(fig, row, history) -> None:
+    """The training (and held-out) loss of each history entry against its BFGS step, on one
+    axes spanning the figure's last ``row`` of axes."""
+    grid = row[0].get_gridspec()
+    for ax in row:
+        ax.remove()
+    ax = fig.add_subplot(grid[-1, :])
+    steps = [e["step"] for e in history]
+    ax.plot(steps, [e["loss_mm_deg"] for e in history], "o-", ms=3, label="training logs")
+    if history and history[0].get("held_out") is not None:
+        ax.plot(steps, [e["held_out"] for e in history], "s--", ms=3, label="held-out logs")
+    ax.set_yscale("log")
+    ax.set_xlabel("BFGS step", fontsize=8)
+    ax.set_ylabel("batch smoother error\n(mm² + deg² per tick)", fontsize=8)
+    ax.set_title("end-to-end refinement: loss curve", fontsize=9)
+    ax.tick_params(labelsize=7)
+    ax.legend(fontsize=7)
+
+
+def plot_residuals(path, statistics: dict, title: str = "", axis_names=("x", "y", "θ"), history=None):
     """The paper's Fig. 7 for every cost: per axis, the QQ plot of the whitened residuals
     against N(0, 1) (on the diagonal when the noise model fits) above their histogram with
     the standard normal density. ``statistics``: ``{cost: ResidualStatistics}``
-    (:func:`jaxpush.calibration.residual_statistics`); axes identically zero are left blank."""
+    (:func:`jaxpush.calibration.residual_statistics`); axes identically zero are left blank.
+    ``history``: an end-to-end refinement's loss curve (its report's ``"history"``), drawn
+    in a last row: the training and held-out loss against the BFGS step."""
     plt = _pyplot()
     costs = list(statistics)
-    fig, axes = plt.subplots(2 * len(costs), 3, figsize=(10, 3.0 * len(costs) + 0.6), squeeze=False)
+    rows = 2 * len(costs) + (history is not None)
+    fig, axes = plt.subplots(rows, 3, figsize=(10, 3.0 * len(costs) + 0.6 + 2.6 * (history is not None)),
+                             squeeze=False)
     grid = np.linspace(-4, 4, 200)
     for row, cost in enumerate(costs):
         s = statistics[cost]
@@ -153,6 +176,8 @@ def plot_residuals(path, statistics: dict, title: str = "", axis_names=("x", "y"
             hist.set_xlabel("whitened residual (clipped to ±4)", fontsize=7)
             for ax in (qq, hist):
                 ax.tick_params(labelsize=7)
+    if history is not None:
+        _loss_curve(fig, axes[-1], history)
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()

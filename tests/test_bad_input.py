@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 
 import jaxpush
-from jaxpush.calibration import fit_noise_scales, tracking_loss
 from jaxpush.params import MM
 from jaxpush.solvers.health import RELOCALISED, STATUSES, Recovery
 from jaxpush.solvers.window import window_step
@@ -162,25 +161,6 @@ def test_log_estimators_reject_misuse(log, call):
         name = "init" if call == "smooth" else "pose0"
         with pytest.raises(ValueError, match=rf"{name} must .*shape \(3,\)"):
             fn(meas, **{name: np.zeros(4)})
-
-
-def test_calibration_inputs_whose_axes_disagree(log):
-    run, params, _, _, _ = log
-    meas = jax.tree.map(lambda a: jnp.stack([a[:30], a[30:60]]), run.measurements)
-    truth = jnp.stack([run.truth[:30], run.truth[30:60]])
-    valid = jnp.ones((2, 30), bool)
-    with pytest.raises(ValueError, match=r"truth must have shape \(2, 30, 3\)"):
-        fit_noise_scales(meas, truth[:1], valid, run.shape, params, steps=0)
-    with pytest.raises(ValueError, match=r"truth must have shape \(2, 30, 3\)"):
-        fit_noise_scales(meas, truth[:, :29], valid, run.shape, params, steps=0)
-    with pytest.raises(ValueError, match=r"valid must have shape \(2, 30\)"):
-        fit_noise_scales(meas, truth, valid[:, :20], run.shape, params, steps=0)
-    with pytest.raises(ValueError, match="valid must be booleans"):
-        fit_noise_scales(meas, truth, jnp.ones((2, 30)), run.shape, params, steps=0)
-    with pytest.raises(ValueError, match=r"meas must have axes \(B, T\)"):
-        fit_noise_scales(run.measurements[:30], truth, valid, run.shape, params, steps=0)
-    with pytest.raises(ValueError, match=r"tracking_loss: truth must have shape \(30, 3\)"):
-        tracking_loss(params, run.measurements[:30], run.truth[:31], np.ones(30, bool), run.shape)
 
 
 def test_float64_turned_off_after_import_raises(log):

@@ -4,16 +4,18 @@
 from __future__ import annotations
 
 import dataclasses
+import time
 from pathlib import Path
 
 import numpy as np
 
 from jaxpush import params_file
+from jaxpush.calibration.end_to_end import MAX_STEPS, refine
 from jaxpush.calibration.likelihood import fit_motion, fit_noise_model, fit_vision, tag_pairs
 from jaxpush.calibration.residuals import BUCKET, check_labelled, group_by_shape, residuals_by_cost
 from jaxpush.params import Params
 
-METHODS = ("mle",)
+METHODS = ("mle", "e2e")
 MLE_COSTS = ("vision", "contact", "stationary", "motion")  # "initial" has one residual per log: kept
 
 
@@ -74,7 +76,7 @@ def default_base(runs) -> Params:
 
 
 def fit(runs, method: str = "mle", base: Params | None = None, *, costs=MLE_COSTS, camera: bool = True,
-        bucket: int = BUCKET) -> Calibration:
+        bucket: int = BUCKET, held_out=(), max_steps: int = MAX_STEPS, callback=None) -> Calibration:
     """Learn the noise models and the pressure constant from ``runs`` (labelled
     :class:`jaxpush.Run` s, any mix of shapes and lengths).
 
@@ -86,6 +88,13 @@ def fit(runs, method: str = "mle", base: Params | None = None, *, costs=MLE_COST
     keep ``base``'s models (without ``"motion"``, c is the polygon's: multiplier 1). The
     ``initial`` model (one residual per log) and every Huber threshold are kept from
     ``base`` (default: :func:`default_base`).
+
+    ``method="e2e"``: the maximum-likelihood fit, then refined end to end
+    (:func:`jaxpush.calibration.end_to_end.refine`): each cost's σ per axis, c (one factor
+    for every shape) and the camera correction tuned to the batch smoother's error against
+    the truth of ``runs``, by BFGS through the smoother's implicit gradients, at most
+    ``max_steps`` steps; ``held_out`` runs are scored at every step (the loss curve in
+    ``report["e2e"]["history"]``), not fitted; ``callback(entry)`` gets each step's entry.
     """
     if method not in METHODS:
         raise ValueError(f"fit: method must be one of {METHODS}; got {method!r}")
@@ -118,7 +127,34 @@ def fit(runs, method: str = "mle", base: Params | None = None, *, costs=MLE_COST
     else:
         constants, multiplier = {r.shape.name: float(r.shape.pressure_constant) for r in runs}, 1.0
     names = tuple(r.name or f"run {i}" for i, r in enumerate(runs))
-    return Calibration(base.replace(**fitted), constants, multiplier, method, names, report)
+    calibration = Calibration(base.replace(**fitted), constants, multiplier, "mle", names, report)
+    if method == "e2e":
+        calibration = refined(calibration, runs, held_out=held_out, max_steps=max_steps, callback=callback)
+    return calibration
+
+
+def refined(calibration: Calibration, runs, *, held_out=(), max_steps: int = MAX_STEPS, callback=None) -> Calibration:
+    """``calibration`` refined end to end on ``runs`` (:func:`jaxpush.calibration.end_to_end.refine`),
+    as a :class:`Calibration` with method ``"e2e"``; its report gains an ``"e2e"`` entry: the
+    loss history, the BFGS steps, the axis multipliers of each cost (σ divided by them), c's factor, the camera's
+    change, each refined cost's σ and the time taken (the other entries stay the
+    maximum-likelihood fit's)."""
+    start = time.perf_counter()
+    result = refine(runs, calibration, held_out=held_out, max_steps=max_steps, callback=callback)
+    theta = result.theta
+    factor = float(theta.pressure_multiplier())
+    base = theta.apply(calibration.base, calibration.base.pressure_constant).replace(
+        pressure_constant=calibration.base.pressure_constant)
+    report = {**calibration.report, "e2e": {
+        "history": result.history, "steps": result.steps, "converged": result.converged,
+        "compile_s": result.compile_s, "fit_s": time.perf_counter() - start,
+        "axis_multipliers": {c: np.asarray(v).tolist() for c, v in theta.axis_scales().items()},
+        "pressure_factor": factor,
+        "camera_change": (np.asarray(base.camera_correction) - np.asarray(calibration.base.camera_correction)).tolist(),
+        "held_out_logs": len(held_out),
+        "sigmas": {c: np.sqrt(np.diag(np.asarray(base.noise_model(c).covariance))).tolist() for c in theta.scales}}}
+    return Calibration(base, {k: v * factor for k, v in calibration.pressure_constants.items()},
+                       calibration.pressure_multiplier * factor, "e2e", calibration.logs, report)
 
 
 def _report(one) -> dict:

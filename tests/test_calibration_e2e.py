@@ -1,0 +1,126 @@
+"""End-to-end refinement (``jaxpush.calibration.end_to_end``): the unknowns, the loss over
+padded logs of different lengths, its implicit gradient against finite differences, and
+the refinement itself."""
+
+import dataclasses
+
+import jax
+import jax.flatten_util
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxpush
+from jaxpush.calibration import Calibration
+from jaxpush.calibration.calibrate import refined
+from jaxpush.calibration.end_to_end import (CAMERA_UNITS, SCALE_RANGE, Refinement, groups_of, mean_loss,
+                                            per_log_losses, refine)
+from helpers import short_log
+
+BUCKET = 60  # ticks: the two training logs (180 and 150 ticks) are padded to 180
+
+
+@pytest.fixture(scope="module")
+def runs():
+    """Two labelled rect1 logs of different lengths, and a third to hold out."""
+    out = []
+    for seed, ticks in ((0, 40), (1, 25), (2, 30)):
+        shape, log = short_log(seed=seed, num_pushes=2, push_ticks=ticks, gap_ticks=10)
+        radius = float(jaxpush.Params.default(shape).finger_radius)
+        out.append(jaxpush.Run(log.measurements, np.asarray(log.truth), np.asarray(log.t), shape, radius,
+                               name=f"sticking {seed}"))
+    return out
+
+
+@pytest.fixture(scope="module")
+def start(runs):
+    """The starting calibration: the default parameters (c the polygon's)."""
+    shape = runs[0].shape
+    return Calibration(runs[0].default_params(), {shape.name: float(shape.pressure_constant)}, 1.0, "mle")
+
+
+def _theta(seed=0, size=0.2):
+    rng = np.random.default_rng(seed)
+    return Refinement({c: jnp.asarray(rng.normal(0, size, 3)) for c in ("vision", "contact", "motion", "stationary")},
+                      jnp.asarray(rng.normal(0, size)), jnp.asarray(rng.normal(0, 1.0, 3)))
+
+
+def test_the_unknowns_scale_axes_and_move_c_and_the_camera(start):
+    base = start.base
+    for a, b in zip(jax.tree.leaves(Refinement.zeros().apply(base, base.pressure_constant)), jax.tree.leaves(base)):
+        np.testing.assert_array_equal(a, b)
+    theta = _theta()
+    p = theta.apply(base, 0.05)
+    bound = np.log(SCALE_RANGE)
+    for cost, u in theta.scales.items():
+        s = bound * np.tanh(np.asarray(u) / bound)
+        m = np.exp(s)  # each axis's σ divided by m, the correlations kept
+        expected = np.asarray(base.noise_model(cost).covariance) / np.outer(m, m)
+        np.testing.assert_allclose(p.noise_model(cost).covariance, expected, rtol=1e-10,
+                                   atol=1e-12 * np.abs(expected).max())
+        assert p.noise_model(cost).huber == base.noise_model(cost).huber
+    np.testing.assert_allclose(p.pressure_constant, 0.05 * np.exp(bound * np.tanh(float(theta.pressure) / bound)))
+    np.testing.assert_allclose(p.camera_correction, np.asarray(theta.camera) * CAMERA_UNITS)
+    huge = Refinement({"motion": jnp.full(3, 1e3)}, jnp.asarray(-1e3), jnp.zeros(3))
+    np.testing.assert_allclose(huge.axis_scales()["motion"], SCALE_RANGE, rtol=1e-12)  # bounded
+    np.testing.assert_allclose(huge.pressure_multiplier(), 1 / SCALE_RANGE, rtol=1e-12)
+
+
+def test_padding_is_left_out_of_each_logs_loss(runs, start):
+    """Each log's loss in the padded group equals its loss alone, unpadded."""
+    theta = _theta(1)
+    group = groups_of(runs[:2], start, BUCKET)
+    assert len(group) == 1 and group[0].truth.shape[1] == 180 and not np.asarray(group[0].valid[1]).all()
+    padded, converged = per_log_losses(theta, start.base, group[0])
+    assert np.asarray(converged).all()
+    alone, _ = per_log_losses(theta, start.base, groups_of(runs[1:2], start, len(runs[1]))[0])
+    # equal to the smoother's convergence: the two solves stop at slightly different iterates
+    np.testing.assert_allclose(padded[1], alone[0], rtol=1e-7)
+    assert abs(float(padded[1]) - float(padded[0])) > 1e-3 * float(padded[0])  # the two logs differ
+
+
+def test_the_implicit_gradient_of_the_loss_matches_finite_differences(runs, start):
+    groups = groups_of(runs[:2], start, BUCKET)
+    theta = _theta(2)
+    loss = lambda t: mean_loss(t, start.base, groups)[0]  # noqa: E731
+    value, grad = jax.value_and_grad(loss)(theta)
+    assert np.isfinite(value) and value > 0
+    flat, unravel = jax.flatten_util.ravel_pytree(theta)
+    g = np.asarray(jax.flatten_util.ravel_pytree(grad)[0])
+    eps = 1e-3  # log units: the loss is smooth on this scale; smaller steps meet the smoother's tolerance (1e-10)
+    checked = 0
+    for i in range(flat.size):
+        step = jnp.zeros_like(flat).at[i].set(eps)
+        fd = (float(loss(unravel(flat + step))) - float(loss(unravel(flat - step)))) / (2 * eps)
+        assert g[i] == pytest.approx(fd, rel=1e-3, abs=1e-5 * abs(float(value))), f"unknown {i}"
+        checked += abs(fd) > 1e-3 * abs(float(value))
+    assert checked >= 10  # most unknowns move the loss: the comparison is not of zeros
+
+
+def test_refinement_lowers_the_training_loss_and_is_a_calibration(runs, start, tmp_path):
+    seen = []
+    cal = refined(start, runs[:2], held_out=runs[2:], max_steps=4, callback=seen.append)
+    history = cal.report["e2e"]["history"]
+    assert seen == history and history[0]["step"] == 0 and history[0]["loss"] == pytest.approx(1.0)
+    assert all(e["held_out"] is not None and np.isfinite(e["held_out"]) for e in history)
+    assert history[-1]["loss"] < 0.9 * history[0]["loss"]
+    assert [e["loss"] for e in history] == sorted((e["loss"] for e in history), reverse=True)  # accepted steps
+    # the refined parameters give the final loss the history records
+    theta_loss = float(mean_loss(Refinement.zeros(), cal.base,
+                                 groups_of(runs[:2], cal, BUCKET))[0])
+    assert theta_loss == pytest.approx(history[-1]["loss_mm_deg"], rel=1e-6)
+    factor = cal.report["e2e"]["pressure_factor"]
+    assert cal.method == "e2e" and cal.pressure_constants["rect1"] == pytest.approx(
+        start.pressure_constants["rect1"] * factor)
+    loaded = Calibration.load(cal.save(tmp_path / "e2e.json"))
+    assert loaded.method == "e2e" and loaded.pressure_constants == cal.pressure_constants
+    np.testing.assert_array_equal(loaded.params(runs[0].shape).stationary.sqrt_info,
+                                  cal.params(runs[0].shape).stationary.sqrt_info)
+
+
+def test_refine_refuses_unlabelled_runs(runs, start):
+    unlabelled = dataclasses.replace(runs[0], truth=None)
+    with pytest.raises(ValueError, match="refine: run .* has no ground truth"):
+        refine([unlabelled], start)
+    with pytest.raises(ValueError, match="refine: no runs given"):
+        refine([], start)
