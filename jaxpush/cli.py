@@ -1,5 +1,7 @@
 """Command line: ``jaxpush demo`` simulates the standard procedure, runs every estimator on it and draws figures;
-``jaxpush simulate``, ``convert`` and ``estimate`` write and estimate MCAP logs (:mod:`jaxpush.log_commands`)."""
+``jaxpush simulate``, ``convert`` and ``estimate`` write and estimate MCAP logs (:mod:`jaxpush.log_commands`);
+``jaxpush calibrate-camera`` and ``detect`` calibrate a camera and find the tag in its frames
+(:mod:`jaxpush.vision_commands`)."""
 
 from __future__ import annotations
 
@@ -171,7 +173,7 @@ def main(argv=None) -> int:
     ``jaxpush: error: ...``, to stderr and raise ``SystemExit(2)``, before any simulation or
     estimation starts and without writing output files.
     """
-    from jaxpush import calibrate_command, log_commands, shapes
+    from jaxpush import calibrate_command, log_commands, shapes, vision_commands
     from jaxpush.costs.motion import MOTION_FORMS
     from jaxpush.sim import SURFACES
 
@@ -194,6 +196,7 @@ def main(argv=None) -> int:
                                                      "(default: Params.default for the shape)")
     log_commands.add_commands(sub, _int_at_least)
     calibrate_command.add_command(sub, _int_at_least)
+    vision_commands.add_commands(sub, _int_at_least)
     args = parser.parse_args(argv)
     if args.command == "demo":
         _check_demo_args(demo, args)
@@ -201,6 +204,9 @@ def main(argv=None) -> int:
     if args.command == "calibrate":
         calibrate_command.check(sub.choices["calibrate"], args)
         return calibrate_command.run(args)
+    if args.command in vision_commands.COMMANDS:
+        vision_commands.check(sub.choices[args.command], args)
+        return vision_commands.run(args)
     log_commands.check(sub.choices[args.command], args)
     return log_commands.run(args)
 

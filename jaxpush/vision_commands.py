@@ -1,0 +1,188 @@
+"""The command line's camera commands: ``jaxpush calibrate-camera`` (intrinsics from ChArUco
+board views, extrinsics from a tag on the table, to a camera file) and ``jaxpush detect``
+(tag poses in camera frames, to JSON or into an MCAP log). :mod:`jaxpush.cli` parses the
+arguments and calls :func:`add_commands`, :func:`check` and :func:`run`; OpenCV is imported
+only when one of these commands runs."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+COMMANDS = ("calibrate-camera", "detect")
+
+
+def _length(text):
+    """An argparse type: a finite length > 0 (m)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a length > 0 in metres; got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a length > 0 in metres; got {text!r}")
+    return value
+
+
+def _finite(text):
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number; got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be finite; got {text!r}")
+    return value
+
+
+def add_commands(sub, int_at_least) -> None:
+    """Add the two commands to the ``argparse`` sub-parsers ``sub``."""
+    cal = sub.add_parser("calibrate-camera", help="calibrate a camera from ChArUco board views and a tag lying on "
+                                                  "the table; write a camera file (JSON)")
+    cal.add_argument("images", nargs="+", help="views of the ChArUco board (at least 4, from several directions)")
+    cal.add_argument("--table-tag", required=True, help="an image, from the camera in place, of a 36h11 tag lying "
+                                                        "flat on the table")
+    cal.add_argument("--tag-size", type=_length, required=True, help="that tag's black square side (m)")
+    cal.add_argument("--tag-pose", type=_finite, nargs=3, default=(0.0, 0.0, 0.0), metavar=("X", "Y", "THETA"),
+                     help="that tag's planar pose in the world (m, m, rad; default: the origin)")
+    cal.add_argument("--tag-id", type=int_at_least(0), default=None, help="that tag's id (when several are seen)")
+    cal.add_argument("--board-squares", type=int_at_least(3), nargs=2, default=(7, 5), metavar=("COLUMNS", "ROWS"),
+                     help="the board's squares (default: 7 5)")
+    cal.add_argument("--square-size", type=_length, default=0.030, help="the board's square side (m; default 0.030)")
+    cal.add_argument("--marker-size", type=_length, default=0.022, help="the board's marker side (m; default 0.022)")
+    cal.add_argument("--board-dictionary", default="DICT_5X5_100", help="the board's ArUco dictionary "
+                                                                        "(default: %(default)s)")
+    cal.add_argument("--out", required=True, help="the camera file to write (JSON)")
+
+    det = sub.add_parser("detect", help="detect the object's tag in camera frames; write the tag poses (JSON) or "
+                                        "put them into an MCAP log")
+    det.add_argument("frames", nargs="+", help="the frames (image files), in capture order")
+    det.add_argument("--camera", required=True, help="the camera file (jaxpush calibrate-camera)")
+    det.add_argument("--tag-size", type=_length, required=True, help="the tag's black square side (m)")
+    det.add_argument("--tag-height", type=_length, required=True, help="the tag plane's height above the table (m)")
+    det.add_argument("--tag-id", type=int_at_least(0), default=None, help="the object's tag id (default: every tag; "
+                                                                          "with --into, the one tag seen)")
+    det.add_argument("--rate-hz", type=_length, default=30.0, help="frame rate: frame i is captured at T0 + i / "
+                                                                    "RATE (default: %(default)s)")
+    det.add_argument("--t0", type=_finite, default=0.0, help="capture time of the first frame (s, on the log's "
+                                                             "clock; default 0)")
+    det.add_argument("--latency", type=_finite, default=0.0, help="delay from capture to arrival (s; default 0)")
+    det.add_argument("--into", default=None, help="an MCAP log whose tag stream the detections replace (needs an "
+                                                  ".mcap output)")
+    det.add_argument("-o", "--output", required=True, help="the file to write: .json (detections per frame) or "
+                                                           ".mcap (with --into)")
+
+
+def check(parser, args) -> None:
+    """One-line usage errors (``parser.error``) before any work: missing input files, an
+    output that cannot be written, inconsistent options."""
+    inputs = list(args.images if args.command == "calibrate-camera" else args.frames)
+    inputs += [args.table_tag] if args.command == "calibrate-camera" else [args.camera]
+    if args.command == "detect" and args.into:
+        inputs.append(args.into)
+    for name in inputs:
+        if not Path(name).is_file():
+            parser.error(f"{name}: no such file")
+    output = Path(args.out if args.command == "calibrate-camera" else args.output)
+    if args.command == "detect":
+        if output.suffix not in (".json", ".mcap"):
+            parser.error(f"-o {output}: give a .json or .mcap file")
+        if (output.suffix == ".mcap") != bool(args.into):
+            parser.error("-o: an .mcap output needs --into LOG.mcap (the log whose tag stream is replaced), and "
+                         "--into an .mcap output")
+        if args.into and Path(args.into).resolve() == output.resolve():
+            parser.error(f"-o {output}: the output would overwrite the input")
+        if args.latency < 0:
+            parser.error(f"--latency: must be >= 0; got {args.latency!r}")
+    if output.is_dir():
+        parser.error(f"{output}: is a folder; give a file name")
+    if not output.parent.exists() and str(output.parent) not in ("", "."):
+        parser.error(f"{output}: the folder {str(output.parent)!r} does not exist")
+
+
+def run(args) -> int:
+    """Run the parsed command; data errors print one line and return 2."""
+    from jaxpush.log_commands import with_one_line_errors
+
+    return with_one_line_errors(_calibrate if args.command == "calibrate-camera" else _detect, args)
+
+
+def _calibrate(args) -> int:
+    from jaxpush.vision import Camera, CharucoBoard, calibrate_intrinsics, extrinsics_from_table_tag
+
+    board = CharucoBoard(tuple(args.board_squares), args.square_size, args.marker_size, args.board_dictionary)
+    result = calibrate_intrinsics(args.images, board)
+    for reason in result.skipped.values():
+        print(f"skipped {reason}")
+    K = result.K
+    print(f"intrinsics from {len(result.used)} views: fx {K[0, 0]:.1f} px, fy {K[1, 1]:.1f} px, principal point "
+          f"({K[0, 2]:.1f}, {K[1, 2]:.1f}) px, distortion {', '.join(f'{d:.4g}' for d in result.distortion)}; "
+          f"RMS reprojection error {result.rms_px:.3f} px")
+    T = extrinsics_from_table_tag(args.table_tag, K, result.distortion, args.tag_size, args.tag_pose,
+                                  tag_id=args.tag_id)
+    camera = Camera(K, result.distortion, T, result.width, result.height)
+    x, y, z = camera.position
+    tilt = math.degrees(math.acos(max(-1.0, min(1.0, -T[2, 2]))))
+    print(f"camera at ({x:.3f}, {y:.3f}, {z:.3f}) m, its axis {tilt:.1f} deg from straight down")
+    path = camera.save(args.out, rms_px=result.rms_px, views=[str(args.images[i]) for i in result.used],
+                       per_view_rms_px=list(result.per_view_rms_px), table_tag=str(args.table_tag),
+                       table_tag_size_m=args.tag_size, table_tag_pose=list(args.tag_pose),
+                       board=dict(squares=list(board.squares), square_size_m=board.square_size,
+                                  marker_size_m=board.marker_size, dictionary=board.dictionary))
+    print(f"written to {path}")
+    return 0
+
+
+def _detect(args) -> int:
+    from jaxpush.vision import Camera, detect
+
+    camera = Camera.load(args.camera)
+    frames = []
+    for i, name in enumerate(args.frames):
+        t = args.t0 + i / args.rate_hz
+        frames.append((t, name, detect(name, camera, tag_size=args.tag_size, tag_height=args.tag_height,
+                                       tag_id=args.tag_id)))
+    seen = sum(bool(d) for _, _, d in frames)
+    print(f"{len(frames)} frames, a tag in {seen}")
+    if args.into:
+        path = _into_log(args, frames)
+    else:
+        path = Path(args.output)
+        path.write_text(json.dumps({
+            "format": "jaxpush.tag_detections", "camera": str(args.camera),
+            "units": {"t_capture": "s", "corners": "px", "pose": "m, m, rad (world; theta: the tag's x axis)",
+                      "covariance": "of (x, y, theta): m^2, m rad, rad^2"},
+            "tag_size_m": args.tag_size, "tag_height_m": args.tag_height, "rate_hz": args.rate_hz,
+            "frames": [{"file": str(name), "t_capture": t, "t_arrival": t + args.latency,
+                        "detections": [{"id": d.id, "corners": d.corners.tolist(), "pose": d.pose.tolist(),
+                                        "covariance": d.covariance.tolist(), "residual_m": d.residual}
+                                       for d in dets]} for t, name, dets in frames]}, indent=1) + "\n")
+    print(f"written to {path}")
+    return 0
+
+
+def _into_log(args, frames) -> Path:
+    """Write the log ``args.into`` with its tag stream replaced by the detections to ``args.output``."""
+    import dataclasses
+
+    import numpy as np
+
+    from jaxpush.io import mcap
+    from jaxpush.streams import TickSettings, assemble
+    from jaxpush.vision import to_tag_samples
+
+    ids = sorted({d.id for _, _, dets in frames for d in dets})
+    tag_id = args.tag_id
+    if tag_id is None:
+        if len(ids) > 1:
+            raise ValueError(f"the frames show several tags ({', '.join(map(str, ids))}); pass --tag-id")
+        tag_id = ids[0] if ids else 0
+    tags = to_tag_samples([(t, dets) for t, _, dets in frames], tag_id, args.latency)
+    run = mcap.read(args.into)
+    ticks = run.settings["ticks"]
+    settings = TickSettings(ticks["rate_hz"], ticks["tags"], ticks["max_tag_delay_s"], ticks["contact_threshold"])
+    streams = dataclasses.replace(run.streams, tags=tags)
+    again = assemble(streams, settings, t_start=ticks["t0"], t_end=ticks["t0"] + float(run.t[-1]))
+    print(f"{args.into}: its tag stream replaced by {len(tags)} frames of tag {tag_id} "
+          f"(delivered on {np.mean(np.asarray(again.measurements.vision_valid)):.0%} of its ticks)")
+    return mcap.write(args.output, again)
