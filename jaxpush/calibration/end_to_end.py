@@ -153,35 +153,57 @@ def mean_loss(theta: Refinement, base: Params, groups) -> tuple[jax.Array, jax.A
     return jnp.mean(losses), jnp.sum(~converged)
 
 
-def relative_objective(base: Params, groups):
-    """``f(z, (a, loss0)) -> (L(a·z) / loss0, logs without a gradient)``: the loss of the
-    unknowns ``θ = a·z`` (``a`` () a preconditioning scale), relative to ``loss0`` (), as
-    optimistix calls it.
+def _value_and_grad(z, a, loss0, base, groups):
+    def relative(z):
+        loss, not_converged = mean_loss(jax.tree.map(lambda v: a * v, z), base, groups)
+        return loss / loss0, not_converged.astype(jnp.float64)
+
+    return jax.value_and_grad(relative, has_aux=True)(z)
+
+
+@jax.custom_jvp
+def _relative_loss(z, a, loss0, base, groups):
+    return _value_and_grad(z, a, loss0, base, groups)[0]
+
+
+@_relative_loss.defjvp
+def _relative_loss_jvp(primals, tangents):
+    (value, aux), grad = _value_and_grad(*primals)
+    slope = sum(jnp.vdot(g, d) for g, d in zip(jax.tree.leaves(grad), jax.tree.leaves(tangents[0])))
+    return (value, aux), (slope, jnp.zeros_like(aux))
+
+
+def relative_objective(z, args):
+    """``(L(a·z) / loss0, logs without a gradient)`` for ``args = (a, loss0, base, groups)``:
+    the loss of the unknowns ``θ = a·z`` (``a`` () a preconditioning scale) with the
+    parameters ``base`` over the :class:`Group` s ``groups``, relative to ``loss0`` (), as
+    optimistix calls it. Everything is an argument, so the compiled BFGS step serves every
+    refinement with the same shapes and lengths.
 
     optimistix linearises its objective (forward mode), which the smoother's reverse-only
-    implicit gradient does not allow; so ``f`` is a ``custom_jvp`` whose derivative in ``z``
-    is ``∇_z f · dz``, the gradient by reverse mode. ``a`` and ``loss0`` are constants of
-    the solve (no derivative)."""
+    implicit gradient does not allow; so the loss is a ``custom_jvp`` whose derivative in
+    ``z`` is ``∇_z · dz`` with the gradient by reverse mode. The other arguments are
+    constants of the solve: their derivative is not defined (zero)."""
+    return _relative_loss(z, *args)
 
-    def value_and_grad(z, a, loss0):
-        def relative(z):
-            loss, not_converged = mean_loss(jax.tree.map(lambda v: a * v, z), base, groups)
-            return loss / loss0, not_converged.astype(jnp.float64)
 
-        return jax.value_and_grad(relative, has_aux=True)(z)
+_SOLVER = optx.BFGS(rtol=TOLERANCE, atol=TOLERANCE)
+_SCALAR = jax.ShapeDtypeStruct((), jnp.float64)
 
-    @jax.custom_jvp
-    def f(z, a, loss0):
-        return value_and_grad(z, a, loss0)[0]
 
-    @f.defjvp
-    def f_jvp(primals, tangents):
-        z, a, loss0 = primals
-        (value, aux), grad = value_and_grad(z, a, loss0)
-        slope = sum(jnp.vdot(g, d) for g, d in zip(jax.tree.leaves(grad), jax.tree.leaves(tangents[0])))
-        return (value, aux), (slope, jnp.zeros_like(aux))
+@eqx.filter_jit
+def _init(z, args):
+    return _SOLVER.init(relative_objective, z, args, {}, _SCALAR, _SCALAR, frozenset())
 
-    return lambda z, args: f(z, *args)
+
+@eqx.filter_jit
+def _step(z, state, args):
+    return _SOLVER.step(relative_objective, z, args, {}, state, frozenset())
+
+
+@eqx.filter_jit
+def _terminate(z, state, args):
+    return _SOLVER.terminate(relative_objective, z, args, {}, state, frozenset())
 
 
 class RefinementResult(NamedTuple):
@@ -219,31 +241,22 @@ def refine(runs, calibration, *, held_out=(), max_steps: int = MAX_STEPS, bucket
     held_out = check_labelled(held_out, "refine") if len(held_out) else []
     base = calibration.base
     train, test = groups_of(runs, calibration, bucket), groups_of(held_out, calibration, bucket) if held_out else []
-    fn = relative_objective(base, train)
-    solver = optx.BFGS(rtol=TOLERANCE, atol=TOLERANCE)
-    scalar = jax.ShapeDtypeStruct((), jnp.float64)
     z0 = Refinement.zeros()
-
-    def init(args):
-        return solver.init(fn, z0, args, {}, scalar, scalar, frozenset())
-
-    step = eqx.filter_jit(lambda z, state, args: solver.step(fn, z, args, {}, state, frozenset()))
-    terminate = eqx.filter_jit(lambda z, state, args: solver.terminate(fn, z, args, {}, state, frozenset()))
     start = time.perf_counter()
-    unit = (jnp.ones(()), jnp.ones(()))
-    _, first, _ = step(z0, init(unit), unit)  # evaluates the loss and its gradient at the start
+    unit = (jnp.ones(()), jnp.ones(()), base, train)
+    _, first, _ = _step(z0, _init(z0, unit), unit)  # evaluates the loss and its gradient at the start
     compile_s = time.perf_counter() - start
     loss0 = float(first.f_info.f)
     largest = max(float(jnp.max(jnp.abs(g))) for g in jax.tree.leaves(first.f_info.grad))
     if not (np.isfinite(loss0) and loss0 > 0 and np.isfinite(largest)):
         raise FloatingPointError(f"refine: the loss at the start is {loss0} with a gradient of max norm {largest}; "
                                  f"the batch smoother fails on these logs")
-    args = (jnp.asarray(np.sqrt(FIRST_STEP * loss0 / max(largest, 1e-12))), jnp.asarray(loss0))
-    state, z, theta = init(args), z0, z0
+    args = (jnp.asarray(np.sqrt(FIRST_STEP * loss0 / max(largest, 1e-12))), jnp.asarray(loss0), base, train)
+    state, z, theta = _init(z0, args), z0, z0
     history, best, best_loss, done, k = [], z0, np.inf, False, 0
     for k in range(max_steps + 1):  # step 0 evaluates the start
         z_before = z
-        z, state, _ = step(z, state, args)
+        z, state, _ = _step(z, state, args)
         moved = any(bool(jnp.any(a != b)) for a, b in zip(jax.tree.leaves(z), jax.tree.leaves(z_before)))
         if moved or k == 0:
             theta = jax.tree.map(lambda v: args[0] * v, z)
@@ -256,7 +269,7 @@ def refine(runs, calibration, *, held_out=(), max_steps: int = MAX_STEPS, bucket
                 callback(entry)
             if loss < best_loss:
                 best, best_loss = theta, loss
-        done = k > 0 and bool(terminate(z, state, args)[0])
+        done = k > 0 and bool(_terminate(z, state, args)[0])
         if done:
             break
     return RefinementResult(best, history, k, done, compile_s)
