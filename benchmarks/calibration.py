@@ -1,5 +1,6 @@
-"""Maximum-likelihood calibration (``jaxpush.calibration.fit(runs, method="mle")``): recovery
-on simulation, accuracy from it, real logs, and its cost.
+"""Calibration (``jaxpush.calibration.fit``): maximum likelihood (``method="mle"``) and its
+end-to-end refinement (``method="e2e"``): recovery on simulation, accuracy from them, real
+logs, and their cost.
 
 1. **Recovery on simulation.** ``--train`` labelled standard-procedure logs of rect1/plywood
    (seeds 0..), one fit: the fitted tag σ and correlations beside the simulator's per-frame
@@ -17,7 +18,11 @@ on simulation, accuracy from it, real logs, and its cost.
    for three tag draws (targets on the held-out files: rotation no worse
    than the tag's, translation ≤ 0.6× the tag's). Then a model fitted on two shapes is
    tested on the third, whose c comes from the shared multiplier.
-4. **Cost.** The wall time of each fit (target for the real-data fit: under 5 minutes).
+   Each fit is also refined end to end (the batch smoother's error on the training logs,
+   the held-out loss recorded at every step), and both smoothers are scored with it.
+4. **Cost.** The wall time of each fit (target for the real-data fit: under 5 minutes);
+   the vmapped batch smoother's throughput (log-ticks per second) and the time of its
+   implicit gradient against the forward solve (target: ≤ 2).
 
 Usage: ``python benchmarks/calibration.py [--quick]``; writes
 ``benchmarks/results/calibration.json`` (``--quick``: fewer logs, ``calibration_quick.json``).
@@ -29,12 +34,16 @@ import argparse
 import time
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 import jaxpush
 import jaxpush.io as jio
-from jaxpush.calibration import fit, residual_statistics
+from jaxpush import plots
+from jaxpush.calibration import Calibration, Refinement, fit, residual_statistics
+from jaxpush.calibration.calibrate import refined
+from jaxpush.calibration.end_to_end import groups_of, mean_loss
 from jaxpush.calibration.scoring import window_errors
 from jaxpush.evaluation import write_result
 from jaxpush.sim.objects import ModelSettings
@@ -49,13 +58,27 @@ def _default_for(base):
     return lambda shape: base.replace(pressure_constant=float(shape.pressure_constant))
 
 
-def _sets(base, cal, camera_only) -> dict:
-    """The parameter sets compared: the default; the calibrated; the calibrated with the
-    default stationary prior (how much of the difference is that prior's); only the vision
-    model and the camera correction fitted (``camera_only``, the rest default)."""
+def _sets(base, cal, camera_only, e2e) -> dict:
+    """The parameter sets compared: the default; the maximum-likelihood fit ("calibrated");
+    it with the default stationary prior (how much of the difference is that prior's); only
+    the vision model and the camera correction fitted (``camera_only``, the rest default);
+    the end-to-end refinement of the maximum-likelihood fit (``e2e``)."""
     return {"default": _default_for(base), "calibrated": cal.params,
             "calibrated, default S": lambda shape: cal.params(shape).replace(stationary=base.stationary),
-            "vision + camera only": camera_only.params}
+            "vision + camera only": camera_only.params, "e2e": e2e.params}
+
+
+def _refine(cal, train, test, label):
+    """The end-to-end refinement of ``cal`` on ``train``, ``test`` scored at every step; prints the loss curve."""
+    start = time.perf_counter()
+    e2e = refined(cal, train, held_out=test)
+    entry = e2e.report["e2e"]
+    curve = ", ".join(f"{e['loss_mm_deg']:.3g}/{e['held_out']:.3g}" for e in entry["history"][:: max(1, len(
+        entry["history"]) // 8)])
+    print(f"  {label}: e2e refinement in {time.perf_counter() - start:.1f} s ({entry['steps']} BFGS steps, "
+          f"{'converged' if entry['converged'] else 'step limit'}, compile {entry['compile_s']:.1f} s); loss "
+          f"train/held-out (mm² + deg²) {curve}; c × {entry['pressure_factor']:.3f}", flush=True)
+    return e2e, {"fit_s": time.perf_counter() - start, **entry}
 
 
 def _table(rows: dict) -> dict:
@@ -94,9 +117,10 @@ def simulation(train: int, test: int) -> dict:
           f"{np.round(np.array(tag.bias_sigmas) * [1e3, 1e3, 180 / np.pi], 2)}")
     stats = residual_statistics(runs, cal.params)
     base = runs[0].default_params()
-    print(f"  window 200 on {test} held-out seeds (1000..):", flush=True)
     held = [jaxpush.sim.standard_procedure("rect1", "plywood", seed=1000 + s) for s in range(test)]
-    table = _table(window_errors(held, _sets(base, cal, camera_only)))
+    e2e, e2e_report = _refine(cal, runs, held, "simulation")
+    print(f"  window 200 (and batch) on {test} held-out seeds (1000..):", flush=True)
+    table = _table(window_errors(held, _sets(base, cal, camera_only, e2e), batch=True))
     return {"train_logs": train, "test_logs": test, "fit_s": fit_s, "report": cal.report,
             "pressure_constant": {"fitted_m": c, "true_m": true_c, "relative_error": c / true_c - 1,
                                   "multiplier": cal.pressure_multiplier, "true_multiplier": ModelSettings().c_scale},
@@ -111,7 +135,7 @@ def simulation(train: int, test: int) -> dict:
                               "residual_mean": stats[cost].mean.tolist(),
                               "excess_kurtosis": stats[cost].excess_kurtosis.tolist()}
                        for cost in ("vision", "contact", "motion", "stationary")},
-            "window200_held_out": table}
+            "e2e": e2e_report, "window200_held_out": table}
 
 
 def real(draws: int, shapes) -> dict:
@@ -129,13 +153,15 @@ def real(draws: int, shapes) -> dict:
         print(f"real, tag draw {draw}: fit on {len(train)} files in {fit_s:.1f} s; c "
               + ", ".join(f"{k} {v * 1e3:.1f} mm" for k, v in cal.pressure_constants.items())
               + f"; multiplier {cal.pressure_multiplier:.3f}", flush=True)
+        e2e, e2e_report = _refine(cal, train, test, f"draw {draw}")
         base = train[0].default_params()
         entry = {"fit_s": fit_s, "train_files": len(train), "test_files": len(test), "report": cal.report,
-                 "pressure_constants": cal.pressure_constants, "multiplier": cal.pressure_multiplier, "shapes": {}}
+                 "pressure_constants": cal.pressure_constants, "multiplier": cal.pressure_multiplier,
+                 "e2e": e2e_report, "shapes": {}}
         for shape in shapes:
             group = [r for r in test if r.shape.name == shape]
             print(f"  {shape}, {len(group)} held-out files:")
-            entry["shapes"][shape] = _table(window_errors(group, _sets(base, cal, camera_only)))
+            entry["shapes"][shape] = _table(window_errors(group, _sets(base, cal, camera_only, e2e), batch=True))
         out["draws"][draw] = entry
     for held_shape in shapes:
         others = [s for s in shapes if s != held_shape]
@@ -143,11 +169,48 @@ def real(draws: int, shapes) -> dict:
         test = [jio.read_mitpush(f, vision_seed=500 + i) for i, f in enumerate(files[held_shape][1::2])]
         cal = fit(train)
         camera_only = fit(train, costs=("vision",))
+        e2e, e2e_report = _refine(cal, train, test, f"transfer to {held_shape}")
         base = train[0].default_params()
         print(f"transfer: fitted on {', '.join(others)}, tested on {held_shape} (c = {cal.pressure_multiplier:.3f} "
-              f"x the polygon's):")
+              f"x the polygon's; e2e {e2e.pressure_multiplier:.3f}):")
         out["transfer"][held_shape] = {"fitted_on": others, "multiplier": cal.pressure_multiplier,
-                                       "table": _table(window_errors(test, _sets(base, cal, camera_only)))}
+                                       "e2e_multiplier": e2e.pressure_multiplier, "e2e": e2e_report,
+                                       "table": _table(window_errors(test, _sets(base, cal, camera_only, e2e),
+                                                                     batch=True))}
+    return out
+
+
+def throughput(logs: int, repeats: int) -> dict:
+    """The vmapped batch smoother over ``logs`` standard-procedure logs (one compile): its
+    throughput in log-ticks per second, and the time of the loss with its implicit
+    gradient against the loss alone (target: ratio ≤ 2). Medians over ``repeats`` calls."""
+    runs = [jaxpush.sim.standard_procedure("rect1", "plywood", seed=s) for s in range(logs)]
+    shape = runs[0].shape
+    start = Calibration(runs[0].default_params(), {shape.name: float(shape.pressure_constant)}, 1.0, "default")
+    groups = groups_of(runs, start, 200)
+    theta = Refinement.zeros()
+    forward = jax.jit(lambda t: mean_loss(t, start.base, groups)[0])
+    gradient = jax.jit(jax.value_and_grad(lambda t: mean_loss(t, start.base, groups)[0]))
+
+    def median_s(f):
+        jax.block_until_ready(f(theta))  # compile
+        times = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            jax.block_until_ready(f(theta))
+            times.append(time.perf_counter() - t)
+        return float(np.median(times)), times
+
+    forward_s, forward_all = median_s(forward)
+    gradient_s, gradient_all = median_s(gradient)
+    ticks = sum(len(r) for r in runs)
+    out = {"logs": logs, "log_ticks": ticks, "padded_ticks": int(groups[0].truth.shape[0] * groups[0].truth.shape[1]),
+           "device": str(jax.devices()[0]), "forward_median_s": forward_s, "gradient_median_s": gradient_s,
+           "forward_s": forward_all, "gradient_s": gradient_all, "log_ticks_per_s": ticks / forward_s,
+           "gradient_to_forward": gradient_s / forward_s}
+    print(f"throughput ({out['device']}): vmapped batch smoother over {logs} logs, {ticks} log-ticks: "
+          f"{forward_s:.3f} s ({ticks / forward_s:,.0f} log-ticks/s); with the implicit gradient {gradient_s:.3f} s, "
+          f"ratio {gradient_s / forward_s:.2f} (target ≤ 2)", flush=True)
     return out
 
 
@@ -156,13 +219,22 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="4 training and 2 test simulations, one tag draw")
     args = ap.parse_args(argv)
     start = time.perf_counter()
-    result = {"quick": args.quick, "method": "mle",
-              "note": "MIT tag channel synthesised from motion capture (camera seed 0 for every file); "
-                      "end-to-end refinement not built yet"}
+    result = {"quick": args.quick, "method": "mle, then e2e",
+              "note": "MIT tag channel synthesised from motion capture (camera seed 0 for every file)"}
+    result["throughput"] = throughput(2 if args.quick else 4, 3 if args.quick else 5)
     result["simulation"] = simulation(4 if args.quick else 20, 2 if args.quick else 5)
     result["real"] = real(1 if args.quick else 3, REAL_SHAPES)
     path = write_result(RESULTS, "calibration", args.quick, result, start)
-    print(f"results in {path}")
+    print(f"results in {path}; loss curves in {loss_figure(result, args.quick)}")
+
+
+def loss_figure(result: dict, quick: bool) -> Path:
+    """The end-to-end refinements' loss curves (training and held-out) in one figure."""
+    curves = {"simulation": result["simulation"]["e2e"]["history"]}
+    curves.update({f"MIT, tag draw {d}": e["e2e"]["history"] for d, e in result["real"]["draws"].items()})
+    curves.update({f"MIT, fit on two, test on {s}": e["e2e"]["history"] for s, e in result["real"]["transfer"].items()})
+    return plots.plot_loss_curves(RESULTS / f"calibration_loss{'_quick' if quick else ''}.png", curves,
+                                  "end-to-end refinement of the maximum-likelihood fit: batch smoother's error")
 
 
 if __name__ == "__main__":

@@ -125,12 +125,17 @@ def _runs(mask):
 
 
 def _loss_curve(fig, row, history) -> None:
-    """The training (and held-out) loss of each history entry against its BFGS step, on one
-    axes spanning the figure's last ``row`` of axes."""
+    """:func:`loss_curve` on one axes spanning the figure's last ``row`` of axes."""
     grid = row[0].get_gridspec()
     for ax in row:
         ax.remove()
     ax = fig.add_subplot(grid[-1, :])
+    loss_curve(ax, history, "end-to-end refinement: loss curve")
+
+
+def loss_curve(ax, history, title: str = "") -> None:
+    """An end-to-end refinement's loss (its report's ``"history"``): the training and, where
+    recorded, the held-out loss (mm² + deg² per tick) against the BFGS step, log scale."""
     steps = [e["step"] for e in history]
     ax.plot(steps, [e["loss_mm_deg"] for e in history], "o-", ms=3, label="training logs")
     if history and history[0].get("held_out") is not None:
@@ -138,9 +143,29 @@ def _loss_curve(fig, row, history) -> None:
     ax.set_yscale("log")
     ax.set_xlabel("BFGS step", fontsize=8)
     ax.set_ylabel("batch smoother error\n(mm² + deg² per tick)", fontsize=8)
-    ax.set_title("end-to-end refinement: loss curve", fontsize=9)
+    if title:
+        ax.set_title(title, fontsize=9)
     ax.tick_params(labelsize=7)
     ax.legend(fontsize=7)
+
+
+def plot_loss_curves(path, curves: dict, title: str = ""):
+    """One :func:`loss_curve` per entry of ``curves`` (``{label: history}``), side by side."""
+    plt = _pyplot()
+    n = len(curves)
+    cols = min(n, 4)
+    rows = -(-n // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.4 * cols, 2.8 * rows), squeeze=False)
+    for ax, (label, history) in zip(axes.flat, curves.items()):
+        loss_curve(ax, history, label)
+    for ax in list(axes.flat)[n:]:
+        ax.set_axis_off()
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def plot_residuals(path, statistics: dict, title: str = "", axis_names=("x", "y", "θ"), history=None):
