@@ -1,6 +1,9 @@
 """The command line's camera commands: ``jaxpush calibrate-camera`` (intrinsics from ChArUco
 board views, extrinsics from a tag on the table, to a camera file) and ``jaxpush detect``
-(tag poses in camera frames, to JSON or into an MCAP log). :mod:`jaxpush.cli` parses the
+(tag poses in camera frames, image files or the frames of video files, to JSON or into an
+MCAP log: ``--into LOG.mcap -o OUT.mcap`` writes LOG with its tag stream replaced by the
+detections, everything else of it, its masks included, kept, and what made the stream
+recorded under ``run.settings["tag_source"]``). :mod:`jaxpush.cli` parses the
 arguments and calls :func:`add_commands`, :func:`check` and :func:`run`; OpenCV is imported
 only when one of these commands runs."""
 
@@ -56,7 +59,8 @@ def add_commands(sub, int_at_least) -> None:
 
     det = sub.add_parser("detect", help="detect the object's tag in camera frames; write the tag poses (JSON) or "
                                         "put them into an MCAP log")
-    det.add_argument("frames", nargs="+", help="the frames (image files), in capture order")
+    det.add_argument("frames", nargs="+", help="the frames, in capture order: image files, or video files "
+                                               "(.avi, .mp4, ...: each gives its frames in order)")
     det.add_argument("--camera", required=True, help="the camera file (jaxpush calibrate-camera)")
     det.add_argument("--tag-size", type=_length, required=True, help="the tag's black square side (m)")
     det.add_argument("--tag-height", type=_length, required=True, help="the tag plane's height above the table (m)")
@@ -135,13 +139,17 @@ def _calibrate(args) -> int:
 
 def _detect(args) -> int:
     from jaxpush.vision import Camera, detect
+    from jaxpush.vision._image import frame_sources
 
     camera = Camera.load(args.camera)
     frames = []
-    for i, name in enumerate(args.frames):
+    for i, (name, frame) in enumerate(frame_sources(args.frames)):
         t = args.t0 + i / args.rate_hz
-        frames.append((t, name, detect(name, camera, tag_size=args.tag_size, tag_height=args.tag_height,
-                                       tag_id=args.tag_id)))
+        try:
+            found = detect(frame, camera, tag_size=args.tag_size, tag_height=args.tag_height, tag_id=args.tag_id)
+        except ValueError as error:
+            raise ValueError(str(error) if str(error).startswith(name) else f"{name}: {error}") from None
+        frames.append((t, name, found))
     seen = sum(bool(d) for _, _, d in frames)
     print(f"{len(frames)} frames, a tag in {seen}")
     if args.into:
@@ -168,6 +176,7 @@ def _into_log(args, frames) -> Path:
     import numpy as np
 
     from jaxpush.io import mcap
+    from jaxpush.measurements import Measurements
     from jaxpush.streams import TickSettings, assemble
     from jaxpush.vision import to_tag_samples
 
@@ -181,8 +190,16 @@ def _into_log(args, frames) -> Path:
     run = mcap.read(args.into)
     ticks = run.settings["ticks"]
     settings = TickSettings(ticks["rate_hz"], ticks["tags"], ticks["max_tag_delay_s"], ticks["contact_threshold"])
-    streams = dataclasses.replace(run.streams, tags=tags)
+    source = {"by": "jaxpush detect", "camera": str(args.camera), "tag_id": int(tag_id), "frames": len(frames),
+              "frames_with_tag": len(tags), "first_frame": str(frames[0][1]) if frames else None,
+              "t0_s": args.t0, "rate_hz": args.rate_hz, "latency_s": args.latency, "tag_size_m": args.tag_size,
+              "tag_height_m": args.tag_height, "replaced_in": str(args.into)}
+    streams = dataclasses.replace(run.streams, tags=tags, settings={**run.streams.settings, "tag_source": source})
     again = assemble(streams, settings, t_start=ticks["t0"], t_end=ticks["t0"] + float(run.t[-1]))
+    # keep what the input log masked on its ticks (zeroed forces, contact flags): only the tag changes
+    m, kept = again.measurements, run.measurements
+    again = dataclasses.replace(again, measurements=Measurements(m.vision_pose, m.vision_valid, kept.finger_pos,
+                                                                 kept.finger_force, kept.contact))
     print(f"{args.into}: its tag stream replaced by {len(tags)} frames of tag {tag_id} "
           f"(delivered on {np.mean(np.asarray(again.measurements.vision_valid)):.0%} of its ticks)")
     return mcap.write(args.output, again)

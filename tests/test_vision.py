@@ -12,6 +12,7 @@ pose 7 mm; a wrong sign or axis of θ errs by tens of degrees at random angles).
 from __future__ import annotations
 
 import ast
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -413,3 +414,273 @@ def test_calibrate_camera_and_detect_commands(tmp_path, capsys):
         main(["detect", str(tmp_path / "absent.png"), "--camera", str(out), "--tag-size", "0.04",
               "--tag-height", "0.01", "-o", str(tags_json)])
     assert stop.value.code == 2 and "absent.png: no such file" in capsys.readouterr().err
+
+
+# --- detect into a log, video frames -----------------------------------------------------
+
+def _logged_run(tmp_path):
+    """A short simulated log written to MCAP, with finger 0's force masked (zeroed) on ticks
+    100-149, and the run read back from it."""
+    from jaxpush.io import mcap
+    from jaxpush.measurements import Measurements
+    from jaxpush.sim import random_pushes
+
+    plain = mcap.read(mcap.write(tmp_path / "plain.mcap", random_pushes("rect1", seed=3, num_pushes=1)))
+    m = plain.measurements
+    force = np.asarray(m.finger_force).copy()
+    force[100:150, 0] = 0.0
+    masked = dataclasses.replace(plain, measurements=Measurements(m.vision_pose, m.vision_valid, m.finger_pos, force))
+    path = mcap.write(tmp_path / "log.mcap", masked)
+    source = mcap.read(path)
+    assert np.all(np.asarray(source.measurements.finger_force)[100:150, 0] == 0.0)
+    return path, source
+
+
+def _frames_of(run, camera, times, hide=()):
+    """Frames (grey uint8) of the run's true poses at ``times`` (s, the log's clock), a finger
+    over the tag in the frames whose index is in ``hide``; and the true poses (N, 3)."""
+    from jaxpush.resample import interpolate_poses
+
+    t0 = run.settings["ticks"]["t0"]
+    poses = interpolate_poses(np.asarray(times) - t0, run.t, run.truth)
+    frames = []
+    for i, pose in enumerate(poses):
+        fingers = [Occluder.disc(pose[:2], 0.012, z_high=0.1)] if i in hide else []
+        frames.append(render_tag_scene(camera, pose, run.shape, tag_id=3, tag_size=TAG, tag_height=HEIGHT,
+                                       occluders=fingers, rng=np.random.default_rng(i)))
+    return frames, poses
+
+
+def _check_tag_stream(out_path, source, times, poses, seen, latency):
+    """The log at ``out_path`` holds ``source``'s fingers and truth and, as its tag stream, the
+    frames ``seen`` (indices into ``times``/``poses``) captured at ``times`` and arriving
+    ``latency`` s later, at their poses (within the detection tolerance)."""
+    from mcap.reader import make_reader
+
+    from jaxpush.io import mcap
+
+    out = mcap.read(out_path)
+    tags = out.streams.tags
+    assert len(tags) == len(seen)
+    np.testing.assert_allclose(tags.t_capture, np.asarray(times)[seen], atol=1e-9)
+    np.testing.assert_allclose(tags.t_arrival - tags.t_capture, latency, atol=1e-9)
+    assert np.hypot(*(tags.pose[:, :2] - poses[seen, :2]).T).max() < POS_TOL
+    assert np.abs(_wrap(tags.pose[:, 2] - poses[seen, 2])).max() < ANGLE_TOL
+    # the ticks: one frame on the tick nearest each capture, the rest of the log as it was
+    assert int(np.sum(np.asarray(out.measurements.vision_valid))) == len(seen)
+    for name in ("finger_pos", "finger_force"):
+        np.testing.assert_array_equal(np.asarray(getattr(out.measurements, name)),
+                                      np.asarray(getattr(source.measurements, name)))
+    np.testing.assert_array_equal(out.truth, source.truth)
+    assert out.settings["tag_source"]["frames"] == len(times)
+    # what the file holds, read with the mcap library itself: /tag log time = arrival, timestamp = capture
+    with open(out_path, "rb") as stream:
+        messages = [(m.log_time, json.loads(m.data)) for _, c, m in make_reader(stream).iter_messages()
+                    if c.topic == "/tag"]
+    assert len(messages) == len(seen)
+    capture_ns = [m["timestamp"]["sec"] * 10**9 + m["timestamp"]["nsec"] for _, m in messages]
+    np.testing.assert_allclose(capture_ns, np.round(np.asarray(times)[seen] * 1e9), atol=1)
+    np.testing.assert_allclose([t for t, _ in messages], np.asarray(capture_ns) + round(latency * 1e9), atol=1)
+    np.testing.assert_allclose([[m["x"], m["y"], m["theta"]] for _, m in messages], tags.pose)
+
+
+def test_detect_into_a_log_replaces_its_tag_stream(tmp_path, capsys):
+    from jaxpush.cli import main
+
+    log, source = _logged_run(tmp_path)
+    camera = Camera.looking_down(640, 480, 60, 0.5, 15, distortion=(-0.1, 0.02, 0.0, 0.0, 0.0))
+    camera_file = camera.save(tmp_path / "camera.json")
+    t0, rate = 0.5, 30.0
+    times = t0 + np.arange(12) / rate
+    frames, poses = _frames_of(source, camera, times, hide={4, 9})
+    names = []
+    for i, image in enumerate(frames):
+        names.append(tmp_path / f"frame_{i:02d}.png")
+        cv2.imwrite(str(names[-1]), image)
+    out = tmp_path / "tags.mcap"
+    assert main(["detect", *map(str, names), "--camera", str(camera_file), "--tag-size", str(TAG), "--tag-height",
+                 str(HEIGHT), "--tag-id", "3", "--rate-hz", "30", "--t0", str(t0), "--latency", "0.04",
+                 "--into", str(log), "-o", str(out)]) == 0
+    assert "12 frames, a tag in 10" in capsys.readouterr().out
+    seen = [i for i in range(12) if i not in (4, 9)]
+    _check_tag_stream(out, source, times, poses, seen, 0.04)
+
+
+def test_detect_reads_the_frames_of_a_video(tmp_path, capsys):
+    from jaxpush.cli import main
+
+    log, source = _logged_run(tmp_path)
+    camera = Camera.looking_down(640, 480, 60, 0.5)
+    camera_file = camera.save(tmp_path / "camera.json")
+    times = 1.0 + np.arange(8) / 30.0
+    frames, poses = _frames_of(source, camera, times, hide={2})
+    video = tmp_path / "frames.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (640, 480))
+    assert writer.isOpened()
+    for image in frames:
+        writer.write(cv2.cvtColor(image, cv2.COLOR_GRAY2BGR))
+    writer.release()
+    out = tmp_path / "tags.mcap"
+    assert main(["detect", str(video), "--camera", str(camera_file), "--tag-size", str(TAG), "--tag-height",
+                 str(HEIGHT), "--t0", "1.0", "--into", str(log), "-o", str(out)]) == 0
+    _check_tag_stream(out, source, times, poses, [0, 1, 3, 4, 5, 6, 7], 0.0)
+    # the JSON output names each frame by the video and its index
+    as_json = tmp_path / "tags.json"
+    assert main(["detect", str(video), "--camera", str(camera_file), "--tag-size", str(TAG), "--tag-height",
+                 str(HEIGHT), "-o", str(as_json)]) == 0
+    data = json.loads(as_json.read_text())
+    assert [f["file"] for f in data["frames"]] == [f"{video}#{i}" for i in range(8)]
+    assert [bool(f["detections"]) for f in data["frames"]] == [i != 2 for i in range(8)]
+    broken = tmp_path / "broken.mp4"
+    broken.write_bytes(b"not a video at all")
+    capsys.readouterr()
+    assert main(["detect", str(broken), "--camera", str(camera_file), "--tag-size", str(TAG), "--tag-height",
+                 str(HEIGHT), "-o", str(as_json)]) == 2
+    assert "broken.mp4: not a readable video" in capsys.readouterr().err
+
+
+# --- the simulator's tag channel from rendered frames --------------------------------------
+
+def test_simulated_tag_channel_from_rendered_frames():
+    """vision="images": each delivered tag pose is the true pose at its frame's capture, seen
+    through the camera's extrinsic error, within the detection tolerance; the frames the
+    gripper hides (by the parametric occlusion model, an independent geometry) are missing."""
+    from jaxpush.resample import interpolate_poses
+    from jaxpush.sim import random_trajectory
+    from jaxpush.sim.sensors import camera_error, occluded_by_gripper, seen_through
+
+    run, traj = random_trajectory("rect1", seed=4, num_pushes=1, camera_seed=7, vision="images")
+    assert run.settings["vision"] == "images" and run.settings["image"]["tag_size"] == 0.03
+    drawn = run.settings["drawn"]["tag"]
+    E = camera_error(7)
+    assert drawn["source"] == "images" and drawn["camera"] == E.tolist()
+    rate, latency = run.settings["tag"]["rate_hz"], run.settings["tag"]["latency_s"]
+    captures = np.arange(traj.t[0], traj.t[-1], 1 / rate)
+    assert drawn["frames_captured"] == len(captures)
+    # which frame each valid tick delivers: the one that arrived since the tick before
+    valid = np.flatnonzero(np.asarray(run.measurements.vision_valid))
+    j = np.floor((run.t[valid] - latency - traj.t[0]) * rate + 1e-9).astype(int)
+    assert np.all(captures[j] + latency > run.t[valid] - 0.01 - 1e-9)  # (a tick late where float sums land past one)
+    assert len(np.unique(j)) == len(j) == drawn["frames_delivered"]
+    assert 0 <= drawn["frames_detected"] - len(j) <= latency * rate + 1  # the last ones arrive after the log
+    truth = interpolate_poses(captures[j], traj.t, traj.pose)
+    got = np.asarray(run.measurements.vision_pose)[valid]
+    expected = seen_through(E, truth)
+    assert np.hypot(*(got[:, :2] - expected[:, :2]).T).max() < POS_TOL
+    assert np.abs(_wrap(got[:, 2] - expected[:, 2])).max() < ANGLE_TOL
+    # the camera error is in the images: without it the poses are off by its 7.8 mm
+    assert np.hypot(*(got[:, :2] - truth[:, :2]).T).min() > 5e-3
+    # lost behind the gripper: the frames the occlusion model calls hidden are missing
+    at = np.clip(np.searchsorted(traj.t, captures, side="right") - 1, 0, None)
+    hidden = occluded_by_gripper(interpolate_poses(captures, traj.t, traj.pose)[:, :2], traj.fingers[at],
+                                 ~traj.active[at].any(axis=1))
+    assert 10 < hidden.sum() < len(captures) - 10
+    detected = np.zeros(len(captures), bool)
+    detected[j] = True
+    assert np.mean(detected[hidden]) < 0.1 and np.mean(detected[~hidden]) > 0.85
+
+
+def test_simulator_vision_settings_are_checked():
+    from jaxpush.sim import random_pushes, setting_names
+
+    assert "image_width" in setting_names()
+    with pytest.raises(ValueError, match="vision must be one of 'model', 'images'"):
+        random_pushes("rect1", num_pushes=1, vision="camera")
+    with pytest.raises(TypeError, match="needs vision='images'"):
+        random_pushes("rect1", num_pushes=1, image_width=1280)
+    with pytest.raises(ValueError, match="image_tag_size must be a length > 0"):
+        random_pushes("rect1", num_pushes=1, vision="images", image_tag_size=0.0)
+
+
+# --- camera frames in the log, for Foxglove ------------------------------------------------
+
+def test_camera_frames_written_into_the_log_for_foxglove(tmp_path):
+    import base64
+
+    from mcap.reader import make_reader
+
+    from jaxpush.io import CameraFrames, mcap
+    from jaxpush.sim import random_trajectory
+    from jaxpush.sim.images import log_frames
+    from jaxpush.sim.sensors import camera_error, seen_through
+
+    run, traj = random_trajectory("rect1", seed=4, num_pushes=1, camera_seed=7)
+    camera = CAMERAS["tilted 30"]
+    t = np.array([0.5, 1.0, 1.5])
+    images = [_render(camera, pose, seed=i) for i, pose in enumerate(run.truth[[50, 100, 150]])]
+    simulated = dataclasses.replace(log_frames(run, traj, rate_hz=2.0, seed=1), topic="/sim_camera",
+                                    frame_id="sim_camera")
+    path = mcap.write(tmp_path / "frames.mcap", run,
+                      camera_frames=[CameraFrames(camera, t, iter(images), format="png"), simulated])
+    with open(path, "rb") as stream:
+        messages = [(s.name, json.loads(s.data), s.encoding, c.topic, c.message_encoding, m.log_time,
+                     json.loads(m.data)) for s, c, m in make_reader(stream).iter_messages()]
+    by_topic = {}
+    for name, schema, encoding, topic, message_encoding, log_time, data in messages:
+        assert encoding == "jsonschema" and message_encoding == "json"
+        if "/camera" in topic:  # every field the schema requires, and no other
+            assert schema["title"] == name and set(data) == set(schema["required"]) == set(schema["properties"])
+        by_topic.setdefault(topic, (name, []))[1].append((log_time, data))
+    assert by_topic["/camera/image"][0] == "foxglove.CompressedImage"
+    assert by_topic["/camera/calibration"][0] == "foxglove.CameraCalibration"
+    frames = by_topic["/camera/image"][1]
+    assert [log_time for log_time, _ in frames] == [int(x * 1e9) for x in t]
+    for (log_time, m), image in zip(frames, images):  # PNG: the very image comes back
+        assert m["format"] == "png" and m["frame_id"] == "camera"
+        assert m["timestamp"]["sec"] * 10**9 + m["timestamp"]["nsec"] == log_time
+        back = cv2.imdecode(np.frombuffer(base64.b64decode(m["data"]), np.uint8), cv2.IMREAD_UNCHANGED)
+        np.testing.assert_array_equal(back, image)
+    _, calibration = by_topic["/camera/calibration"][1][0]
+    assert calibration["distortion_model"] == "plumb_bob" and np.shape(calibration["P"]) == (12,)
+    # the camera as the log's calibration and transform (world -> camera, OpenCV axes) give it back
+    logged = _logged_camera(by_topic, "camera")
+    for name in ("K", "distortion"):
+        np.testing.assert_array_equal(getattr(logged, name), getattr(camera, name))
+    np.testing.assert_allclose(logged.T_world_camera, camera.T_world_camera, atol=1e-12)
+    assert (logged.width, logged.height) == (640, 480)
+    # the simulated run's view: JPEG frames at 2 Hz, the tag found in them through the camera as believed
+    sim = by_topic["/sim_camera/image"][1]
+    assert len(sim) == len(np.arange(traj.t[0], traj.t[-1], 0.5)) and sim[0][1]["format"] == "jpeg"
+    image = cv2.imdecode(np.frombuffer(base64.b64decode(sim[0][1]["data"]), np.uint8), cv2.IMREAD_GRAYSCALE)
+    found = detect(image, _logged_camera(by_topic, "sim_camera"), tag_size=0.03, tag_height=0.013, tag_id=0)
+    assert image.shape == (480, 640) and len(found) == 1
+    expected = seen_through(camera_error(7), run.truth[0])  # the run's first pose, through the camera's error
+    assert np.hypot(*(found[0].pose[:2] - expected[:2])) < POS_TOL
+    # jaxpush's reader ignores the display topics; the run is as it was
+    back = mcap.read(path)
+    assert back.settings["other_channels"]["/camera/image"] == 3
+    np.testing.assert_array_equal(np.asarray(back.measurements.vision_pose), np.asarray(run.measurements.vision_pose))
+    with pytest.raises(ValueError, match="2 images for 3 capture times"):
+        mcap.write(tmp_path / "bad.mcap", run, camera_frames=CameraFrames(camera, t, images[:2]))
+    with pytest.raises(ValueError, match="uint8 array of the camera's size"):
+        mcap.write(tmp_path / "bad.mcap", run, camera_frames=CameraFrames(camera, t[:1], [images[0][:100]]))
+
+
+def _rotation(q) -> np.ndarray:
+    """The rotation matrix (3, 3) of a unit quaternion ``{"x", "y", "z", "w"}``."""
+    x, y, z, w = q["x"], q["y"], q["z"], q["w"]
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def _logged_camera(by_topic, frame_id):
+    """The camera of ``frame_id`` as the log's calibration and transform describe it."""
+    _, c = by_topic[f"/{frame_id}/calibration"][1][0]
+    _, tf = by_topic[f"/foxglove/tf/{frame_id}"][1][0]
+    p = tf["transforms"][0]["translation"]
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = _rotation(tf["transforms"][0]["rotation"]), (p["x"], p["y"], p["z"])
+    return Camera(np.reshape(c["K"], (3, 3)), c["D"], T, c["width"], c["height"])
+
+
+def test_rotation_quaternion_round_trips():
+    from jaxpush.io.schemas import rotation_quaternion
+
+    rng = np.random.default_rng(0)
+    rotations = [_rot(0, np.pi), _rot(1, np.pi), _rot(2, np.pi), np.diag([1.0, -1.0, -1.0]), np.eye(3)]
+    rotations += [_rot(0, a) @ _rot(1, b) @ _rot(2, c) for a, b, c in rng.uniform(-np.pi, np.pi, (50, 3))]
+    for R in rotations:
+        q = rotation_quaternion(R)
+        assert q["w"] >= 0 and abs(sum(v * v for v in q.values()) - 1) < 1e-12
+        np.testing.assert_allclose(_rotation(q), R, atol=1e-12)

@@ -5,7 +5,9 @@ A log holds the sensor streams (``/fingers``, ``/tag``, ``/truth``, in the data 
 :mod:`jaxpush.io.schemas`), how they were assembled into ticks (metadata ``jaxpush.ticks``)
 and any masks applied to the ticks (``jaxpush.masks``), so that :func:`read` gives back the
 same run: the ticks are assembled again by :func:`jaxpush.streams.assemble`. Estimates
-(``/estimate/<name>``) and Foxglove display topics (``/foxglove/...``) ride along. MCAP
+(``/estimate/<name>``), Foxglove display topics (``/foxglove/...``) and, optionally, camera
+frames (:class:`jaxpush.io.camera_frames.CameraFrames`: ``/camera/image``,
+``/camera/calibration``) ride along. MCAP
 ``log_time`` is when a message arrived (a tag frame's arrival), its ``timestamp`` when it was
 captured. Times are integer nanoseconds on the recording clock, so times round-trip to 1 ns.
 """
@@ -25,12 +27,13 @@ from mcap.writer import CompressionType, Writer
 from jaxpush import shapes as _shapes
 from jaxpush._json import jsonable
 from jaxpush.io import schemas as S
+from jaxpush.io.camera_frames import CameraFrames, add_camera_messages
 from jaxpush.io.health import Fault, HealthSettings, SensorFault, SensorFaultWarning, check_streams
 from jaxpush.measurements import Measurements
 from jaxpush.run import Run
 from jaxpush.streams import FingerSamples, PoseSamples, Streams, TagSamples, TickSettings, assemble
 
-__all__ = ["Estimates", "write", "read", "add_estimates", "FINGERS", "TAG", "TRUTH"]
+__all__ = ["CameraFrames", "Estimates", "write", "read", "add_estimates", "FINGERS", "TAG", "TRUTH"]
 
 FINGERS, TAG, TRUTH = "/fingers", "/tag", "/truth"
 DISPLAY_HZ = 20.0  # rate of the Foxglove scene, frames and poses
@@ -243,13 +246,16 @@ def _estimate_messages(log: _Log, run: Run, epoch_ns: int, t0: float, e: Estimat
         log.add(f"/estimate/{e.name}", "jaxpush.PlanarEstimate", t_ns, message)
 
 
-def write(path, run_or_streams, estimates: Estimates | list[Estimates] | None = None) -> Path:
+def write(path, run_or_streams, estimates: Estimates | list[Estimates] | None = None, *,
+          camera_frames: CameraFrames | list[CameraFrames] | None = None) -> Path:
     """Write a log to ``path`` (``.mcap``): the sensor streams of ``run_or_streams`` (a
     :class:`jaxpush.Run`, its ``run.streams`` when it has them, else tick-level streams; or
     bare :class:`jaxpush.streams.Streams`), the assembly settings and masks that give the
-    run back, ``estimates`` on the run's ticks, and the Foxglove display topics. Returns the
-    path. Raises ``ValueError`` for estimates of the wrong shape, ``OSError`` when the file
-    cannot be written."""
+    run back, ``estimates`` on the run's ticks, the Foxglove display topics and, given
+    ``camera_frames``, each camera's frames and calibration for Foxglove's image panel
+    (:mod:`jaxpush.io.camera_frames`; needs OpenCV). Returns the path. Raises ``ValueError``
+    for estimates of the wrong shape or bad frames, ``OSError`` when the file cannot be
+    written."""
     streams, settings, t_start, t_end, run = _plan(run_or_streams)
     estimates = [] if estimates is None else [estimates] if isinstance(estimates, Estimates) else list(estimates)
     assembled = assemble(streams, settings, t_start=t_start, t_end=t_end)
@@ -263,6 +269,12 @@ def write(path, run_or_streams, estimates: Estimates | list[Estimates] | None = 
     for e in estimates:
         _estimate_messages(log, shown, epoch_ns, t_start, e)
         _estimate_display(log, shown, epoch_ns, t_start, e)
+    cameras = [] if camera_frames is None else [camera_frames] if isinstance(camera_frames, CameraFrames) \
+        else list(camera_frames)
+    for frames in cameras:
+        if not isinstance(frames, CameraFrames):
+            raise TypeError(f"write: camera_frames must be CameraFrames; got {type(frames).__name__}")
+        add_camera_messages(log.add, frames, epoch_ns)
     described = {k: v for k, v in (run.settings if run is not None else streams.settings).items() if k != "ticks"}
     recording = {"format_version": S.FORMAT_VERSION, "name": streams.name, "shape": streams.shape.name,
                  "shape_vertices": json.dumps(np.asarray(streams.shape.vertices).tolist()),

@@ -7,7 +7,9 @@ Two kinds of schema:
   ``jaxpush.PlanarPose`` (tag frames, ground truth) and ``jaxpush.PlanarEstimate``. They keep
   the planar yaw θ as a number, unwrapped, which a quaternion cannot (it forgets whole turns);
 - **display** (Foxglove's well-known schemas, so that a log opens in Foxglove with no set-up):
-  ``foxglove.PoseInFrame``, ``foxglove.FrameTransforms`` and ``foxglove.SceneUpdate``, written
+  ``foxglove.PoseInFrame``, ``foxglove.FrameTransforms`` and ``foxglove.SceneUpdate``, and for
+  camera frames ``foxglove.CompressedImage`` (the encoded image, base64 in JSON) with
+  ``foxglove.CameraCalibration`` (OpenCV's pinhole and ``plumb_bob`` distortion), written
   beside the data and never read back.
 
 Times in messages are Foxglove times ``{"sec", "nsec"}`` on the recording clock; lengths m,
@@ -44,8 +46,11 @@ def _numbers(title, *names):
     return _object(title, **{name: _NUMBER for name in names})
 
 
-def _array(items):
-    return {"type": "array", "items": items}
+def _array(items, length=None):
+    schema = {"type": "array", "items": items}
+    if length is not None:
+        schema["minItems"] = schema["maxItems"] = length
+    return schema
 
 
 TIME = {"type": "object", "title": "time", "properties": {"sec": {"type": "integer", "minimum": 0},
@@ -76,6 +81,14 @@ SCHEMAS = {
         timestamp=TIME, frame_id={"type": "string"}, x=_NUMBER, y=_NUMBER, theta=_NUMBER,
         covariance=_array(_NUMBER), fresh={"type": "boolean"}),
     "foxglove.PoseInFrame": _object("foxglove.PoseInFrame", timestamp=TIME, frame_id={"type": "string"}, pose=POSE),
+    "foxglove.CompressedImage": _object(
+        "foxglove.CompressedImage", "A compressed image", timestamp=TIME, frame_id={"type": "string"},
+        data={"type": "string", "contentEncoding": "base64"}, format={"type": "string"}),
+    "foxglove.CameraCalibration": _object(
+        "foxglove.CameraCalibration", "Camera calibration parameters", timestamp=TIME, frame_id={"type": "string"},
+        width={"type": "integer", "minimum": 0}, height={"type": "integer", "minimum": 0},
+        distortion_model={"type": "string"}, D=_array(_NUMBER), K=_array(_NUMBER, 9), R=_array(_NUMBER, 9),
+        P=_array(_NUMBER, 12)),
     "foxglove.FrameTransforms": _object("foxglove.FrameTransforms", transforms=_array(_object(
         "foxglove.FrameTransform", timestamp=TIME, parent_frame_id={"type": "string"},
         child_frame_id={"type": "string"}, translation=VECTOR3, rotation=QUATERNION))),
@@ -148,6 +161,26 @@ def quaternion(theta: float) -> dict:
 def pose3(x, y, theta, z=0.0) -> dict:
     """A Foxglove pose at (x, y, z) turned by ``theta`` about z."""
     return {"position": {"x": float(x), "y": float(y), "z": float(z)}, "orientation": quaternion(theta)}
+
+
+def rotation_quaternion(R) -> dict:
+    """The quaternion ``{"x", "y", "z", "w"}`` (w >= 0) of a rotation matrix ``R`` (3, 3)."""
+    (a, b, c), (d, e, f), (g, h, i) = ((float(v) for v in row) for row in R)
+    trace = a + e + i
+    if trace > 0:
+        s = 2.0 * math.sqrt(1.0 + trace)
+        q = ((h - f) / s, (c - g) / s, (d - b) / s, 0.25 * s)
+    elif a >= e and a >= i:
+        s = 2.0 * math.sqrt(1.0 + a - e - i)
+        q = (0.25 * s, (b + d) / s, (c + g) / s, (h - f) / s)
+    elif e >= i:
+        s = 2.0 * math.sqrt(1.0 + e - a - i)
+        q = ((b + d) / s, 0.25 * s, (f + h) / s, (c - g) / s)
+    else:
+        s = 2.0 * math.sqrt(1.0 + i - a - e)
+        q = ((c + g) / s, (f + h) / s, 0.25 * s, (d - b) / s)
+    sign = -1.0 if q[3] < 0 else 1.0
+    return dict(zip("xyzw", (sign * v for v in q)))
 
 
 def yaw(orientation: dict) -> float:

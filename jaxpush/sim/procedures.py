@@ -29,12 +29,15 @@ current pose.
 :class:`jaxpush.sim.objects.ModelSettings` (true physics: ``c_scale``, ``friction_scale``,
 ``mass``, ``mu_pusher``, ``finger_radius``, ``dt``), :class:`ProcedureSettings` (paths),
 :class:`jaxpush.sim.sensors.FingerSensorSettings` (finger sensors, field names as they
-are), :class:`jaxpush.sim.sensors.TagSettings` (prefixed ``tag_``, e.g. ``tag_latency_s``)
-and :class:`jaxpush.sim.sensors.OcclusionSettings` (prefixed ``occlusion_``, e.g.
-``occlusion_enabled=False``). Unknown names raise ``TypeError``; bad values raise
-``ValueError``. ``run.settings`` records all of them, the seed and what was drawn (the tag
-bias, the force biases, gains, mounting yaws and position offsets), plus the number of
-physics steps spent in each contact mode.
+are), :class:`jaxpush.sim.sensors.TagSettings` (prefixed ``tag_``, e.g. ``tag_latency_s``),
+:class:`jaxpush.sim.sensors.OcclusionSettings` (prefixed ``occlusion_``, e.g.
+``occlusion_enabled=False``) and, with ``vision="images"`` only,
+:class:`jaxpush.sim.images.ImageSettings` (prefixed ``image_``, e.g. ``image_width``).
+Unknown names raise ``TypeError``; bad values raise ``ValueError``. ``run.settings``
+records all of them, the seed, ``"vision"`` (what made the tag channel: ``"model"``, the
+parametric tag model, or ``"images"``, detections in rendered frames) and what was drawn
+(the tag bias, the force biases, gains, mounting yaws and position offsets), plus the
+number of physics steps spent in each contact mode.
 
 **Vision baseline tuning** (``jaxpush.vision_baseline`` on rect1/plywood, seeds 0–4,
 default settings): 16.0 mm / 3.53° on average (paper: 15.7 mm / 3.4°); ``BASELINE_TUNING``
@@ -54,10 +57,11 @@ from jaxpush.measurements import Measurements
 from jaxpush.params import MM
 from jaxpush.run import Run
 from jaxpush.sim import physics
+from jaxpush.sim.images import VISION_SOURCES, ImageSettings
 from jaxpush.sim.objects import ModelSettings, object_mass, surface_friction
 from jaxpush.resample import interpolate_poses
-from jaxpush.sim.sensors import (FingerSensorSettings, OcclusionSettings, TagSettings, camera_error, fingers_at_ticks,
-                                 occluded_by_gripper, tag_at_ticks)
+from jaxpush.sim.sensors import (FingerSensorSettings, OcclusionSettings, TagSettings, camera_error,
+                                 delivered_at_ticks, fingers_at_ticks, occluded_by_gripper, tag_at_ticks)
 
 TICK = 0.01  # s, the estimator's 100 Hz
 
@@ -134,7 +138,7 @@ class ProcedureSettings:
 
 _GROUPS = {"model": (ModelSettings, ""), "procedure": (ProcedureSettings, ""),
            "fingers": (FingerSensorSettings, ""), "tag": (TagSettings, "tag_"),
-           "occlusion": (OcclusionSettings, "occlusion_")}
+           "occlusion": (OcclusionSettings, "occlusion_"), "image": (ImageSettings, "image_")}
 
 
 def setting_names() -> tuple[str, ...]:
@@ -143,7 +147,9 @@ def setting_names() -> tuple[str, ...]:
     return tuple(prefix + f.name for cls, prefix in _GROUPS.values() for f in dataclasses.fields(cls))
 
 
-def _parse_settings(settings: dict) -> dict:
+def _parse_settings(settings: dict, vision: str = "model") -> dict:
+    if vision not in VISION_SOURCES:
+        raise ValueError(f"vision must be one of {', '.join(map(repr, VISION_SOURCES))}; got {vision!r}")
     lookup = {prefix + f.name: (group, f.name) for group, (cls, prefix) in _GROUPS.items()
               for f in dataclasses.fields(cls)}
     chosen = {group: {} for group in _GROUPS}
@@ -151,6 +157,8 @@ def _parse_settings(settings: dict) -> dict:
         if key not in lookup:
             raise TypeError(f"unknown simulator setting {key!r}; valid settings: {', '.join(sorted(lookup))}")
         group, field = lookup[key]
+        if group == "image" and vision != "images":
+            raise TypeError(f"simulator setting {key!r} sets the rendered camera; it needs vision='images'")
         if isinstance(value, list):
             value = tuple(tuple(v) if isinstance(v, list) else v for v in value)
         chosen[group][field] = value
@@ -257,7 +265,7 @@ STANDARD_STROKES = (
 )
 
 
-def _finish(name, shape, surface, seed, groups, traj: physics.Trajectory, extra, camera_seed) -> Run:
+def _finish(name, shape, surface, seed, groups, traj: physics.Trajectory, extra, camera_seed, vision) -> Run:
     model, tag, fingers_s, occl = groups["model"], groups["tag"], groups["fingers"], groups["occlusion"]
     seq = np.random.SeedSequence(seed)
     rng_tag, rng_fingers = (np.random.default_rng(s) for s in seq.spawn(3)[1:])
@@ -271,7 +279,16 @@ def _finish(name, shape, surface, seed, groups, traj: physics.Trajectory, extra,
     lifted = ~traj.active.any(axis=1)
     occluded = occluded_by_gripper(tag_xy, traj.fingers, lifted, occl)
     camera = camera_error(camera_seed, tag)
-    vision_pose, vision_valid, tag_info = tag_at_ticks(t_ticks, traj.t, traj.pose, rng_tag, tag, occluded, camera)
+    if vision == "images":  # OpenCV is imported here only
+        from jaxpush.sim.images import image_tag_frames
+
+        tags, tag_info = image_tag_frames(traj.t, traj.pose, traj.fingers, lifted, shape, rng_tag, tag,
+                                          groups["image"], occl, float(model.finger_radius), camera)
+        vision_pose, vision_valid = delivered_at_ticks(tags, t_ticks)
+        tag_info["frames_delivered"] = int(vision_valid.sum())
+    else:
+        vision_pose, vision_valid, tag_info = tag_at_ticks(t_ticks, traj.t, traj.pose, rng_tag, tag, occluded,
+                                                           camera)
     touching = traj.mode != physics.SEPARATE
     finger_pos, finger_force, finger_info = fingers_at_ticks(t_ticks, traj.t, traj.fingers, traj.force,
                                                             touching, rng_fingers, fingers_s)
@@ -279,8 +296,8 @@ def _finish(name, shape, surface, seed, groups, traj: physics.Trajectory, extra,
     mode_steps = {m: int(np.sum(traj.mode == k)) for k, m in enumerate(physics.MODES)}
     settings = {
         "procedure_name": name, "shape": shape.name, "surface": surface, "seed": int(seed),
-        "camera_seed": int(camera_seed),
-        **{group: jsonable(obj) for group, obj in groups.items()},
+        "camera_seed": int(camera_seed), "vision": vision,
+        **{group: jsonable(obj) for group, obj in groups.items() if group != "image" or vision == "images"},
         **extra,
         "drawn": {"tag": tag_info, "camera": tag_info["camera"], "tag_bias": tag_info["bias"], "fingers": finger_info},
         "summary": {"duration_s": float(t_end), "mode_steps": mode_steps,
@@ -290,10 +307,10 @@ def _finish(name, shape, surface, seed, groups, traj: physics.Trajectory, extra,
     return Run(meas, truth, t_ticks, shape, float(model.finger_radius), jsonable(settings), name)
 
 
-def _setup(shape, surface, settings):
+def _setup(shape, surface, settings, vision):
     if isinstance(shape, str):
         shape = _shapes.get(shape)
-    groups = _parse_settings(settings)
+    groups = _parse_settings(settings, vision)
     model = groups["model"]
     mass = model.mass if model.mass is not None else object_mass(shape)
     mu_table = model.friction_scale * surface_friction(surface)
@@ -322,11 +339,11 @@ def _concat(parts):
     return physics.Trajectory(**fields, fallbacks=sum(tr.fallbacks for tr in parts))
 
 
-def standard_trajectory(shape="rect1", surface="plywood", seed=0, camera_seed=0,
+def standard_trajectory(shape="rect1", surface="plywood", seed=0, camera_seed=0, vision="model",
                         **settings) -> tuple[Run, physics.Trajectory]:
     """:func:`standard_procedure` that also returns the physics-rate :class:`physics.Trajectory`
     (contact modes, true forces, contact points) for inspection and tests."""
-    shape, groups, phys, extra = _setup(shape, surface, settings)
+    shape, groups, phys, extra = _setup(shape, surface, settings, vision)
     p: ProcedureSettings = groups["procedure"]
     poly = physics.Polygon.from_shape(shape)
     pose0 = np.asarray(p.pose0, np.float64)
@@ -348,27 +365,30 @@ def standard_trajectory(shape="rect1", surface="plywood", seed=0, camera_seed=0,
     path.move(_stroke_fingers(park, R @ _unit(0.0), True, p.finger_spacing), speed=p.reposition_speed, active=False)
     path.wait(p.dwell_end, active=False)
     traj = _simulate_path(poly, pose0, path, phys)
-    run = _finish("standard", shape, surface, seed, groups, traj, extra, camera_seed)
+    run = _finish("standard", shape, surface, seed, groups, traj, extra, camera_seed, vision)
     return run, traj
 
 
-def standard_procedure(shape="rect1", surface="plywood", seed=0, camera_seed=0, **settings) -> Run:
+def standard_procedure(shape="rect1", surface="plywood", seed=0, camera_seed=0, vision="model", **settings) -> Run:
     """The paper's standard pushing procedure (about 50 s) as a :class:`jaxpush.run.Run`.
 
     ``shape`` a built-in name or a :class:`jaxpush.Shape`; ``surface`` one of abs, delrin,
     plywood, pu; ``seed`` seeds every sensor draw of the run (the physics is deterministic);
     ``camera_seed`` the camera's extrinsic error (:func:`jaxpush.sim.sensors.camera_error`),
-    shared by every run recorded with that camera; keyword settings as described in the
-    module docstring.
+    shared by every run recorded with that camera; ``vision`` what makes the tag channel:
+    ``"model"`` (the parametric tag model, :func:`jaxpush.sim.sensors.tag_frames`) or
+    ``"images"`` (tags detected in rendered frames, :mod:`jaxpush.sim.images`; needs OpenCV,
+    ``jaxpush[vision]``); keyword settings as described in the module docstring.
     """
-    return standard_trajectory(shape, surface, seed, camera_seed, **settings)[0]
+    return standard_trajectory(shape, surface, seed, camera_seed, vision, **settings)[0]
 
 
-def random_trajectory(shape="rect1", surface="plywood", seed=0, num_pushes=6, camera_seed=0, **settings):
+def random_trajectory(shape="rect1", surface="plywood", seed=0, num_pushes=6, camera_seed=0, vision="model",
+                      **settings):
     """:func:`random_pushes` that also returns the physics-rate trajectory."""
     if not (isinstance(num_pushes, (int, np.integer)) and num_pushes >= 1):
         raise ValueError(f"num_pushes must be a positive integer; got {num_pushes!r}")
-    shape, groups, phys, extra = _setup(shape, surface, settings)
+    shape, groups, phys, extra = _setup(shape, surface, settings, vision)
     p: ProcedureSettings = groups["procedure"]
     poly = physics.Polygon.from_shape(shape)
     rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[0])
@@ -401,15 +421,17 @@ def random_trajectory(shape="rect1", surface="plywood", seed=0, num_pushes=6, ca
     traj = _concat(parts)
     extra["strokes"] = strokes
     extra["num_pushes"] = int(num_pushes)
-    run = _finish("random", shape, surface, seed, groups, traj, extra, camera_seed)
+    run = _finish("random", shape, surface, seed, groups, traj, extra, camera_seed, vision)
     return run, traj
 
 
-def random_pushes(shape="rect1", surface="plywood", seed=0, num_pushes=6, camera_seed=0, **settings) -> Run:
+def random_pushes(shape="rect1", surface="plywood", seed=0, num_pushes=6, camera_seed=0, vision="model",
+                  **settings) -> Run:
     """``num_pushes`` random one- and two-finger pushes as a :class:`jaxpush.run.Run`.
 
     Each push comes from a random direction at the object's current pose, with a random
     lateral offset, tilt (one finger) and push length (20–60 mm); ``seed`` seeds the pushes
-    and the sensors, ``camera_seed`` the camera. Settings as for :func:`standard_procedure`.
+    and the sensors, ``camera_seed`` the camera; ``vision`` and the settings as for
+    :func:`standard_procedure`.
     """
-    return random_trajectory(shape, surface, seed, num_pushes, camera_seed, **settings)[0]
+    return random_trajectory(shape, surface, seed, num_pushes, camera_seed, vision, **settings)[0]

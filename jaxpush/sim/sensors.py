@@ -12,6 +12,10 @@ and, rarely, an outlier jump; it is lost when the tag is occluded at capture tim
 a random dropout, and it reaches the estimator ``latency_s`` later. At each 100 Hz tick
 the newest frame that has arrived since the previous tick is delivered (zero-order hold;
 a frame is delivered once), so ``vision_valid`` marks the ticks with a new frame.
+
+That is the parametric tag model (the simulator's ``vision="model"``, the default); with
+``vision="images"`` the frames are detected in rendered camera images instead
+(:mod:`jaxpush.sim.images`) and delivered the same way (:func:`delivered_at_ticks`).
 """
 
 from __future__ import annotations
@@ -122,13 +126,21 @@ def tag_at_ticks(t_ticks, t_true, pose_true, rng: np.random.Generator, settings:
     (zeros where no new frame), ``vision_valid`` (T,) bool, and the dict of what was drawn
     (with ``frames_delivered``).
     """
-    t_ticks = np.asarray(t_ticks, np.float64)
     tags, info = tag_frames(t_true, pose_true, rng, settings, occluded, camera)
+    vision_pose, valid = delivered_at_ticks(tags, t_ticks)
+    info["frames_delivered"] = int(valid.sum())
+    return vision_pose, valid, info
+
+
+def delivered_at_ticks(tags: TagSamples, t_ticks) -> tuple[np.ndarray, np.ndarray]:
+    """``vision_pose`` (T, 3) (zeros where no new frame) and ``vision_valid`` (T,) bool: the
+    frames ``tags`` as delivered at the ticks ``t_ticks`` (T,), each tick holding the newest
+    frame that arrived since the previous tick (placement ``"arrival"``, no frame too late)."""
+    t_ticks = np.asarray(t_ticks, np.float64)
     rate = 1.0 / float(t_ticks[1] - t_ticks[0]) if len(t_ticks) > 1 else 100.0
     vision_pose, valid, _ = tags_on_ticks(tags, t_ticks, TickSettings(rate_hz=rate, tags="arrival",
                                                                       max_tag_delay_s=math.inf))
-    info["frames_delivered"] = int(valid.sum())
-    return vision_pose, valid, info
+    return vision_pose, valid
 
 
 @dataclasses.dataclass(frozen=True)
