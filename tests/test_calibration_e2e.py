@@ -11,13 +11,15 @@ import numpy as np
 import pytest
 
 import jaxpush
-from jaxpush.calibration import Calibration
-from jaxpush.calibration.calibrate import refined
+from jaxpush import calibrate_command, cli
+from jaxpush.calibration import Calibration, fit
+from jaxpush.calibration.residuals import residuals_by_cost
+from jaxpush.io import mcap
 from jaxpush.calibration.end_to_end import (CAMERA_UNITS, SCALE_RANGE, Refinement, groups_of, mean_loss,
                                             per_log_losses, refine)
 from helpers import short_log
 
-BUCKET = 60  # ticks: the two training logs (180 and 150 ticks) are padded to 180
+BUCKET = 200  # ticks (evaluation.BUCKET, as the command line pads): the training logs (180, 150) pad to 200
 
 
 @pytest.fixture(scope="module")
@@ -27,8 +29,10 @@ def runs():
     for seed, ticks in ((0, 40), (1, 25), (2, 30)):
         shape, log = short_log(seed=seed, num_pushes=2, push_ticks=ticks, gap_ticks=10)
         radius = float(jaxpush.Params.default(shape).finger_radius)
-        out.append(jaxpush.Run(log.measurements, np.asarray(log.truth), np.asarray(log.t), shape, radius,
-                               name=f"sticking {seed}"))
+        m = log.measurements  # tag poses zeroed between frames, as logs hold them (the estimators ignore them)
+        m = jaxpush.Measurements(np.where(np.asarray(m.vision_valid)[:, None], m.vision_pose, 0.0), m.vision_valid,
+                                 m.finger_pos, m.finger_force, m.contact)
+        out.append(jaxpush.Run(m, np.asarray(log.truth), np.asarray(log.t), shape, radius, name=f"sticking {seed}"))
     return out
 
 
@@ -70,7 +74,7 @@ def test_padding_is_left_out_of_each_logs_loss(runs, start):
     """Each log's loss in the padded group equals its loss alone, unpadded."""
     theta = _theta(1)
     group = groups_of(runs[:2], start, BUCKET)
-    assert len(group) == 1 and group[0].truth.shape[1] == 180 and not np.asarray(group[0].valid[1]).all()
+    assert len(group) == 1 and group[0].truth.shape[1] == 200 and not np.asarray(group[0].valid[1]).all()
     padded, converged = per_log_losses(theta, start.base, group[0])
     assert np.asarray(converged).all()
     alone, _ = per_log_losses(theta, start.base, groups_of(runs[1:2], start, len(runs[1]))[0])
@@ -97,9 +101,10 @@ def test_the_implicit_gradient_of_the_loss_matches_finite_differences(runs, star
     assert checked >= 10  # most unknowns move the loss: the comparison is not of zeros
 
 
-def test_refinement_lowers_the_training_loss_and_is_a_calibration(runs, start, tmp_path):
+def test_refinement_lowers_the_training_loss_and_is_a_calibration(runs, tmp_path):
     seen = []
-    cal = refined(start, runs[:2], held_out=runs[2:], max_steps=4, callback=seen.append)
+    cal = fit(runs[:2], method="e2e", held_out=runs[2:], max_steps=4, callback=seen.append)
+    mle = fit(runs[:2], method="mle")  # its compiles are the e2e fit's first stage's
     history = cal.report["e2e"]["history"]
     assert seen == history and history[0]["step"] == 0 and history[0]["loss"] == pytest.approx(1.0)
     assert all(e["held_out"] is not None and np.isfinite(e["held_out"]) for e in history)
@@ -111,11 +116,44 @@ def test_refinement_lowers_the_training_loss_and_is_a_calibration(runs, start, t
     assert theta_loss == pytest.approx(history[-1]["loss_mm_deg"], rel=1e-6)
     factor = cal.report["e2e"]["pressure_factor"]
     assert cal.method == "e2e" and cal.pressure_constants["rect1"] == pytest.approx(
-        start.pressure_constants["rect1"] * factor)
+        mle.pressure_constants["rect1"] * factor)
+    assert cal.report["vision"] == mle.report["vision"]  # the maximum-likelihood report is kept
     loaded = Calibration.load(cal.save(tmp_path / "e2e.json"))
     assert loaded.method == "e2e" and loaded.pressure_constants == cal.pressure_constants
     np.testing.assert_array_equal(loaded.params(runs[0].shape).stationary.sqrt_info,
                                   cal.params(runs[0].shape).stationary.sqrt_info)
+
+
+def test_calibrate_command_writes_the_refined_fit_of_the_training_files(runs, tmp_path, capsys):
+    # the logs of the tests above as MCAP files: two to fit, one held out (the refinement's
+    # compiles, same shapes and lengths, are shared with the tests above)
+    files = [str(mcap.write(tmp_path / f"push{i}.mcap", run)) for i, run in enumerate(runs)]
+    out = tmp_path / "params.json"
+    assert cli.main(["calibrate", *files, "--hold-out", "3", "--out", str(out), "--window", "20",
+                     "--method", "e2e", "--steps", "2"]) == 0
+    printed = capsys.readouterr().out
+    assert "fitting on 2 log(s) (rect1)" in printed and "1 held out" in printed
+    assert "step   0: loss" in printed and "held out" in printed.split("step   0: loss")[1].split("\n")[0]
+    for row in ("window 20, mle", "window 20, e2e", "batch, e2e"):
+        assert f"held out   {row}" in printed
+    assert (tmp_path / "params.png").stat().st_size > 0
+    # the file is the refinement of the maximum-likelihood fit of the first two files: the
+    # vision and stationary models are the second moments of their residuals (closed form;
+    # the tags' with the camera correction that fit learnt), each axis's σ then divided by
+    # the refinement's axis multiplier
+    train = [calibrate_command.read_log(f, 0) for f in files[:2]]
+    saved = Calibration.load(out)
+    e2e = saved.report["e2e"]
+    assert saved.method == "e2e" and saved.logs == tuple(r.name for r in train) and len(e2e["history"]) >= 1
+    camera_mle = np.asarray(saved.base.camera_correction) - np.asarray(e2e["camera_change"])
+    raw = residuals_by_cost(train, train[0].default_params().replace(camera_correction=camera_mle))
+    for cost in ("vision", "stationary"):
+        scale = 1 / np.asarray(e2e["axis_multipliers"][cost])
+        mle = raw[cost].T @ raw[cost] / len(raw[cost])
+        np.testing.assert_allclose(saved.base.noise_model(cost).covariance, scale[:, None] * mle * scale[None, :],
+                                   rtol=1e-4)
+    rect = jaxpush.shapes.get("rect1")
+    assert float(jaxpush.Params.load(out, rect).pressure_constant) == saved.pressure_constants["rect1"]
 
 
 def test_refine_refuses_unlabelled_runs(runs, start):

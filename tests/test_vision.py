@@ -261,8 +261,9 @@ TRUE_DIST = np.array([-0.22, 0.08, 5e-4, -3e-4, 0.0])
 BOARD = CharucoBoard()
 
 
-def _board_views(camera, spins, seed=0):
-    """Views of the board, turned in its plane by each of ``spins`` (rad) and tilted at random."""
+def _board_views(camera, spins, seed=0, mirrored=False):
+    """Views of the board (printed mirror-wise with ``mirrored``), turned in its plane by each
+    of ``spins`` (rad) and tilted at random."""
     rng = np.random.default_rng(seed)
     W, H = BOARD.size_m
     images = []
@@ -271,7 +272,7 @@ def _board_views(camera, spins, seed=0):
         centre = np.array([rng.uniform(-0.07, 0.07), rng.uniform(-0.05, 0.05), rng.uniform(0.35, 0.5)])
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = R, centre - R @ [W / 2, H / 2, 0.0]
-        images.append(render_board(camera, BOARD, T, rng=rng))
+        images.append(render_board(camera, BOARD, T, rng=rng, mirrored=mirrored))
     return images
 
 
@@ -294,15 +295,27 @@ def test_board_views_turned_and_tilted_calibrate_to_the_known_intrinsics():
     assert abs(half.K[0, 0] / TRUE_K[0, 0] - 1) < 0.01 and np.hypot(*(half.K[:2, 2] - TRUE_K[:2, 2])) < 3.0
 
 
+def test_a_mirrored_board_calibrates_to_the_known_intrinsics():
+    camera = Camera(TRUE_K, TRUE_DIST, np.eye(4), 640, 480)
+    result = calibrate_intrinsics(_board_views(camera, [0.0, np.pi / 2, np.pi, -np.pi / 2] * 2, seed=4,
+                                               mirrored=True), BOARD)
+    assert len(result.used) == 8 and result.rms_px < 0.3
+    assert abs(result.K[0, 0] / TRUE_K[0, 0] - 1) < 0.01 and np.hypot(*(result.K[:2, 2] - TRUE_K[:2, 2])) < 3.0
+    # a webcam's mirror mode: the images are flipped, so they calibrate the mirrored camera
+    flipped = [cv2.flip(v, 1) for v in _board_views(camera, [0.0, np.pi / 2, np.pi, -np.pi / 2] * 2, seed=5)]
+    mirror_mode = calibrate_intrinsics(flipped, BOARD)
+    assert abs(mirror_mode.K[0, 0] / TRUE_K[0, 0] - 1) < 0.01
+    assert abs(mirror_mode.K[0, 2] - (639 - TRUE_K[0, 2])) < 3.0 and abs(mirror_mode.K[1, 2] - TRUE_K[1, 2]) < 3.0
+
+
 def test_calibration_reports_views_without_the_board(tmp_path):
     camera = Camera(TRUE_K, TRUE_DIST, np.eye(4), 640, 480)
     views = _board_views(camera, [0.0, np.pi / 2, np.pi, -np.pi / 2], seed=1)
     blank = np.full((480, 640), 120, np.uint8)
     result = calibrate_intrinsics(views + [blank], BOARD)
     assert result.used == (0, 1, 2, 3) and "image 4: fewer than" in result.skipped[4]
-    mirrored = [cv2.flip(v, 1) for v in views]  # a webcam's mirror mode: the markers do not decode
     with pytest.raises(ValueError, match="found in 0 view"):
-        calibrate_intrinsics(mirrored, BOARD)
+        calibrate_intrinsics([blank] * 4, BOARD)
     corrupt = tmp_path / "view_03.jpg"
     corrupt.write_bytes(b"\xff\xd8 broken")
     with pytest.raises(ValueError, match="view_03.jpg: not a readable image"):

@@ -5,8 +5,15 @@ ChArUco rather than a plain chessboard: every corner is identified by its neighb
 markers, so a view in which the board is partly out of the image or partly hidden still
 counts, and the board may be seen turned any way in its plane (a chessboard's corner order
 is ambiguous under a half turn when its sides have the same parity, and the board must be
-seen whole). A mirrored image (a webcam's "mirror" mode) shows mirrored markers, which do
-not decode: such views are reported as showing no board.
+seen whole).
+
+**Mirrored boards.** A board printed mirror-wise shows mirrored markers, which ArUco does not
+decode. A view in which the board is not found is therefore searched again flipped left to
+right: the board found there is mapped back (pixel u → width − 1 − u) and paired with the
+mirrored board's points (x → −x), which is the object the camera saw, so the view calibrates
+the same camera. Views from a webcam in "mirror" mode go the same way and calibrate the
+camera that made those images: its principal point mirrored (cx → width − 1 − cx), which
+is what a detector on such images needs.
 """
 
 from __future__ import annotations
@@ -52,7 +59,20 @@ def _name(image, index: int) -> str:
 
 def board_corners(grey: np.ndarray, board: CharucoBoard) -> tuple[np.ndarray, np.ndarray] | None:
     """The ChArUco corners seen in ``grey``: ``(object points (N, 3) m in the board frame,
-    image points (N, 2) px)``, or None with fewer than :data:`MIN_CORNERS` or all on a line."""
+    image points (N, 2) px)``, or None with fewer than :data:`MIN_CORNERS` or all on a line.
+    A board seen mirrored is found in the flipped image (module docstring); its object
+    points are then the mirrored board's (x → −x)."""
+    found = _unmirrored_corners(grey, board)
+    if found is not None:
+        return found
+    found = _unmirrored_corners(cv2.flip(grey, 1), board)
+    if found is None:
+        return None
+    obj, img = found
+    return obj * [-1.0, 1.0, 1.0], np.c_[grey.shape[1] - 1 - img[:, 0], img[:, 1]]
+
+
+def _unmirrored_corners(grey: np.ndarray, board: CharucoBoard) -> tuple[np.ndarray, np.ndarray] | None:
     cv_board = board.cv()
     corners, ids, _, _ = cv2.aruco.CharucoDetector(cv_board).detectBoard(grey)
     if ids is None or len(ids) < MIN_CORNERS:

@@ -304,11 +304,13 @@ def render_tag_scene(camera: Camera, pose, polygon, *, tag_id: int, tag_size: fl
 
 
 def render_board(camera: Camera, board: CharucoBoard, T_world_board, *, margin: float = 0.5,
-                 settings: RenderSettings = RenderSettings(), rng: np.random.Generator | None = None) -> np.ndarray:
+                 settings: RenderSettings = RenderSettings(), rng: np.random.Generator | None = None,
+                 mirrored: bool = False) -> np.ndarray:
     """A grey frame (camera.height, camera.width) uint8 of the ChArUco ``board`` at pose
     ``T_world_board`` (4, 4) (board frame of :class:`CharucoBoard`: origin at its top-left
     corner, x right, y down, z into the board; m), printed on white paper with a ``margin``
-    (in squares) around it, in front of the table."""
+    (in squares) around it, in front of the table; ``mirrored``: printed mirror-wise (left
+    to right)."""
     T = np.asarray(T_world_board, np.float64)
     if T.shape != (4, 4) or not np.all(np.isfinite(T)):
         raise ValueError(f"render_board: T_world_board must be a finite (4, 4) transform; got shape {T.shape}")
@@ -319,7 +321,8 @@ def render_board(camera: Camera, board: CharucoBoard, T_world_board, *, margin: 
     world = outer @ T[:3, :3].T + T[:3, 3]
     per_square = canvas.texels_per_metre(world) * board.square_size
     p = int(np.clip(math.ceil(per_square), 8, 160))
-    image = np.where(board.image(p) > 127, settings.tag_white, settings.tag_black).astype(np.float32)
+    printed = board.image(p)[:, ::-1] if mirrored else board.image(p)
+    image = np.where(printed > 127, settings.tag_white, settings.tag_black).astype(np.float32)
     q = int(round(margin * p))
     image = cv2.copyMakeBorder(image, q, q, q, q, cv2.BORDER_CONSTANT, value=settings.tag_white)
     canvas.texture(image, world)
