@@ -149,6 +149,16 @@ def loss_curve(ax, history, title: str = "") -> None:
     ax.legend(fontsize=7)
 
 
+def _saved(fig, path, title: str = ""):
+    """Title ``fig`` (if ``title``), lay it out, write it to ``path`` at 110 dpi and close it."""
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    _pyplot().close(fig)
+    return path
+
+
 def plot_loss_curves(path, curves: dict, title: str = ""):
     """One :func:`loss_curve` per entry of ``curves`` (``{label: history}``), side by side."""
     plt = _pyplot()
@@ -160,12 +170,7 @@ def plot_loss_curves(path, curves: dict, title: str = ""):
         loss_curve(ax, history, label)
     for ax in list(axes.flat)[n:]:
         ax.set_axis_off()
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _saved(fig, path, title)
 
 
 def plot_residuals(path, statistics: dict, title: str = "", axis_names=("x", "y", "θ"), history=None):
@@ -203,9 +208,4 @@ def plot_residuals(path, statistics: dict, title: str = "", axis_names=("x", "y"
                 ax.tick_params(labelsize=7)
     if history is not None:
         _loss_curve(fig, axes[-1], history)
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _saved(fig, path, title)
