@@ -13,6 +13,19 @@ def short_log(shape_name="rect1", seed=0, num_pushes=2, push_ticks=40, gap_ticks
     return shape, sticking_pushes(shape, num_pushes=num_pushes, push_ticks=push_ticks, gap_ticks=gap_ticks, seed=seed)
 
 
+def sticking_runs():
+    """Four labelled rect1 :class:`jaxpush.Run` s of sticking pushes, 180, 150, 160 and 170 ticks."""
+    out = []
+    for seed, ticks in ((0, 40), (1, 25), (2, 30), (3, 35)):
+        shape, log = short_log(seed=seed, num_pushes=2, push_ticks=ticks, gap_ticks=10)
+        radius = float(jaxpush.Params.default(shape).finger_radius)
+        m = log.measurements  # tag poses zeroed between frames, as logs hold them (the estimators ignore them)
+        m = jaxpush.Measurements(np.where(np.asarray(m.vision_valid)[:, None], m.vision_pose, 0.0), m.vision_valid,
+                                 m.finger_pos, m.finger_force, m.contact)
+        out.append(jaxpush.Run(m, np.asarray(log.truth), np.asarray(log.t), shape, radius, name=f"sticking {seed}"))
+    return out
+
+
 def central_difference(f, x, eps):
     """Central-difference derivative of the scalar function ``f`` at the scalar ``x``."""
     return (float(f(x + eps)) - float(f(x - eps))) / (2 * eps)

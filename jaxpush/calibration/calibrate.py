@@ -151,7 +151,7 @@ def refined(calibration: Calibration, runs, *, held_out=(), max_steps: int = MAX
         "axis_multipliers": {c: np.asarray(v).tolist() for c, v in theta.axis_scales().items()},
         "pressure_factor": factor,
         "camera_change": (np.asarray(base.camera_correction) - np.asarray(calibration.base.camera_correction)).tolist(),
-        "held_out_logs": len(held_out),
+        "held_out_logs": len(held_out), "start_pressure_constants": dict(calibration.pressure_constants),
         "sigmas": {c: np.sqrt(np.diag(np.asarray(base.noise_model(c).covariance))).tolist() for c in theta.scales}}}
     return Calibration(base, {k: v * factor for k, v in calibration.pressure_constants.items()},
                        calibration.pressure_multiplier * factor, "e2e", calibration.logs, report)
