@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxpush._precision import require_float64
-from jaxpush.geometry import pose_difference
+from jaxpush.geometry import compose, pose_difference
 from jaxpush.measurements import Measurements
 from jaxpush.params import Params
 from jaxpush.solvers import blocktri
@@ -396,6 +396,42 @@ def window_step(params: Params, shape, state: WindowState, tick: Measurements, i
     health = jnp.concatenate([counters, f64(jnp.where(relocalise, 0.0, outlying)), outlier_pose])
     new = WindowState(slots, jnp.concatenate([core, health]), state.num_fingers)
     return new, slots[-1, :3]
+
+
+@jax.jit
+def insert_tag(params: Params, shape, state: WindowState, age, pose):
+    """``state`` with a late tag frame ``pose`` (3,) placed in the slot of the tick it was
+    captured at, ``age`` () ticks before the newest tick in the window (0: the newest);
+    returns ``(state, placed () bool)``. The next :meth:`WindowEstimator.step` re-optimises
+    the whole window with it, so a frame that arrives late corrects the present pose as if
+    it had come on time (to the solver's convergence).
+
+    The frame is corrected by ``params.camera_correction`` as :func:`prepare` corrects the
+    ticks, replaces a frame already in that slot, and the slot's normal-equation terms are
+    rebuilt at its pose. It is not placed (``placed`` False, the state unchanged) when the
+    slot is outside the window or empty, or the pose is not finite. The tag-relocalisation
+    gate of :func:`window_step` sees frames as they arrive on their own tick only, so a late
+    frame is not checked against it."""
+    N = state.slots.shape[0]
+    age = jnp.asarray(age)
+    j = jnp.clip(N - 1 - age, 0, N - 1)
+    pose = jnp.asarray(pose, jnp.float64)
+    placed = (age >= 0) & (age < N) & state.filled[j] & jnp.all(jnp.isfinite(pose))
+    corrected = jnp.where(placed, compose(params.camera_correction, jnp.where(placed, pose, 0.0)), 0.0)
+    ticks = state.ticks
+    ticks = eqx.tree_at(lambda m: (m.vision_pose, m.vision_valid), ticks,
+                        (ticks.vision_pose.at[j].set(jnp.where(placed, corrected, ticks.vision_pose[j])),
+                         ticks.vision_valid.at[j].set(ticks.vision_valid[j] | placed)))
+    count = state.count
+    chain = _chain(state.poses, ticks, state.filled, N - jnp.minimum(count, N), state.prior_mean,
+                   state.prior_sqrt_info, params, shape)
+    H, g, cost = chain.unary_terms(state.poses[j], _index(chain.unary_data, j))
+    old = state.terms
+    terms = eqx.tree_at(lambda t: (t.H, t.g, t.cost), old,
+                        (old.H.at[j].set(jnp.where(placed, H, old.H[j])), old.g.at[j].set(jnp.where(placed, g, old.g[j])),
+                         old.cost.at[j].set(jnp.where(placed, cost, old.cost[j]))))
+    slots = _slot_buffer(state.poses, ticks, state.filled, terms)
+    return WindowState(slots, state.scalars, state.num_fingers), placed
 
 
 def pack_leaves(tree) -> tuple[jax.Array, object, tuple]:

@@ -1,0 +1,386 @@
+"""Running the window smoother live: sensor samples pushed as they come, one estimate per tick.
+
+:class:`LiveEstimator` takes finger samples (:meth:`~LiveEstimator.push_finger`) and tag
+frames (:meth:`~LiveEstimator.push_tag`) from any thread, and turns them into one
+:class:`jaxpush.Measurements` tick per call of :meth:`~LiveEstimator.tick` (or per period
+of its own loop, :meth:`~LiveEstimator.start`): each finger's newest position and force at
+or before the tick's time (zero-order hold), and the tag frames that arrived since the last
+tick. The window smoother (:class:`jaxpush.WindowEstimator`) steps on it, and the
+:class:`Estimate` (time, pose, its covariance, the health record) goes to a callback and a
+queue.
+
+**Delay compensation** (``tags="capture"``, the default). A tag frame is stamped with its
+capture time and usually arrives later (the camera's latency). A frame whose capture time
+belongs to the current tick is that tick's; one that belongs to an earlier tick still in
+the window is placed in that tick's slot (:func:`jaxpush.solvers.window.insert_tag`), and
+the tick's solve re-optimises the whole window with it, so the present pose is corrected as
+if the frame had come on time (to the solver's convergence), which a filter cannot do. A
+frame captured before the window's oldest tick is dropped and counted. A window still
+waiting for its first pose (``pose0=None``) starts from the newest late frame, put on the
+current tick (counted in ``tag_frames_started``). ``tags="arrival"``
+puts every frame on the first tick after it arrived instead (no compensation).
+
+**Bad input never stops the loop.** A sample with a finger index out of range, values that
+are not finite or of the wrong shape, or a timestamp that is not finite, goes backwards on
+its stream or lies far ahead of the last tick, is dropped and counted in
+:attr:`LiveEstimator.counts` (also in every estimate's ``health``); the tick goes on with
+what it has. Times are seconds on the caller's clock (``time.monotonic`` for the loop).
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import math
+import queue
+import threading
+import time
+
+import jax
+import numpy as np
+
+from jaxpush.measurements import Measurements
+from jaxpush.solvers.window import WindowEstimator, _last_covariance, insert_tag
+
+PLACEMENTS = ("capture", "arrival")
+TIMING_KEPT = 200_000  # the loop's per-tick timings kept (33 min at 100 Hz)
+MAX_AHEAD_S = 1.0  # a sample stamped further than this after the latest tick is dropped (clock jump)
+DEADLINE_S = 0.010  # a tick finished later than this after it was due missed its deadline
+COUNTERS = ("ticks", "finger_samples", "tag_frames", "truth_samples", "tag_frames_on_time", "tag_frames_late_placed", "tag_frames_started",
+            "tag_frames_too_old", "tag_frames_superseded", "bad_finger_index", "bad_values", "bad_timestamps",
+            "out_of_order", "too_far_ahead", "estimates_dropped", "ticks_skipped", "deadlines_missed")
+
+
+@dataclasses.dataclass(frozen=True)
+class Estimate:
+    """One tick's output: ``t`` (s, the caller's clock), ``pose`` (3,) (m, m, rad), its marginal
+    ``covariance`` (3, 3) (m², m·rad, rad²), ``health``: the window's health record
+    (:class:`jaxpush.solvers.health.Health` fields as Python values; ``fresh`` False while
+    the window waits for its first tag and after a rejected tick) with the live counters,
+    and ``measurements``: the tick the window stepped on (one tick of
+    :class:`jaxpush.Measurements`: the held finger positions (F, 2) m and forces (F, 2) N,
+    the tag frame captured on this tick if one came in time; late frames are not in it)."""
+
+    t: float
+    pose: np.ndarray
+    covariance: np.ndarray
+    health: dict
+    measurements: Measurements
+
+
+def _array(value, n: int):
+    """``value`` as a finite float64 array of shape (n,), or None."""
+    try:
+        value = np.asarray(value, np.float64)
+    except (TypeError, ValueError):
+        return None
+    return value if value.shape == (n,) and np.all(np.isfinite(value)) else None
+
+
+class _Finger:
+    """One finger's recent samples (time, position (2,), force (2,)), oldest first."""
+
+    def __init__(self):
+        self.samples = collections.deque()
+
+    def at(self, t: float):
+        """The newest sample at or before ``t`` (older ones dropped), or None."""
+        while len(self.samples) > 1 and self.samples[1][0] <= t:
+            self.samples.popleft()
+        return self.samples[0] if self.samples and self.samples[0][0] <= t else None
+
+
+class LiveEstimator:
+    """The window smoother fed sample by sample (module docstring).
+
+    Args:
+        shape, params: the object's :class:`jaxpush.Shape` and the :class:`jaxpush.Params`.
+        num_fingers: fingers reported (indices 0..num_fingers−1).
+        size, iterations: the window (:class:`jaxpush.WindowEstimator`).
+        rate_hz: ticks per second of :meth:`start`'s loop.
+        tags: ``"capture"`` (delay compensation) or ``"arrival"``.
+        pose0: the initial pose (3,), or None to wait for the first tag frame.
+        callback: called with every :class:`Estimate` (from the ticking thread).
+        queue_size: the :attr:`estimates` queue's bound; when full, the oldest is dropped.
+        clock: the loop's clock (s).
+        journal: None, or an object whose ``finger``, ``tag`` and ``truth`` methods are called
+            with each push's arguments and ``dropped`` (None: kept, else the counter it went
+            to), ``counted`` with :meth:`count`'s and ``tick`` with each tick's time, in the
+            order they are handled (under the estimator's lock): what
+            :class:`jaxpush.recording.Recorder` writes, so that a session can be re-run.
+        extra_counters: names of counters the caller increments with :meth:`count` (e.g.
+            refused wire messages); they are in every estimate's ``health``.
+    """
+
+    def __init__(self, shape, params, *, num_fingers: int = 2, size: int = 200, iterations: int = 2,
+                 rate_hz: float = 100.0, tags: str = "capture", pose0=None, callback=None, queue_size: int = 1000,
+                 clock=time.monotonic, journal=None, extra_counters=()):
+        if tags not in PLACEMENTS:
+            raise ValueError(f"LiveEstimator: tags must be one of {PLACEMENTS}; got {tags!r}")
+        if not (isinstance(num_fingers, int) and num_fingers >= 1):
+            raise ValueError(f"LiveEstimator: num_fingers must be an integer >= 1; got {num_fingers!r}")
+        if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz) and rate_hz > 0):
+            raise ValueError(f"LiveEstimator: rate_hz must be a positive number; got {rate_hz!r}")
+        self.window = WindowEstimator(shape, params, size=size, iterations=iterations)
+        self.num_fingers, self.rate_hz, self.placement = num_fingers, float(rate_hz), tags
+        self.callback, self.clock = callback, clock
+        self.estimates: queue.Queue = queue.Queue(maxsize=queue_size)
+        self.counts = {name: 0 for name in (*COUNTERS, *extra_counters)}
+        self.journal = journal
+        self.timing = collections.deque(maxlen=TIMING_KEPT)  # the loop's ticks: (due, finished, latest arrival)
+        self._latest_arrival = math.nan  # the clock when the last sample was kept
+        self._state = self.window.init(pose0, num_fingers=num_fingers)
+        self._fingers = [_Finger() for _ in range(num_fingers)]
+        self._frames = []  # arrived, not yet placed: (t_capture, pose (3,))
+        self._tick_times = collections.deque(maxlen=size)  # the window's ticks, oldest first
+        self._last_tag_capture = -math.inf
+        self._lock = threading.Lock()
+        self._thread = None
+        self._stop = threading.Event()
+
+    # -- input (any thread) -------------------------------------------------------------
+
+    def push_finger(self, t: float, finger: int, position=None, force=None) -> bool:
+        """A finger sample at ``t`` (s): ``position`` (2,) m and ``force`` (2,) N (world frame;
+        either may be None to keep that field's last value). Returns whether it was kept."""
+        with self._lock:
+            why = self._finger(t, finger, position, force)
+            return self._handled("finger", why, "finger_samples", t, finger, position, force)
+
+    def push_tag(self, t_capture: float, pose) -> bool:
+        """A tag frame (pose (3,) m, m, rad) captured at ``t_capture`` (s), arriving now.
+        Returns whether it was kept (frames of a stream come in capture order)."""
+        with self._lock:
+            why = self._tag(t_capture, pose)
+            return self._handled("tag", why, "tag_frames", t_capture, pose)
+
+    def push_truth(self, t: float, pose) -> bool:
+        """A ground-truth pose (3,) at ``t`` (s), e.g. from motion capture: not used by the
+        estimate, only checked, counted and passed to the journal (for recording)."""
+        with self._lock:
+            why = "bad_values" if _array(pose, 3) is None else self._time(t)[1]
+            return self._handled("truth", why, "truth_samples", t, pose)
+
+    def count(self, counter: str, data: bytes | None = None, n: int = 1) -> None:
+        """Add ``n`` to ``counter`` (one of :data:`COUNTERS` or ``extra_counters``), e.g. for
+        messages refused upstream (their bytes, ``data``, go to the journal)."""
+        with self._lock:
+            if self.journal is not None:
+                self.journal.counted(counter, data, n)
+            self.counts[counter] += n
+
+    def _handled(self, kind, why, kept_counter, *args) -> bool:
+        """Count a push (kept, or dropped for ``why``) and tell the journal."""
+        if self.journal is not None:
+            getattr(self.journal, kind)(*args, dropped=why)
+        self.counts[why or kept_counter] += 1
+        if why is None and kind != "truth":
+            self._latest_arrival = time.monotonic()
+        return why is None
+
+    def _finger(self, t, finger, position, force) -> str | None:
+        """Keep a finger sample; None, or the counter it is dropped to."""
+        if isinstance(finger, bool) or not isinstance(finger, (int, np.integer)) or \
+                not 0 <= finger < self.num_fingers:
+            return "bad_finger_index"
+        values = [None if v is None else _array(v, 2) for v in (position, force)]
+        if any(v is None and raw is not None for v, raw in zip(values, (position, force))):
+            return "bad_values"
+        t, why = self._time(t)
+        if why:
+            return why
+        held = self._fingers[finger].samples
+        if held and t <= held[-1][0]:
+            return "out_of_order"
+        last = held[-1] if held else (None, None, None)
+        position = values[0] if values[0] is not None else last[1]
+        force = values[1] if values[1] is not None else last[2]
+        if position is None or force is None:  # the first sample must carry both
+            return "bad_values"
+        held.append((t, position, force))
+        return None
+
+    def _tag(self, t_capture, pose) -> str | None:
+        pose = _array(pose, 3)
+        if pose is None:
+            return "bad_values"
+        t, why = self._time(t_capture)
+        if why:
+            return why
+        if t <= self._last_tag_capture:
+            return "out_of_order"
+        self._last_tag_capture = t
+        self._frames.append((t, pose))
+        return None
+
+    def _time(self, t):
+        """``(t as a float, None)``, or ``(None, the counter)`` for a time that is not finite or
+        lies more than :data:`MAX_AHEAD_S` after the latest tick."""
+        try:
+            t = float(t)
+        except (TypeError, ValueError):
+            t = math.nan
+        if not math.isfinite(t):
+            return None, "bad_timestamps"
+        if self._tick_times and t > self._tick_times[-1] + MAX_AHEAD_S:
+            return None, "too_far_ahead"
+        return t, None
+
+    # -- ticking -----------------------------------------------------------------------
+
+    def tick(self, now: float) -> Estimate | None:
+        """Run one tick at ``now`` (s): build it from the samples so far, place late tag
+        frames, step the window; returns the :class:`Estimate` (also given to the callback
+        and the queue), or None before every finger has reported."""
+        with self._lock:
+            if self.journal is not None:
+                self.journal.tick(now)
+            held = [f.at(now) for f in self._fingers]
+            if any(h is None for h in held):
+                return None
+            if self._tick_times and not now > self._tick_times[-1]:
+                self.counts["bad_timestamps"] += 1
+                return None
+            vision_pose, vision_valid = np.zeros(3), False
+            period = 1.0 / self.rate_hz
+            pending, late = [], []
+            for t_capture, pose in self._frames:
+                if t_capture > now + 0.5 * period:  # captured after this tick: the next one's
+                    pending.append((t_capture, pose))
+                    continue
+                age = self._age(t_capture, now)
+                if self.placement == "arrival" or age == 0:
+                    if vision_valid:
+                        self.counts["tag_frames_superseded"] += 1
+                    vision_pose, vision_valid = pose, True
+                    self.counts["tag_frames_on_time"] += 1
+                elif age is None:
+                    self.counts["tag_frames_too_old"] += 1
+                else:
+                    late.append((age - 1, pose))  # slots counted back from the newest in the window
+            self._frames = pending
+            state = self._state
+            if late and not vision_valid and not bool(state.started):
+                # a window waiting for its first pose starts from the newest late frame, on this tick
+                vision_pose, vision_valid = late.pop()[1], True
+                self.counts["tag_frames_started"] += 1
+            for age, pose in late:
+                state, placed = insert_tag(self.window.params, self.window.shape, state, age, pose)
+                self.counts["tag_frames_late_placed" if bool(placed) else "tag_frames_too_old"] += 1
+            tick = Measurements(vision_pose, vision_valid, np.stack([h[1] for h in held]),
+                                np.stack([h[2] for h in held]))
+            state, pose = self.window.step(state, tick)
+            self._state = state
+            self._tick_times.append(now)
+            self.counts["ticks"] += 1
+            covariance = _last_covariance(state)
+            record = state.health
+            health = {f.name: np.asarray(getattr(record, f.name)).item() for f in dataclasses.fields(record)}
+            estimate = Estimate(float(now), np.asarray(pose), np.asarray(covariance), {**health, **self.counts}, tick)
+        self._publish(estimate)
+        return estimate
+
+    def _age(self, t_capture: float, now: float):
+        """How many ticks before the current one (at ``now``) ``t_capture`` was captured: 0
+        for this tick, k for the k-th newest tick already in the window, None if older."""
+        times = list(self._tick_times) + [now]
+        nearest = int(np.argmin(np.abs(np.asarray(times) - t_capture)))
+        if nearest == 0 and len(times) > 1 and t_capture < times[0] - 0.5 * (times[1] - times[0]):
+            return None  # before the window's oldest tick
+        return len(times) - 1 - nearest
+
+    def _publish(self, estimate: Estimate):
+        if self.callback is not None:
+            self.callback(estimate)
+        try:
+            self.estimates.put_nowait(estimate)
+        except queue.Full:
+            try:
+                self.estimates.get_nowait()
+            except queue.Empty:
+                pass
+            self.counts["estimates_dropped"] += 1
+            self.estimates.put_nowait(estimate)
+
+    # -- the loop ----------------------------------------------------------------------
+
+    def start(self) -> "LiveEstimator":
+        """Tick every ``1 / rate_hz`` s (of ``time.monotonic``; each tick at :attr:`clock`'s
+        time) in a thread of its own until :meth:`stop`.
+        A tick that finishes more than :data:`DEADLINE_S` after it was due is counted in
+        ``deadlines_missed``; when the loop falls a whole period behind, the ticks missed are
+        counted in ``ticks_skipped`` and the schedule moves on (ticks are never bunched to
+        catch up). Each tick's (due, finished, latest sample's arrival) times are kept in
+        :attr:`timing` (:func:`timing_summary`), on ``time.monotonic``."""
+        if self._thread is not None:
+            raise RuntimeError("LiveEstimator.start: already running")
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._loop, name="jaxpush-live", daemon=True)
+        self._thread.start()
+        return self
+
+    def _loop(self):
+        period = 1.0 / self.rate_hz
+        due = time.monotonic()
+        while not self._stop.is_set():
+            wait = due - time.monotonic()
+            if wait > 0 and self._stop.wait(wait):
+                break
+            arrival = self._latest_arrival
+            self.tick(self.clock())
+            finished = time.monotonic()
+            if finished > due + DEADLINE_S:
+                self.count("deadlines_missed")
+            self.timing.append((due, finished, arrival))
+            due += period
+            behind = int((finished - due) // period)
+            if behind > 0:  # whole periods late: skip those ticks, never bunch them to catch up
+                self.count("ticks_skipped", n=behind)
+                due += behind * period
+
+    def stop(self, timeout: float = 5.0):
+        """Stop the loop and wait for its thread (``RuntimeError`` if it does not end in ``timeout`` s)."""
+        if self._thread is None:
+            return
+        self._stop.set()
+        self._thread.join(timeout)
+        if self._thread.is_alive():
+            raise RuntimeError(f"LiveEstimator.stop: the loop did not end within {timeout} s")
+        self._thread = None
+
+    def __enter__(self) -> "LiveEstimator":
+        return self.start()
+
+    def __exit__(self, *exc):
+        self.stop()
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+
+def timing_summary(timing) -> dict:
+    """The loop's tick times (:attr:`LiveEstimator.timing`) summed up: ``ticks``,
+    ``missed_deadline_fraction`` (finished later than :data:`DEADLINE_S` after due),
+    ``p50_ms``/``p99_ms``/``max_ms`` of the latency from the newest sample's arrival to the
+    estimate, and ``late_p99_ms``/``late_max_ms``: how long after due the ticks finished."""
+    rows = np.asarray(list(timing), np.float64).reshape(-1, 3)
+    due, finished, arrival = rows.T
+    latency = (finished - arrival)[np.isfinite(arrival)] * 1e3
+    late = (finished - due) * 1e3
+    q = (lambda a, p: float(np.percentile(a, p)) if a.size else math.nan)
+    return {"ticks": int(len(rows)), "missed_deadline_fraction": float(np.mean(late > DEADLINE_S * 1e3))
+            if len(rows) else math.nan, "p50_ms": q(latency, 50), "p99_ms": q(latency, 99),
+            "max_ms": float(latency.max()) if latency.size else math.nan, "late_p99_ms": q(late, 99),
+            "late_max_ms": float(late.max()) if late.size else math.nan}
+
+
+def warm_up(estimator: LiveEstimator) -> None:
+    """Compile the step, the late-frame placement and the covariance before the first real
+    tick (on a copy of the state: the estimator is unchanged)."""
+    state = estimator._state
+    F = estimator.num_fingers
+    tick = Measurements(np.zeros(3), False, np.zeros((F, 2)), np.zeros((F, 2)))
+    stepped, _ = estimator.window.step(state, tick)
+    jax.block_until_ready(insert_tag(estimator.window.params, estimator.window.shape, stepped, 0, np.zeros(3)))
+    jax.block_until_ready(_last_covariance(stepped))

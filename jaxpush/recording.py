@@ -1,0 +1,227 @@
+"""Recording a live session to MCAP as it runs, and running it again offline.
+
+:class:`Recorder` is a :class:`jaxpush.live.LiveEstimator` journal: the estimator hands it
+every push and tick, in the order it handles them, and the recorder writes each one at once
+(with its MCAP ``sequence`` number, in that order) beside every estimate published and every
+message refused before it reached the estimator. So the file holds everything the session
+received and published, and :func:`rerun` replays the same calls, in the same order, into a
+fresh estimator: the estimates come out equal bit for bit (``tests/test_live.py``).
+
+Channels (JSON, the log format's schemas, ``docs/log-format.md``): ``/fingers``, ``/tag``,
+``/truth`` as received (MCAP ``log_time``: when it arrived, ``timestamp``: when it was
+taken, both on the sender's clock); ``/live/tick`` (one message per tick, at its time);
+``/estimate/live`` (``jaxpush.PlanarEstimate`` with the ``health`` record);
+``/live/counted`` (a message refused, by the server (e.g. undecodable bytes) or by the
+estimator (e.g. a NaN value), with the counter it went to and its bytes or its ``repr``,
+base64). So the data channels hold only what the estimator kept. Metadata ``jaxpush.recording`` makes the file a log that
+:func:`jaxpush.io.mcap.read` and ``jaxpush estimate`` read; ``jaxpush.live`` holds the
+estimator's settings and parameters.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import threading
+from pathlib import Path
+
+import numpy as np
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
+
+from jaxpush import params_file, shapes as _shapes
+from jaxpush.io import schemas as S
+from jaxpush.live import Estimate, LiveEstimator
+
+FINGERS, TAG, TRUTH = "/fingers", "/tag", "/truth"
+TICK, ESTIMATE, COUNTED = "/live/tick", "/estimate/live", "/live/counted"
+_EXTRA_SCHEMAS = {
+    "jaxpush.LiveTick": S._object("jaxpush.LiveTick", "A tick of the live estimator at timestamp",
+                                  timestamp=S.TIME, t={"type": "number"}),
+    "jaxpush.CountedMessage": S._object(
+        "jaxpush.CountedMessage", "A message refused before it reached the estimator: the counter it went to "
+        "and its bytes", timestamp=S.TIME, counter={"type": "string"}, n={"type": "integer"},
+        data={"type": "string", "contentEncoding": "base64"}),
+}
+_CHANNELS = {FINGERS: "jaxpush.FingerSample", TAG: "jaxpush.PlanarPose", TRUTH: "jaxpush.PlanarPose",
+             TICK: "jaxpush.LiveTick", ESTIMATE: "jaxpush.PlanarEstimate", COUNTED: "jaxpush.CountedMessage"}
+
+
+def _ns(t) -> int:
+    return max(0, int(round(float(t) * 1e9)))
+
+
+def _xy(value):
+    """A kept (2,) value (finite) as the log format's ``{"x", "y"}``, or None."""
+    return None if value is None else {"x": float(value[0]), "y": float(value[1])}
+
+
+def _planar(t, pose) -> dict:
+    """A kept pose (3,) as a ``jaxpush.PlanarPose`` message, with ``t`` (s) exact."""
+    return {"timestamp": S.time(_ns(t)), "t": float(t), "frame_id": S.WORLD,
+            **{k: float(v) for k, v in zip(("x", "y", "theta"), pose)}}
+
+
+def _from_xy(value):
+    return None if value is None else np.array([value["x"], value["y"]])
+
+
+def _pose(m):
+    return np.array([m["x"], m["y"], m["theta"]])
+
+
+def estimate_message(e: Estimate) -> dict:
+    """An estimate as its ``/estimate/live`` message (exact: floats as JSON round-trip)."""
+    return {"timestamp": S.time(_ns(e.t)), "frame_id": S.WORLD, "t": float(e.t),
+            **{k: float(v) for k, v in zip(("x", "y", "theta"), e.pose)},
+            "covariance": [float(c) for c in np.asarray(e.covariance).reshape(-1)],
+            "fresh": bool(e.health.get("fresh", True)), "health": e.health}
+
+
+class Recorder:
+    """Writes a live session to ``path`` (``.mcap``) as it runs (module docstring).
+
+    Pass it as the estimator's ``journal`` and call :meth:`published` with each estimate
+    (the server does both); ``clock`` gives the arrival times (s, the estimator's clock).
+    :meth:`close` finishes the file; what was written before is readable only then.
+    """
+
+    def __init__(self, path, *, shape, params, finger_radius: float, num_fingers: int, size: int, iterations: int,
+                 rate_hz: float, tags: str, pose0=None, clock=None, extra_counters=(), name: str = "live"):
+        self.path = Path(path)
+        self.clock = clock
+        self._lock = threading.Lock()
+        self._sequence = 0
+        self._file = open(self.path, "wb")
+        self._writer = Writer(self._file, compression=CompressionType.ZSTD)
+        self._writer.start(profile="", library="jaxpush")
+        self._channels = {}
+        for topic, schema in _CHANNELS.items():
+            data = json.dumps(_EXTRA_SCHEMAS[schema], sort_keys=True).encode() if schema in _EXTRA_SCHEMAS \
+                else S.schema_bytes(schema)
+            schema_id = self._writer.register_schema(name=schema, encoding="jsonschema", data=data)
+            self._channels[topic] = self._writer.register_channel(topic=topic, message_encoding="json",
+                                                                  schema_id=schema_id)
+        self._writer.add_metadata("jaxpush.recording", {
+            "format_version": S.FORMAT_VERSION, "name": name, "shape": shape.name,
+            "shape_vertices": json.dumps(np.asarray(shape.vertices).tolist()),
+            "finger_radius": repr(float(finger_radius)), "num_fingers": str(int(num_fingers)), "epoch_ns": "0",
+            "settings": json.dumps({"source": "jaxpush serve"})})
+        self._writer.add_metadata("jaxpush.live", {
+            "params": params_file.dumps(params_file.to_dict(params, shape=shape.name)), "size": str(int(size)),
+            "iterations": str(int(iterations)), "rate_hz": repr(float(rate_hz)), "tags": tags,
+            "num_fingers": str(int(num_fingers)), "extra_counters": json.dumps(list(extra_counters)),
+            "pose0": json.dumps(None if pose0 is None else [float(v) for v in np.asarray(pose0).reshape(-1)])})
+        self.closed = False
+
+    def _add(self, topic, message: dict, log_time: float | None = None):
+        with self._lock:
+            if self.closed:
+                return
+            t = self.clock() if log_time is None else log_time
+            self._writer.add_message(self._channels[topic], log_time=_ns(t), publish_time=_ns(t),
+                                     data=json.dumps(message).encode(), sequence=self._sequence)
+            self._sequence += 1
+
+    # -- the journal (called by the estimator, under its lock, in the order it handles them) --
+
+    def finger(self, t, finger, position, force, dropped=None):
+        if dropped:
+            return self._dropped(dropped, FINGERS, t, finger, position, force)
+        self._add(FINGERS, {"timestamp": S.time(_ns(t)), "t": float(t), "finger": int(finger),
+                            "position": _xy(position), "force": _xy(force)})
+
+    def tag(self, t_capture, pose, dropped=None):
+        if dropped:
+            return self._dropped(dropped, TAG, t_capture, pose)
+        self._add(TAG, _planar(t_capture, pose))
+
+    def truth(self, t, pose, dropped=None):
+        if dropped:
+            return self._dropped(dropped, TRUTH, t, pose)
+        self._add(TRUTH, _planar(t, pose))
+
+    def tick(self, now):
+        self._add(TICK, {"timestamp": S.time(_ns(now)), "t": float(now)}, log_time=now)
+
+    def counted(self, counter: str, data: bytes | None, n: int = 1):
+        """``n`` messages refused (``counter``: why), with the bytes of one."""
+        self._add(COUNTED, {"timestamp": S.time(_ns(self.clock())), "counter": counter, "n": int(n),
+                            "data": base64.b64encode(data or b"").decode()})
+
+    def _dropped(self, counter, topic, *args):
+        """A push the estimator dropped: written as counted, with what it was."""
+        self.counted(counter, repr((topic, *args)).encode(), 1)
+
+    # -- output -------------------------------------------------------------------------
+
+    def published(self, estimate: Estimate):
+        """Write ``estimate`` (as published) to ``/estimate/live``."""
+        self._add(ESTIMATE, estimate_message(estimate), log_time=estimate.t)
+
+    def close(self):
+        """Finish the file (idempotent)."""
+        with self._lock:
+            if self.closed:
+                return
+            self.closed = True
+            self._writer.finish()
+            self._file.close()
+
+
+def _messages(path):
+    with open(path, "rb") as stream:
+        reader = make_reader(stream)
+        metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+        messages = [(m.sequence, c.topic, json.loads(m.data)) for _, c, m in reader.iter_messages(log_time_order=False)]
+    messages.sort(key=lambda m: m[0])
+    return metadata, messages
+
+
+def rerun(path) -> tuple[list[Estimate], list[dict]]:
+    """Run a recording again: a fresh :class:`LiveEstimator` with the recorded settings gets
+    the recorded pushes, counts and ticks in their order. Returns its estimates and the
+    recorded ``/estimate/live`` messages (equal, bit for bit, for a complete recording)."""
+    metadata, messages = _messages(path)
+    recording, live = metadata["jaxpush.recording"], metadata["jaxpush.live"]
+    name = recording["shape"]
+    shape = _shapes.get(name) if name in _shapes.names() else _shapes.polygon(
+        json.loads(recording["shape_vertices"]), name)
+    params = params_file.from_dict(json.loads(live["params"]), str(path), shape=shape)
+    pose0 = json.loads(live["pose0"])
+    counters = json.loads(live["extra_counters"])
+    estimator = LiveEstimator(shape, params, num_fingers=int(live["num_fingers"]), size=int(live["size"]),
+                              iterations=int(live["iterations"]), rate_hz=float(live["rate_hz"]), tags=live["tags"],
+                              pose0=None if pose0 is None else np.asarray(pose0), extra_counters=counters)
+    estimates, recorded = [], []
+    for _, topic, m in messages:
+        if topic == FINGERS:
+            estimator.push_finger(m["t"], m["finger"], _from_xy(m["position"]), _from_xy(m["force"]))
+        elif topic == TAG:
+            estimator.push_tag(m["t"], _pose(m))
+        elif topic == TRUTH:
+            estimator.push_truth(m["t"], _pose(m))
+        elif topic == COUNTED:
+            estimator.count(m["counter"], n=m["n"])
+        elif topic == TICK:
+            e = estimator.tick(m["t"])
+            if e is not None:
+                estimates.append(e)
+        elif topic == ESTIMATE:
+            recorded.append(m)
+    return estimates, recorded
+
+
+def same(estimates: list[Estimate], recorded: list[dict]) -> bool:
+    """Whether :func:`rerun`'s estimates equal the recorded ones exactly (pose, covariance,
+    health, time)."""
+    if len(estimates) != len(recorded):
+        return False
+    for e, m in zip(estimates, recorded):
+        again = json.loads(json.dumps(estimate_message(e)))
+        if again != m:
+            return False
+    return True
+
+
+__all__ = ["Recorder", "rerun", "same", "estimate_message"]

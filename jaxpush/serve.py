@@ -1,0 +1,218 @@
+"""``jaxpush serve``: the live estimator behind two ZeroMQ sockets, for robot processes in
+any language.
+
+A :class:`Server` binds a PULL socket for sensor messages and a PUB socket for estimates
+(the wire schema, :mod:`jaxpush.wire`). One thread receives, decodes and pushes the
+messages into a :class:`jaxpush.live.LiveEstimator`; the estimator's own loop ticks at
+``rate_hz`` and publishes each estimate (and hands it to the recorder and the live view).
+
+**Clocks.** Messages carry the sender's clock. The server maps it onto its own monotonic
+clock by the offset (arrival − timestamp): the median over the last :data:`SYNC_SAMPLES`
+finger messages the estimator kept (so one wild timestamp does not move it, and a refused
+message never does), never letting the mapped clock run backwards. Ticks and estimates are
+on the sender's clock.
+
+**Bad messages never stop the loop.** Bytes that are not JSON, an unknown schema version or
+topic, malformed fields: refused and counted (``wire_*`` counters); NaN values, a finger
+index out of range, timestamps backwards or far ahead: dropped and counted by the
+estimator; a flood beyond ``max_messages_per_s`` (a token bucket with a tenth of a second's
+burst): received and dropped, counted in ``flood_dropped``. Every counter is in each
+estimate's ``health``.
+"""
+
+from __future__ import annotations
+
+import collections
+import statistics
+import threading
+import time
+
+import zmq
+
+from jaxpush import wire
+from jaxpush.live import LiveEstimator, warm_up
+from jaxpush.recording import Recorder
+
+SYNC_SAMPLES = 64  # finger messages whose delay sets the clock offset (their median)
+BATCH = 500  # messages handled per pass before the flood counter is flushed
+COUNTERS = (*wire.REASONS, "flood_dropped")
+
+
+class _Bucket:
+    """A token bucket: ``rate`` tokens per second, at most ``rate / 10`` held."""
+
+    def __init__(self, rate: float, clock):
+        self.rate, self.clock = float(rate), clock
+        self.capacity = max(1.0, rate / 10)
+        self.tokens, self.last = self.capacity, clock()
+
+    def take(self) -> bool:
+        now = self.clock()
+        self.tokens = min(self.capacity, self.tokens + (now - self.last) * self.rate)
+        self.last = now
+        if self.tokens >= 1:
+            self.tokens -= 1
+            return True
+        return False
+
+
+class Server:
+    """The live estimator served on ZeroMQ (module docstring).
+
+    Args:
+        shape, params: the object's :class:`jaxpush.Shape` and :class:`jaxpush.Params`.
+        finger_radius: m (written to the recording).
+        num_fingers, size, iterations, rate_hz, tags, pose0: the :class:`LiveEstimator`'s.
+        sensors, estimates: the endpoints to bind (``tcp://127.0.0.1:0`` picks a free port;
+            :attr:`sensors_endpoint` and :attr:`estimates_endpoint` tell which).
+        record: an ``.mcap`` path to record the session to (:mod:`jaxpush.recording`), or None.
+        view: a :class:`jaxpush.live_view.LiveView` (or anything with ``show`` and ``close``)
+            given every estimate, or None.
+        max_messages_per_s: the flood limit.
+    """
+
+    def __init__(self, shape, params, *, finger_radius: float, num_fingers: int = 2, size: int = 200,
+                 iterations: int = 2, rate_hz: float = 100.0, tags: str = "capture", pose0=None,
+                 sensors: str = "tcp://127.0.0.1:5555", estimates: str = "tcp://127.0.0.1:5556", record=None,
+                 view=None, max_messages_per_s: float = 20_000.0):
+        if not (max_messages_per_s > 0):
+            raise ValueError(f"Server: max_messages_per_s must be > 0; got {max_messages_per_s!r}")
+        self._offset = 0.0  # server monotonic − sender clock (s), 0 before the first finger message
+        self._delays = collections.deque(maxlen=SYNC_SAMPLES)
+        self._last_clock = -float("inf")
+        self.recorder = None if record is None else Recorder(
+            record, shape=shape, params=params, finger_radius=finger_radius, num_fingers=num_fingers, size=size,
+            iterations=iterations, rate_hz=rate_hz, tags=tags, pose0=pose0, clock=self.sender_clock,
+            extra_counters=COUNTERS)
+        self.view = view
+        self.estimator = LiveEstimator(shape, params, num_fingers=num_fingers, size=size, iterations=iterations,
+                                       rate_hz=rate_hz, tags=tags, pose0=pose0, callback=self._publish,
+                                       clock=self.sender_clock, journal=self.recorder, extra_counters=COUNTERS)
+        self._endpoints = (sensors, estimates)
+        self._bucket = _Bucket(max_messages_per_s, time.monotonic)
+        self._context = self._pull = self._pub = self._thread = None
+        self._stop = threading.Event()
+        self.received = 0
+
+    # -- clocks ---------------------------------------------------------------------------
+
+    def sender_clock(self) -> float:
+        """Now on the sender's clock (s); the server's monotonic clock before the first finger
+        message. Never less than the value it gave last."""
+        now = max(time.monotonic() - self._offset, self._last_clock)
+        self._last_clock = now
+        return now
+
+    def _resync(self, arrival: float, stamp: float):
+        self._delays.append(arrival - stamp)
+        self._offset = statistics.median(self._delays)
+
+    # -- life -----------------------------------------------------------------------------
+
+    def start(self) -> "Server":
+        """Bind the sockets, compile the estimator (a few seconds) and start both threads."""
+        if self._thread is not None:
+            raise RuntimeError("Server.start: already running")
+        self._context = zmq.Context()
+        try:
+            self._pull = self._context.socket(zmq.PULL)
+            self._pub = self._context.socket(zmq.PUB)
+            for socket, endpoint in ((self._pull, self._endpoints[0]), (self._pub, self._endpoints[1])):
+                socket.setsockopt(zmq.LINGER, 0)
+                socket.bind(endpoint.replace(":0", ":*") if endpoint.endswith(":0") else endpoint)
+        except zmq.ZMQError:
+            self._close_sockets()
+            raise
+        warm_up(self.estimator)
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._receive, name="jaxpush-serve-receive", daemon=True)
+        self._thread.start()
+        self.estimator.start()
+        return self
+
+    def stop(self, timeout: float = 5.0):
+        """Stop the loop and the receiver, close the sockets, finish the recording, close the
+        view (idempotent)."""
+        self.estimator.stop(timeout)
+        if self._thread is not None:
+            self._stop.set()
+            self._thread.join(timeout)
+            if self._thread.is_alive():
+                raise RuntimeError(f"Server.stop: the receiver did not end within {timeout} s")
+            self._thread = None
+        self._close_sockets()
+        if self.recorder is not None:
+            self.recorder.close()
+        if self.view is not None:
+            self.view.close()
+
+    def _close_sockets(self):
+        for socket in (self._pull, self._pub):
+            if socket is not None:
+                socket.close(linger=0)
+        self._pull = self._pub = None
+        if self._context is not None:
+            self._context.term()
+            self._context = None
+
+    def __enter__(self) -> "Server":
+        return self.start()
+
+    def __exit__(self, *exc):
+        self.stop()
+
+    @property
+    def sensors_endpoint(self) -> str:
+        return self._pull.getsockopt_string(zmq.LAST_ENDPOINT)
+
+    @property
+    def estimates_endpoint(self) -> str:
+        return self._pub.getsockopt_string(zmq.LAST_ENDPOINT)
+
+    # -- the receiver thread --------------------------------------------------------------
+
+    def _receive(self):
+        poller = zmq.Poller()
+        poller.register(self._pull, zmq.POLLIN)
+        while not self._stop.is_set():
+            if not poller.poll(50):
+                continue
+            flood = 0
+            for _ in range(BATCH):
+                try:
+                    data = self._pull.recv(zmq.NOBLOCK)
+                except zmq.Again:
+                    break
+                self.received += 1
+                if self._bucket.take():
+                    self.handle(data)
+                else:
+                    flood += 1
+            if flood:
+                self.estimator.count("flood_dropped", n=flood)
+
+    def handle(self, data: bytes) -> None:
+        """Decode one message and push it into the estimator (or count why not)."""
+        arrival = time.monotonic()
+        try:
+            m = wire.decode(data)
+        except wire.WireError as error:
+            self.estimator.count(error.reason, data)
+            return
+        if m.topic == wire.FINGERS:
+            if self.estimator.push_finger(m.t, m.finger, m.position, m.force):
+                self._resync(arrival, m.t)
+        elif m.topic == wire.TAG:
+            self.estimator.push_tag(m.t, m.pose)
+        else:
+            self.estimator.push_truth(m.t, m.pose)
+
+    # -- output (the estimator's thread) --------------------------------------------------
+
+    def _publish(self, estimate):
+        self._pub.send(wire.estimate(estimate.t, estimate.pose, estimate.covariance,
+                                     estimate.health.get("fresh", True), estimate.health))
+        if self.recorder is not None:
+            self.recorder.published(estimate)
+        if self.view is not None:
+            self.view.show(estimate)
