@@ -173,7 +173,7 @@ def main(argv=None) -> int:
     ``jaxpush: error: ...``, to stderr and raise ``SystemExit(2)``, before any simulation or
     estimation starts and without writing output files.
     """
-    from jaxpush import calibrate_command, log_commands, shapes, vision_commands
+    from jaxpush import calibrate_command, live_commands, log_commands, shapes, vision_commands
     from jaxpush.costs.motion import MOTION_FORMS
     from jaxpush.sim import SURFACES
 
@@ -197,6 +197,7 @@ def main(argv=None) -> int:
     log_commands.add_commands(sub, _int_at_least)
     calibrate_command.add_command(sub, _int_at_least)
     vision_commands.add_commands(sub, _int_at_least)
+    live_commands.add_commands(sub, _int_at_least)
     args = parser.parse_args(argv)
     if args.command == "demo":
         _check_demo_args(demo, args)
@@ -204,6 +205,9 @@ def main(argv=None) -> int:
     if args.command == "calibrate":
         calibrate_command.check(sub.choices["calibrate"], args)
         return calibrate_command.run(args)
+    if args.command in live_commands.COMMANDS:
+        live_commands.check(sub.choices[args.command], args)
+        return live_commands.run(args)
     if args.command in vision_commands.COMMANDS:
         vision_commands.check(sub.choices[args.command], args)
         return vision_commands.run(args)

@@ -40,7 +40,7 @@ import jax
 import numpy as np
 
 from jaxpush.measurements import Measurements
-from jaxpush.solvers.window import WindowEstimator, _last_covariance, insert_tag
+from jaxpush.solvers.window import WindowEstimator, _last_covariance, host_health, insert_tag
 
 PLACEMENTS = ("capture", "arrival")
 TIMING_KEPT = 200_000  # the loop's per-tick timings kept (33 min at 100 Hz)
@@ -101,7 +101,8 @@ class LiveEstimator:
         tags: ``"capture"`` (delay compensation) or ``"arrival"``.
         pose0: the initial pose (3,), or None to wait for the first tag frame.
         callback: called with every :class:`Estimate` (from the ticking thread).
-        queue_size: the :attr:`estimates` queue's bound; when full, the oldest is dropped.
+        queue_size: the :attr:`estimates` queue's bound; when full, the oldest is dropped
+            (counted in ``estimates_dropped``); 0: no queue (:attr:`estimates` is None).
         clock: the loop's clock (s).
         journal: None, or an object whose ``finger``, ``tag`` and ``truth`` methods are called
             with each push's arguments and ``dropped`` (None: kept, else the counter it went
@@ -124,12 +125,13 @@ class LiveEstimator:
         self.window = WindowEstimator(shape, params, size=size, iterations=iterations)
         self.num_fingers, self.rate_hz, self.placement = num_fingers, float(rate_hz), tags
         self.callback, self.clock = callback, clock
-        self.estimates: queue.Queue = queue.Queue(maxsize=queue_size)
+        self.estimates: queue.Queue | None = queue.Queue(maxsize=queue_size) if queue_size else None
         self.counts = {name: 0 for name in (*COUNTERS, *extra_counters)}
         self.journal = journal
         self.timing = collections.deque(maxlen=TIMING_KEPT)  # the loop's ticks: (due, finished, latest arrival)
         self._latest_arrival = math.nan  # the clock when the last sample was kept
         self._state = self.window.init(pose0, num_fingers=num_fingers)
+        self._started = pose0 is not None  # the window has its first pose
         self._fingers = [_Finger() for _ in range(num_fingers)]
         self._frames = []  # arrived, not yet placed: (t_capture, pose (3,))
         self._tick_times = collections.deque(maxlen=size)  # the window's ticks, oldest first
@@ -260,22 +262,22 @@ class LiveEstimator:
                     late.append((age - 1, pose))  # slots counted back from the newest in the window
             self._frames = pending
             state = self._state
-            if late and not vision_valid and not bool(state.started):
+            if late and not vision_valid and not self._started:
                 # a window waiting for its first pose starts from the newest late frame, on this tick
                 vision_pose, vision_valid = late.pop()[1], True
                 self.counts["tag_frames_started"] += 1
             for age, pose in late:
                 state, placed = insert_tag(self.window.params, self.window.shape, state, age, pose)
                 self.counts["tag_frames_late_placed" if bool(placed) else "tag_frames_too_old"] += 1
-            tick = Measurements(vision_pose, vision_valid, np.stack([h[1] for h in held]),
-                                np.stack([h[2] for h in held]))
+            tick = Measurements.checked_tick(vision_pose, vision_valid, np.stack([h[1] for h in held]),
+                                             np.stack([h[2] for h in held]))
             state, pose = self.window.step(state, tick)
             self._state = state
             self._tick_times.append(now)
             self.counts["ticks"] += 1
             covariance = _last_covariance(state)
-            record = state.health
-            health = {f.name: np.asarray(getattr(record, f.name)).item() for f in dataclasses.fields(record)}
+            health = host_health(state)
+            self._started = health.pop("started")
             estimate = Estimate(float(now), np.asarray(pose), np.asarray(covariance), {**health, **self.counts}, tick)
         self._publish(estimate)
         return estimate
@@ -292,6 +294,8 @@ class LiveEstimator:
     def _publish(self, estimate: Estimate):
         if self.callback is not None:
             self.callback(estimate)
+        if self.estimates is None:
+            return
         try:
             self.estimates.put_nowait(estimate)
         except queue.Full:
@@ -310,7 +314,8 @@ class LiveEstimator:
         A tick that finishes more than :data:`DEADLINE_S` after it was due is counted in
         ``deadlines_missed``; when the loop falls a whole period behind, the ticks missed are
         counted in ``ticks_skipped`` and the schedule moves on (ticks are never bunched to
-        catch up). Each tick's (due, finished, latest sample's arrival) times are kept in
+        catch up). Each tick's (due, finished, arrival of the newest sample, NaN when none came
+        since the tick before) times are kept in
         :attr:`timing` (:func:`timing_summary`), on ``time.monotonic``."""
         if self._thread is not None:
             raise RuntimeError("LiveEstimator.start: already running")
@@ -321,12 +326,13 @@ class LiveEstimator:
 
     def _loop(self):
         period = 1.0 / self.rate_hz
-        due = time.monotonic()
+        due, last_arrival = time.monotonic(), math.nan
         while not self._stop.is_set():
             wait = due - time.monotonic()
             if wait > 0 and self._stop.wait(wait):
                 break
-            arrival = self._latest_arrival
+            arrival = self._latest_arrival if self._latest_arrival != last_arrival else math.nan
+            last_arrival = self._latest_arrival
             self.tick(self.clock())
             finished = time.monotonic()
             if finished > due + DEADLINE_S:
@@ -363,7 +369,7 @@ def timing_summary(timing) -> dict:
     """The loop's tick times (:attr:`LiveEstimator.timing`) summed up: ``ticks``,
     ``missed_deadline_fraction`` (finished later than :data:`DEADLINE_S` after due),
     ``p50_ms``/``p99_ms``/``max_ms`` of the latency from the newest sample's arrival to the
-    estimate, and ``late_p99_ms``/``late_max_ms``: how long after due the ticks finished."""
+    estimate (over the ticks that had a new sample), and ``late_p99_ms``/``late_max_ms``: how long after due the ticks finished."""
     rows = np.asarray(list(timing), np.float64).reshape(-1, 3)
     due, finished, arrival = rows.T
     latency = (finished - arrival)[np.isfinite(arrival)] * 1e3

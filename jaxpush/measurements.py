@@ -70,6 +70,18 @@ class Measurements(eqx.Module):
         self.contact = None if contact is None else _flags("contact", contact)
         self._validate()
 
+    @classmethod
+    def checked_tick(cls, vision_pose, vision_valid, finger_pos, finger_force) -> "Measurements":
+        """One tick from host values its caller has already checked (finite float64
+        ``vision_pose`` (3,), bool ``vision_valid``, ``finger_pos``/``finger_force`` (F, 2)),
+        kept as NumPy arrays and not checked again: the live loop builds one per tick, and
+        the conversions and checks of the constructor cost about a millisecond there."""
+        tick = object.__new__(cls)
+        for name, value in (("vision_pose", vision_pose), ("vision_valid", np.bool_(vision_valid)),
+                            ("finger_pos", finger_pos), ("finger_force", finger_force), ("contact", None)):
+            object.__setattr__(tick, name, value)
+        return tick
+
     def _validate(self):
         vp, vv, fp, ff = self.vision_pose, self.vision_valid, self.finger_pos, self.finger_force
         if vp.ndim < 1 or vp.shape[-1] != 3:

@@ -58,3 +58,30 @@ def use_one_cpu_thread(pin_caller: bool = True) -> int:
         if not pin_caller:
             os.sched_setaffinity(0, cpus)
     return worker
+
+
+_compiles = [0]
+
+
+def _on_event(event: str, duration: float, **kwargs) -> None:
+    if event == "/jax/core/compile/backend_compile_duration":
+        _compiles[0] += 1
+
+
+def compile_count() -> int:
+    """XLA compilations in this process since the first call (a hardware loop should see none
+    after its first tick). Counts ``jax.monitoring``'s backend-compile events; the listener
+    is registered on the first call."""
+    if not getattr(compile_count, "_listening", False):
+        jax.monitoring.register_event_duration_secs_listener(_on_event)
+        compile_count._listening = True
+    return _compiles[0]
+
+
+def resident_mb() -> float:
+    """This process's resident memory (MiB; Linux's ``/proc/self/statm``, NaN elsewhere)."""
+    try:
+        with open("/proc/self/statm") as stream:
+            return int(stream.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+    except (OSError, ValueError, IndexError):
+        return float("nan")

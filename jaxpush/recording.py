@@ -82,12 +82,15 @@ class Recorder:
     """Writes a live session to ``path`` (``.mcap``) as it runs (module docstring).
 
     Pass it as the estimator's ``journal`` and call :meth:`published` with each estimate
-    (the server does both); ``clock`` gives the arrival times (s, the estimator's clock).
+    (the server does both); ``clock`` gives the arrival times (s, the estimator's clock);
+    the other arguments are the estimator's, for :func:`rerun` (``extra_counters`` and
+    ``queue_size`` too: the counters in the health record must come out the same).
     :meth:`close` finishes the file; what was written before is readable only then.
     """
 
     def __init__(self, path, *, shape, params, finger_radius: float, num_fingers: int, size: int, iterations: int,
-                 rate_hz: float, tags: str, pose0=None, clock=None, extra_counters=(), name: str = "live"):
+                 rate_hz: float, tags: str, pose0=None, clock=None, extra_counters=(), queue_size: int = 0,
+                 name: str = "live"):
         self.path = Path(path)
         self.clock = clock
         self._lock = threading.Lock()
@@ -111,6 +114,7 @@ class Recorder:
             "params": params_file.dumps(params_file.to_dict(params, shape=shape.name)), "size": str(int(size)),
             "iterations": str(int(iterations)), "rate_hz": repr(float(rate_hz)), "tags": tags,
             "num_fingers": str(int(num_fingers)), "extra_counters": json.dumps(list(extra_counters)),
+            "queue_size": str(int(queue_size)),
             "pose0": json.dumps(None if pose0 is None else [float(v) for v in np.asarray(pose0).reshape(-1)])})
         self.closed = False
 
@@ -192,7 +196,8 @@ def rerun(path) -> tuple[list[Estimate], list[dict]]:
     counters = json.loads(live["extra_counters"])
     estimator = LiveEstimator(shape, params, num_fingers=int(live["num_fingers"]), size=int(live["size"]),
                               iterations=int(live["iterations"]), rate_hz=float(live["rate_hz"]), tags=live["tags"],
-                              pose0=None if pose0 is None else np.asarray(pose0), extra_counters=counters)
+                              pose0=None if pose0 is None else np.asarray(pose0), extra_counters=counters,
+                              queue_size=int(live["queue_size"]))
     estimates, recorded = [], []
     for _, topic, m in messages:
         if topic == FINGERS:

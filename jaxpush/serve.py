@@ -9,8 +9,8 @@ messages into a :class:`jaxpush.live.LiveEstimator`; the estimator's own loop ti
 **Clocks.** Messages carry the sender's clock. The server maps it onto its own monotonic
 clock by the offset (arrival − timestamp): the median over the last :data:`SYNC_SAMPLES`
 finger messages the estimator kept (so one wild timestamp does not move it, and a refused
-message never does), never letting the mapped clock run backwards. Ticks and estimates are
-on the sender's clock.
+message never does); the ticks' clock never runs backwards. Ticks and estimates are on the
+sender's clock. Estimates go to the PUB socket, the recorder and the view (no queue).
 
 **Bad messages never stop the loop.** Bytes that are not JSON, an unknown schema version or
 topic, malformed fields: refused and counted (``wire_*`` counters); NaN values, a finger
@@ -87,7 +87,8 @@ class Server:
         self.view = view
         self.estimator = LiveEstimator(shape, params, num_fingers=num_fingers, size=size, iterations=iterations,
                                        rate_hz=rate_hz, tags=tags, pose0=pose0, callback=self._publish,
-                                       clock=self.sender_clock, journal=self.recorder, extra_counters=COUNTERS)
+                                       queue_size=0, clock=self._tick_clock, journal=self.recorder,
+                                       extra_counters=COUNTERS)
         self._endpoints = (sensors, estimates)
         self._bucket = _Bucket(max_messages_per_s, time.monotonic)
         self._context = self._pull = self._pub = self._thread = None
@@ -98,10 +99,14 @@ class Server:
 
     def sender_clock(self) -> float:
         """Now on the sender's clock (s); the server's monotonic clock before the first finger
-        message. Never less than the value it gave last."""
-        now = max(time.monotonic() - self._offset, self._last_clock)
-        self._last_clock = now
-        return now
+        message."""
+        return time.monotonic() - self._offset
+
+    def _tick_clock(self) -> float:
+        """:meth:`sender_clock` for the ticks: increasing even while the offset grows (then
+        ticks are 1 µs apart until the clock catches up, a tick or two)."""
+        self._last_clock = max(self.sender_clock(), self._last_clock + 1e-6)
+        return self._last_clock
 
     def _resync(self, arrival: float, stamp: float):
         self._delays.append(arrival - stamp)
@@ -120,9 +125,9 @@ class Server:
             for socket, endpoint in ((self._pull, self._endpoints[0]), (self._pub, self._endpoints[1])):
                 socket.setsockopt(zmq.LINGER, 0)
                 socket.bind(endpoint.replace(":0", ":*") if endpoint.endswith(":0") else endpoint)
-        except zmq.ZMQError:
+        except zmq.ZMQError as error:
             self._close_sockets()
-            raise
+            raise OSError(f"Server.start: cannot bind {endpoint}: {error}") from None
         warm_up(self.estimator)
         self._stop.clear()
         self._thread = threading.Thread(target=self._receive, name="jaxpush-serve-receive", daemon=True)
@@ -168,6 +173,18 @@ class Server:
     @property
     def estimates_endpoint(self) -> str:
         return self._pub.getsockopt_string(zmq.LAST_ENDPOINT)
+
+    def report(self) -> dict:
+        """What a soak watches: resident memory (MiB), XLA compilations so far, ticks, and the
+        lengths of everything that queues (tag frames waiting for their tick, finger samples
+        held, per-tick timings kept)."""
+        from jaxpush.realtime import compile_count, resident_mb
+
+        e = self.estimator
+        with e._lock:
+            return {"rss_mb": resident_mb(), "compiles": compile_count(), "ticks": e.counts["ticks"],
+                    "received": self.received, "frames_pending": len(e._frames),
+                    "finger_samples_held": sum(len(f.samples) for f in e._fingers), "timing_rows": len(e.timing)}
 
     # -- the receiver thread --------------------------------------------------------------
 

@@ -434,6 +434,22 @@ def insert_tag(params: Params, shape, state: WindowState, age, pose):
     return WindowState(slots, state.scalars, state.num_fingers), placed
 
 
+def host_health(state: WindowState) -> dict:
+    """The state's health record (:class:`jaxpush.solvers.health.Health` fields) and
+    ``started`` as Python values, from one device-to-host copy of its scalars: what a live
+    loop reads every tick (:attr:`WindowState.health` runs a JAX operation per field, which
+    costs milliseconds outside ``jit``)."""
+    row, values, col = np.asarray(state.scalars), {}, 0
+    for name, shape in _SCALAR_FIELDS + _HEALTH_FIELDS:
+        width = int(np.prod(shape, dtype=int))
+        values[name] = row[col:col + width]
+        col += width
+    out = {name: int(values[name][0]) for name in ("status", "last_fault", "rejected", "in_a_row", "resets",
+                                                   "relocalisations", "masked", "gated")}
+    return {"status": out.pop("status"), "fresh": bool(values["fresh"][0] > 0.5), **out,
+            "started": bool(values["waiting"][0] < 0.5)}
+
+
 def pack_leaves(tree) -> tuple[jax.Array, object, tuple]:
     """``tree``'s float64 leaves in one flat buffer, with the tree definition and the leaves'
     shapes (both static) that :func:`unpack_leaves` needs to rebuild it."""

@@ -1,0 +1,257 @@
+"""The live estimator: delay compensation, equivalence, ``serve``/``replay`` in real time, a soak.
+
+Figures (printed and written to ``benchmarks/results/live.json``):
+
+- ``delay``: the simulated standard procedure (rect1, seed 0) with the tag frames arriving
+  50 and 100 ms after capture (:func:`simulated`), run tick by tick through :class:`jaxpush.live.LiveEstimator`
+  (window 200, 2 iterations) with the frames placed at their capture ticks (``capture``,
+  delay compensation) and at arrival (``arrival``): RMSE against the truth, and the CPU
+  time per tick (median, p99) for both.
+- ``equivalence``: with every frame on time (no latency) and nothing dropped, the live
+  estimates against ``WindowEstimator.run`` on the ticks the live estimator assembled, and
+  on :func:`jaxpush.streams.assemble`'s ticks: the largest difference (target ≤ 1e-9).
+- ``idle`` and ``loaded``: ``jaxpush serve`` and ``jaxpush replay`` as separate processes,
+  the standard procedure (tag latency 50 ms) replayed in real time; ``loaded`` with a CPU-burning process
+  beside them. The server's loop reports ``missed_deadline_fraction`` (ticks finished later
+  than 10 ms after due; target < 0.1 %), ``p50_ms``/``p99_ms``/``max_ms`` (from the newest
+  message's arrival to the estimate published), ``dropped`` (messages refused or dropped by
+  the server, plus any sent but never received).
+- ``soak``: the server fed the log over and over for ``--soak`` seconds (default 600): its
+  resident memory at the start and the end, compilations after the first tick (target 0),
+  and the queue lengths at the start and the end (no growth).
+
+Usage: ``python benchmarks/live.py [--quick] [--soak SECONDS]`` (``--quick``: 20 s of the
+log, a 30 s soak, under 3 minutes). Run it on an otherwise idle machine: ``idle`` means it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+import jaxpush
+from jaxpush import replay as _replay, wire
+from jaxpush.geometry import relative
+from jaxpush.io import mcap
+from jaxpush.live import LiveEstimator, warm_up
+from jaxpush.sim import standard_procedure
+from jaxpush.streams import assemble
+
+RESULTS = Path(__file__).parent / "results" / "live.json"
+RATE_HZ, SIZE = 100.0, 200
+
+
+def simulated(latency_s: float):
+    """The standard procedure (rect1, seed 0) with tag latency ``latency_s``, and its sensor
+    streams: a finger sample per tick, each tag frame arriving on the tick the simulator
+    delivered it and captured ``latency_s`` before (the simulator delivers a frame on the
+    first tick after it arrived, so these capture times are up to one tick, 10 ms, later
+    than the simulated ones)."""
+    from jaxpush.streams import FingerSamples, PoseSamples, Streams, TagSamples
+
+    run = standard_procedure("rect1", seed=0, tag_latency_s=latency_s)
+    m, T, F = run.measurements, len(run), run.measurements.num_fingers
+    valid = np.asarray(m.vision_valid)
+    fingers = FingerSamples(np.repeat(run.t, F), np.tile(np.arange(F), T), np.asarray(m.finger_pos).reshape(-1, 2),
+                            np.asarray(m.finger_force).reshape(-1, 2))
+    tags = TagSamples(run.t[valid] - latency_s, run.t[valid], np.asarray(m.vision_pose)[valid])
+    return run, Streams(fingers, tags, PoseSamples(run.t, np.asarray(run.truth)), F, run.shape, run.finger_radius)
+
+
+def params_of(run):
+    """The default parameters with the simulated camera's extrinsic error undone (its bias
+    would otherwise hide the latency's effect)."""
+    undo = relative(np.asarray(run.settings["drawn"]["camera"], np.float64), np.zeros(3))
+    return run.default_params().replace(camera_correction=undo)
+
+
+def _live_run(run, streams, placement: str, seconds: float | None):
+    """Feed ``streams`` in arrival order into a LiveEstimator ticking on the run's tick grid;
+    returns (estimates, CPU s per tick, ticks)."""
+    T = len(run) if seconds is None else min(len(run), int(seconds * RATE_HZ))
+    live = LiveEstimator(run.shape, params_of(run), num_fingers=streams.num_fingers, size=SIZE, tags=placement,
+                         queue_size=0)
+    warm_up(live)
+    events = _replay.messages(streams)
+    pushes = {wire.FINGERS: lambda f: live.push_finger(f[1], f[2], f[3], f[4]),
+              wire.TAG: lambda f: live.push_tag(f[1], f[2]), wire.TRUTH: lambda f: None}
+    estimates, cpu, i = [], [], 0
+    for k in range(T):
+        tau = float(run.t[k])
+        while i < len(events) and events[i][0] <= tau:
+            pushes[events[i][1][0]](events[i][1])
+            i += 1
+        start = time.process_time()
+        estimates.append(live.tick(tau))
+        cpu.append(time.process_time() - start)
+    return estimates, np.asarray(cpu), T
+
+
+def _rmse(estimates, truth):
+    poses = np.stack([e.pose for e in estimates])
+    err = poses - truth[: len(poses)]
+    return {"rmse_mm": float(1e3 * np.sqrt(np.mean(np.sum(err[:, :2] ** 2, axis=1)))),
+            "rmse_deg": float(np.degrees(np.sqrt(np.mean(err[:, 2] ** 2))))}
+
+
+def delay(seconds):
+    out = {}
+    for latency in (0.05, 0.10):
+        run, streams = simulated(latency)
+        truth = np.asarray(run.truth)
+        row = {}
+        for placement in ("capture", "arrival"):
+            estimates, cpu, T = _live_run(run, streams, placement, seconds)
+            row[placement] = {**_rmse(estimates, truth), "cpu_ms_median": float(1e3 * np.median(cpu)),
+                              "cpu_ms_p99": float(1e3 * np.percentile(cpu, 99)), "ticks": T,
+                              "tag_frames_late_placed": estimates[-1].health["tag_frames_late_placed"],
+                              "tag_frames_too_old": estimates[-1].health["tag_frames_too_old"]}
+            r = row[placement]
+            print(f"  latency {latency * 1e3:.0f} ms, {placement:8s}: {r['rmse_mm']:.2f} mm {r['rmse_deg']:.2f}° "
+                  f"CPU/tick median {r['cpu_ms_median']:.2f} ms p99 {r['cpu_ms_p99']:.2f} ms", flush=True)
+        out[f"{int(round(latency * 1e3))}ms"] = row
+    return out
+
+
+def equivalence(seconds):
+    run, streams = simulated(0.0)
+    estimates, _, T = _live_run(run, streams, "capture", seconds)
+    live = np.stack([e.pose for e in estimates])
+    stepped = jaxpush.Measurements(*(np.stack([np.asarray(getattr(e.measurements, f)) for e in estimates])
+                                     for f in ("vision_pose", "vision_valid", "finger_pos", "finger_force")))
+    window = jaxpush.WindowEstimator(run.shape, params_of(run), size=SIZE)
+    offline = np.asarray(window.run(stepped))
+    assembled = assemble(streams).measurements[:T]
+    on_assembled = np.asarray(window.run(assembled))
+    dropped = sum(estimates[-1].health[k] for k in ("bad_values", "bad_timestamps", "out_of_order",
+                                                    "too_far_ahead", "tag_frames_too_old"))
+    out = {"ticks": T, "dropped": int(dropped), "max_abs_vs_live_ticks": float(np.abs(live - offline).max()),
+           "max_abs_vs_assembled_ticks": float(np.abs(live - on_assembled).max())}
+    print(f"  live vs WindowEstimator.run: {out['max_abs_vs_live_ticks']:.1e} on its ticks, "
+          f"{out['max_abs_vs_assembled_ticks']:.1e} on assemble()'s; {dropped} dropped", flush=True)
+    return out
+
+
+def _jaxpush(*args):
+    return [sys.executable, "-m", "jaxpush.cli", *args]
+
+
+def _start_server(folder: Path, name: str, extra=()):
+    stats = folder / f"{name}.json"
+    server = subprocess.Popen(_jaxpush("serve", "--shape", "rect1", "--sensors", "tcp://127.0.0.1:0",
+                                       "--estimates", "tcp://127.0.0.1:0", "--stats", str(stats), "--duration",
+                                       "1500", *extra), stdout=subprocess.PIPE, text=True)
+    line = server.stdout.readline()
+    if not line.startswith("serving"):
+        server.kill()
+        raise RuntimeError(f"jaxpush serve did not start: {line!r}")
+    endpoint = line.split("sensors on ")[1].split(",")[0]
+    return server, endpoint, stats
+
+
+def _stop(server) -> str:
+    server.send_signal(signal.SIGINT)
+    rest, _ = server.communicate(timeout=60)
+    return rest
+
+
+def served(log: Path, folder: Path, name: str, seconds: float, burn: bool):
+    burner = subprocess.Popen([sys.executable, "-c", "import time\nend = time.time() + 900\nwhile time.time() < end: "
+                                                     "pass"]) if burn else None
+    try:
+        server, endpoint, stats_path = _start_server(folder, name)
+        sent = subprocess.run(_jaxpush("replay", str(log), "--to", endpoint, "--seconds", str(seconds)),
+                              capture_output=True, text=True, timeout=seconds + 120)
+        time.sleep(0.5)
+        _stop(server)
+    finally:
+        if burner is not None:
+            burner.kill()
+            burner.wait()
+    stats = json.loads(stats_path.read_text())
+    n_sent = int(sent.stdout.split("sent ")[1].split()[0])
+    c = stats["counts"]
+    refused = sum(c[k] for k in ("wire_garbage", "wire_unknown_version", "wire_unknown_topic", "wire_bad_fields",
+                                 "flood_dropped", "bad_finger_index", "bad_values", "bad_timestamps", "out_of_order",
+                                 "too_far_ahead", "tag_frames_too_old"))
+    out = {k: stats[k] for k in ("missed_deadline_fraction", "p50_ms", "p99_ms", "max_ms", "late_p99_ms",
+                                 "late_max_ms", "ticks")}
+    out.update(dropped=int(refused + n_sent - stats["received"]), sent=n_sent, received=stats["received"],
+               ticks_skipped=c["ticks_skipped"], estimates=c["ticks"])
+    print(f"  {name}: {out['missed_deadline_fraction']:.3%} past the deadline over {out['ticks']} ticks, latency "
+          f"p50 {out['p50_ms']:.2f} ms p99 {out['p99_ms']:.2f} ms max {out['max_ms']:.2f} ms, "
+          f"{out['dropped']} dropped of {n_sent}", flush=True)
+    return out
+
+
+def soak(log: Path, folder: Path, seconds: float, every: float):
+    server, endpoint, stats_path = _start_server(folder, "soak", ("--report-every", str(every)))
+    reports = []
+    end = time.monotonic() + seconds
+    replays = 0
+    try:
+        while time.monotonic() < end:
+            left = end - time.monotonic()
+            subprocess.run(_jaxpush("replay", str(log), "--to", endpoint, "--seconds", str(max(1.0, min(left, 45)))),
+                           capture_output=True, timeout=left + 120)
+            replays += 1
+    finally:
+        rest = _stop(server)
+    for line in rest.splitlines():
+        if line.startswith("report: "):
+            reports.append(json.loads(line[len("report: "):]))
+    stats = json.loads(stats_path.read_text())
+    first, last = reports[0], reports[-1]
+    out = {"seconds": seconds, "replays": replays, "reports": reports,
+           "rss_mb_start": first["rss_mb"], "rss_mb_end": last["rss_mb"],
+           "compiles_after_first_report": last["compiles"] - first["compiles"],
+           "queues_start": {k: first[k] for k in ("frames_pending", "finger_samples_held")},
+           "queues_end": {k: last[k] for k in ("frames_pending", "finger_samples_held")},
+           "missed_deadline_fraction": stats["missed_deadline_fraction"], "ticks": stats["ticks"]}
+    print(f"  soak {seconds:.0f} s ({replays} replays): RSS {out['rss_mb_start']:.0f} -> {out['rss_mb_end']:.0f} MiB, "
+          f"{out['compiles_after_first_report']} compilations after the first report, queues "
+          f"{out['queues_start']} -> {out['queues_end']}, {out['missed_deadline_fraction']:.3%} past the deadline",
+          flush=True)
+    return out
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true", help="20 s of the log and a 30 s soak")
+    parser.add_argument("--soak", type=float, default=None, help="soak seconds (default 600; --quick: 30)")
+    args = parser.parse_args()
+    seconds = 20.0 if args.quick else None
+    soak_s = args.soak if args.soak is not None else (30.0 if args.quick else 600.0)
+    results = {"quick": args.quick, "machine": {"cpus": os.cpu_count()}}
+    print("delay compensation (in process, tick by tick):", flush=True)
+    results["delay"] = delay(seconds)
+    print("equivalence:", flush=True)
+    results["equivalence"] = equivalence(seconds)
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        log = folder / "push.mcap"
+        mcap.write(log, simulated(0.05)[1])  # frames arriving 50 ms after capture
+        replay_s = 20.0 if args.quick else 50.0
+        print("serve + replay, separate processes:", flush=True)
+        results["idle"] = served(log, folder, "idle", replay_s, burn=False)
+        results["loaded"] = served(log, folder, "loaded", replay_s, burn=True)
+        print("soak:", flush=True)
+        results["soak"] = soak(log, folder, soak_s, every=min(30.0, soak_s / 3))
+    results["targets"] = {"missed_deadline_fraction_below": 0.001, "equivalence_max_abs": 1e-9,
+                          "compiles_after_first_report": 0}
+    RESULTS.parent.mkdir(exist_ok=True)
+    RESULTS.write_text(json.dumps(results, indent=1))
+    print(f"written to {RESULTS}")
+
+
+if __name__ == "__main__":
+    main()
