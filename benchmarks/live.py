@@ -5,11 +5,15 @@ Figures (printed and written to ``benchmarks/results/live.json``):
 - ``delay``: the simulated standard procedure (rect1, seed 0) with the tag frames arriving
   50 and 100 ms after capture (:func:`simulated`), run tick by tick through :class:`jaxpush.live.LiveEstimator`
   (window 200, 2 iterations) with the frames placed at their capture ticks (``capture``,
-  delay compensation) and at arrival (``arrival``): RMSE against the truth, and the CPU
-  time per tick (median, p99) for both.
-- ``equivalence``: with every frame on time (no latency) and nothing dropped, the live
-  estimates against ``WindowEstimator.run`` on the ticks the live estimator assembled, and
-  on :func:`jaxpush.streams.assemble`'s ticks: the largest difference (target ≤ 1e-9).
+  delay compensation) and at arrival (``arrival``): RMSE against the truth of the present
+  pose (all ticks, and the ticks where the object moves), of the window's pose one latency
+  back (``lagged_*``: where the frames sit in capture mode), and the CPU time per tick
+  (median, p99) for both; and, as bounds, ``WindowEstimator.run`` offline on the same frames
+  placed on their capture ticks (as if there were no latency) and on their arrival ticks.
+- ``equivalence``: with no latency, frames on arrival and nothing dropped, the live
+  estimates against ``WindowEstimator.step`` tick by tick and ``WindowEstimator.run`` on the
+  ticks the live estimator assembled, and on :func:`jaxpush.streams.assemble`'s ticks: the
+  largest difference (target ≤ 1e-9).
 - ``idle`` and ``loaded``: ``jaxpush serve`` and ``jaxpush replay`` as separate processes,
   the standard procedure (tag latency 50 ms) replayed in real time; ``loaded`` with a CPU-burning process
   beside them. The server's loop reports ``missed_deadline_fraction`` (ticks finished later
@@ -36,6 +40,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
 
 import jaxpush
@@ -44,26 +49,30 @@ from jaxpush.geometry import relative
 from jaxpush.io import mcap
 from jaxpush.live import LiveEstimator, warm_up
 from jaxpush.sim import standard_procedure
-from jaxpush.streams import assemble
+from jaxpush.streams import TickSettings, assemble
 
 RESULTS = Path(__file__).parent / "results" / "live.json"
 RATE_HZ, SIZE = 100.0, 200
 
 
 def simulated(latency_s: float):
-    """The standard procedure (rect1, seed 0) with tag latency ``latency_s``, and its sensor
-    streams: a finger sample per tick, each tag frame arriving on the tick the simulator
-    delivered it and captured ``latency_s`` before (the simulator delivers a frame on the
-    first tick after it arrived, so these capture times are up to one tick, 10 ms, later
-    than the simulated ones)."""
-    from jaxpush.streams import FingerSamples, PoseSamples, Streams, TagSamples
+    """The standard procedure (rect1, seed 0) and its sensor streams with the tag frames
+    arriving ``latency_s`` after capture: a finger sample per tick, and the simulator's tag
+    frames (:func:`jaxpush.sim.sensors.tag_frames`: 30 Hz, its noise, bias, outliers and
+    camera error) drawn from the truth with the same seed for every latency, hidden where
+    the procedure's own tag was (no frame within two ticks), so the latencies differ in the
+    arrival times only."""
+    from jaxpush.sim.sensors import TagSettings, tag_frames
+    from jaxpush.streams import FingerSamples, PoseSamples, Streams
 
-    run = standard_procedure("rect1", seed=0, tag_latency_s=latency_s)
+    run = standard_procedure("rect1", seed=0, tag_latency_s=0.0)
     m, T, F = run.measurements, len(run), run.measurements.num_fingers
     valid = np.asarray(m.vision_valid)
+    hidden = ~np.convolve(valid, np.ones(5), mode="same").astype(bool)
+    tags, _ = tag_frames(run.t, np.asarray(run.truth), np.random.default_rng(1), TagSettings(latency_s=latency_s),
+                         occluded=hidden, camera=run.settings["drawn"]["camera"])
     fingers = FingerSamples(np.repeat(run.t, F), np.tile(np.arange(F), T), np.asarray(m.finger_pos).reshape(-1, 2),
                             np.asarray(m.finger_force).reshape(-1, 2))
-    tags = TagSamples(run.t[valid] - latency_s, run.t[valid], np.asarray(m.vision_pose)[valid])
     return run, Streams(fingers, tags, PoseSamples(run.t, np.asarray(run.truth)), F, run.shape, run.finger_radius)
 
 
@@ -74,17 +83,19 @@ def params_of(run):
     return run.default_params().replace(camera_correction=undo)
 
 
-def _live_run(run, streams, placement: str, seconds: float | None):
+def _live_run(run, streams, placement: str, seconds: float | None, lag: int = 0, pose0=None):
     """Feed ``streams`` in arrival order into a LiveEstimator ticking on the run's tick grid;
-    returns (estimates, CPU s per tick, ticks)."""
+    returns (estimates, CPU s per tick, ticks) and, with ``lag`` > 0, also the window's
+    pose ``lag`` ticks back at each tick (T, 3) (NaN until the window holds it)."""
     T = len(run) if seconds is None else min(len(run), int(seconds * RATE_HZ))
     live = LiveEstimator(run.shape, params_of(run), num_fingers=streams.num_fingers, size=SIZE, tags=placement,
-                         queue_size=0)
+                         queue_size=0, pose0=pose0)
     warm_up(live)
     events = _replay.messages(streams)
     pushes = {wire.FINGERS: lambda f: live.push_finger(f[1], f[2], f[3], f[4]),
               wire.TAG: lambda f: live.push_tag(f[1], f[2]), wire.TRUTH: lambda f: None}
     estimates, cpu, i = [], [], 0
+    lagged = np.full((T, 3), np.nan)
     for k in range(T):
         tau = float(run.t[k])
         while i < len(events) and events[i][0] <= tau:
@@ -93,14 +104,30 @@ def _live_run(run, streams, placement: str, seconds: float | None):
         start = time.process_time()
         estimates.append(live.tick(tau))
         cpu.append(time.process_time() - start)
+        if lag and k >= lag:
+            lagged[k - lag] = np.asarray(live._state.poses[-1 - lag])
+    if lag:
+        return estimates, np.asarray(cpu), T, lagged
     return estimates, np.asarray(cpu), T
 
 
+MOVING_M_PER_S = 0.005  # ticks where the object moves faster than this are "moving"
+
+
 def _rmse(estimates, truth):
-    poses = np.stack([e.pose for e in estimates])
-    err = poses - truth[: len(poses)]
-    return {"rmse_mm": float(1e3 * np.sqrt(np.mean(np.sum(err[:, :2] ** 2, axis=1)))),
-            "rmse_deg": float(np.degrees(np.sqrt(np.mean(err[:, 2] ** 2))))}
+    """RMSE of the estimates over all ticks and over the ticks where the object moves."""
+    return _rmse_of(np.stack([e.pose for e in estimates]), truth)
+
+
+def _rmse_of(poses, truth):
+    truth = truth[: len(poses)]
+    err = poses - truth
+    speed = np.linalg.norm(np.gradient(truth[:, :2], axis=0), axis=1) * RATE_HZ
+    out = {}
+    for name, keep in (("", np.ones(len(err), bool)), ("moving_", speed > MOVING_M_PER_S)):
+        out[f"{name}rmse_mm"] = float(1e3 * np.sqrt(np.mean(np.sum(err[keep, :2] ** 2, axis=1))))
+        out[f"{name}rmse_deg"] = float(np.degrees(np.sqrt(np.mean(err[keep, 2] ** 2))))
+    return out
 
 
 def delay(seconds):
@@ -110,33 +137,61 @@ def delay(seconds):
         truth = np.asarray(run.truth)
         row = {}
         for placement in ("capture", "arrival"):
-            estimates, cpu, T = _live_run(run, streams, placement, seconds)
-            row[placement] = {**_rmse(estimates, truth), "cpu_ms_median": float(1e3 * np.median(cpu)),
+            lag = int(round(latency * RATE_HZ))
+            estimates, cpu, T, lagged = _live_run(run, streams, placement, seconds, lag)
+            keep = np.isfinite(lagged[:, 0])
+            past = {f"lagged_{k}": v for k, v in _rmse_of(lagged[keep], truth[:T][keep]).items()}
+            row[placement] = {**_rmse(estimates, truth), **past, "cpu_ms_median": float(1e3 * np.median(cpu)),
                               "cpu_ms_p99": float(1e3 * np.percentile(cpu, 99)), "ticks": T,
                               "tag_frames_late_placed": estimates[-1].health["tag_frames_late_placed"],
                               "tag_frames_too_old": estimates[-1].health["tag_frames_too_old"]}
             r = row[placement]
             print(f"  latency {latency * 1e3:.0f} ms, {placement:8s}: {r['rmse_mm']:.2f} mm {r['rmse_deg']:.2f}° "
+                  f"(moving: {r['moving_rmse_mm']:.2f} mm {r['moving_rmse_deg']:.2f}°; {lag} ticks back: "
+                  f"{r['lagged_rmse_mm']:.2f} mm {r['lagged_rmse_deg']:.2f}°) "
                   f"CPU/tick median {r['cpu_ms_median']:.2f} ms p99 {r['cpu_ms_p99']:.2f} ms", flush=True)
+        # bounds: the same frames known at their capture ticks with no latency, and at arrival
+        window = jaxpush.WindowEstimator(run.shape, params_of(run), size=SIZE)
+        for tags in ("capture", "arrival"):
+            ticks = assemble(streams, TickSettings(tags=tags, max_tag_delay_s=1.0)).measurements[:T]
+            row[f"offline_{tags}_ticks"] = _rmse_of(np.asarray(window.run(ticks)), truth)
+        r = row["offline_capture_ticks"]
+        print(f"  latency {latency * 1e3:.0f} ms, the window offline with the frames at their capture ticks (as if "
+              f"no latency): {r['rmse_mm']:.2f} mm {r['rmse_deg']:.2f}° (moving: {r['moving_rmse_mm']:.2f} mm)",
+              flush=True)
         out[f"{int(round(latency * 1e3))}ms"] = row
     return out
 
 
 def equivalence(seconds):
+    """The live estimates against ``WindowEstimator`` offline on the same ticks. Frames go on
+    arrival here: in capture mode a frame captured just after a tick (nearer to it than to
+    the next) arrives after it and is placed back in its slot, which offline ticks cannot
+    show. Both start from the true first pose."""
     run, streams = simulated(0.0)
-    estimates, _, T = _live_run(run, streams, "capture", seconds)
+    pose0 = np.asarray(run.truth[0])
+    estimates, _, T = _live_run(run, streams, "arrival", seconds, pose0=pose0)
     live = np.stack([e.pose for e in estimates])
     stepped = jaxpush.Measurements(*(np.stack([np.asarray(getattr(e.measurements, f)) for e in estimates])
                                      for f in ("vision_pose", "vision_valid", "finger_pos", "finger_force")))
     window = jaxpush.WindowEstimator(run.shape, params_of(run), size=SIZE)
-    offline = np.asarray(window.run(stepped))
-    assembled = assemble(streams).measurements[:T]
-    on_assembled = np.asarray(window.run(assembled))
+    offline = np.asarray(window.run(stepped, pose0))
+    state, looped = window.init(pose0, num_fingers=stepped.num_fingers), []
+    for k in range(T):  # the same ticks through WindowEstimator.step, one call per tick
+        state, pose = window.step(state, jax.tree_util.tree_map(lambda a: a[k], stepped))
+        looped.append(np.asarray(pose))
+    looped = np.stack(looped)
+    assembled = assemble(streams, TickSettings(tags="arrival")).measurements[:T]
+    on_assembled = np.asarray(window.run(assembled, pose0))
     dropped = sum(estimates[-1].health[k] for k in ("bad_values", "bad_timestamps", "out_of_order",
                                                     "too_far_ahead", "tag_frames_too_old"))
-    out = {"ticks": T, "dropped": int(dropped), "max_abs_vs_live_ticks": float(np.abs(live - offline).max()),
-           "max_abs_vs_assembled_ticks": float(np.abs(live - on_assembled).max())}
-    print(f"  live vs WindowEstimator.run: {out['max_abs_vs_live_ticks']:.1e} on its ticks, "
+    out = {"ticks": T, "dropped": int(dropped), "max_abs_vs_step_loop": float(np.abs(live - looped).max()),
+           "max_abs_vs_live_ticks": float(np.abs(live - offline).max()),
+           "max_abs_vs_assembled_ticks": float(np.abs(live - on_assembled).max()),
+           "ticks_equal_to_run_bitwise": int(np.argmax(np.abs(live - offline).max(1) > 0)) or T,
+           "ticks_over_1e-9_vs_run": int((np.abs(live - offline).max(1) > 1e-9).sum())}
+    print(f"  live vs WindowEstimator.step tick by tick: {out['max_abs_vs_step_loop']:.1e}; "
+          f"vs WindowEstimator.run: {out['max_abs_vs_live_ticks']:.1e} on its ticks, "
           f"{out['max_abs_vs_assembled_ticks']:.1e} on assemble()'s; {dropped} dropped", flush=True)
     return out
 
