@@ -68,3 +68,34 @@ def replace(module, **fields):
     for name, value in fields.items():
         module = eqx.tree_at(lambda m: getattr(m, name), module, value)
     return module
+
+
+def check_json_schema(value, schema, where):
+    """``value`` against a JSON Schema of the kinds the log uses (object, array, number,
+    integer, string, boolean, null, oneOf, type lists)."""
+    if "oneOf" in schema:
+        errors = []
+        for option in schema["oneOf"]:
+            try:
+                check_json_schema(value, option, where)
+                return
+            except AssertionError as error:
+                errors.append(error)
+        raise AssertionError(f"{where}: matches no option ({errors})")
+    types = schema.get("type")
+    types = [types] if isinstance(types, str) else types
+    kinds = {"object": dict, "array": list, "string": str, "boolean": bool, "null": type(None)}
+    ok = any((t == "number" and isinstance(value, (int, float)) and not isinstance(value, bool))
+             or (t == "integer" and isinstance(value, int) and not isinstance(value, bool))
+             or (t in kinds and isinstance(value, kinds[t])) for t in types)
+    assert ok, f"{where}: {value!r} is not {types}"
+    if isinstance(value, dict):
+        props = schema.get("properties", {})
+        for key in schema.get("required", []):
+            assert key in value, f"{where}: required field {key!r} missing"
+        for key, item in value.items():
+            assert key in props, f"{where}: field {key!r} not in the schema"
+            check_json_schema(item, props[key], f"{where}.{key}")
+    if isinstance(value, list):
+        for i, item in enumerate(value):
+            check_json_schema(item, schema["items"], f"{where}[{i}]")

@@ -16,6 +16,8 @@ from jaxpush.io import mcap as M
 from jaxpush.io import schemas as S
 from jaxpush.streams import TickAssembler, TickSettings, assemble
 
+from helpers import check_json_schema
+
 
 def _same_run(a, b, truth_atol=0.0):
     assert len(a) == len(b)
@@ -73,37 +75,6 @@ def test_bare_streams_round_trip_to_their_assembly(tmp_path):
     _same_run(assemble(streams, TickSettings()), back, truth_atol=1e-9)
 
 
-def _check(value, schema, where):
-    """``value`` against a JSON Schema of the kinds the log uses (object, array, number,
-    integer, string, boolean, null, oneOf, type lists)."""
-    if "oneOf" in schema:
-        errors = []
-        for option in schema["oneOf"]:
-            try:
-                _check(value, option, where)
-                return
-            except AssertionError as error:
-                errors.append(error)
-        raise AssertionError(f"{where}: matches no option ({errors})")
-    types = schema.get("type")
-    types = [types] if isinstance(types, str) else types
-    kinds = {"object": dict, "array": list, "string": str, "boolean": bool, "null": type(None)}
-    ok = any((t == "number" and isinstance(value, (int, float)) and not isinstance(value, bool))
-             or (t == "integer" and isinstance(value, int) and not isinstance(value, bool))
-             or (t in kinds and isinstance(value, kinds[t])) for t in types)
-    assert ok, f"{where}: {value!r} is not {types}"
-    if isinstance(value, dict):
-        props = schema.get("properties", {})
-        for key in schema.get("required", []):
-            assert key in value, f"{where}: required field {key!r} missing"
-        for key, item in value.items():
-            assert key in props, f"{where}: field {key!r} not in the schema"
-            _check(item, props[key], f"{where}.{key}")
-    if isinstance(value, list):
-        for i, item in enumerate(value):
-            _check(item, schema["items"], f"{where}[{i}]")
-
-
 def test_every_channel_decodes_against_its_schema_with_the_mcap_reader(simulated):
     run, estimates, path = simulated
     expected = {"/fingers": "jaxpush.FingerSample", "/tag": "jaxpush.PlanarPose", "/truth": "jaxpush.PlanarPose",
@@ -120,7 +91,7 @@ def test_every_channel_decodes_against_its_schema_with_the_mcap_reader(simulated
             assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
             seen[channel.topic] = seen.get(channel.topic, 0) + 1
             if seen[channel.topic] <= 3:
-                _check(json.loads(message.data), json.loads(schema.data), channel.topic)
+                check_json_schema(json.loads(message.data), json.loads(schema.data), channel.topic)
         names = {ch.topic: summary.schemas[ch.schema_id].name for ch in summary.channels.values()}
         metadata = {m.name: m.metadata for m in reader.iter_metadata()}
     assert names == expected

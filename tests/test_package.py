@@ -14,7 +14,7 @@ import jaxpush
 assert callable(jaxpush.calibration.fit) and callable(jaxpush.calibration.residuals_at_truth)
 assert callable(jaxpush.io.read_mitpush) and callable(jaxpush.sim.standard_procedure)
 assert callable(jaxpush.evaluation.estimate) and len(jaxpush.costs.FACTORS) == 4
-heavy = sorted(m for m in ("matplotlib", "h5py", "gtsam", "cv2", "mcap") if m in sys.modules)
+heavy = sorted(m for m in ("matplotlib", "h5py", "gtsam", "cv2", "mcap", "foxglove") if m in sys.modules)
 print("heavy:", heavy)
 """
 

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import warnings
 from pathlib import Path
 
@@ -26,8 +25,10 @@ from mcap.writer import CompressionType, Writer
 
 from jaxpush import shapes as _shapes
 from jaxpush._json import jsonable
+from jaxpush.io import display as D
 from jaxpush.io import schemas as S
 from jaxpush.io.camera_frames import CameraFrames, add_camera_messages
+from jaxpush.io.display import FORCE_ARROW_M_PER_N  # noqa: F401 (its home was here)
 from jaxpush.io.health import Fault, HealthSettings, SensorFault, SensorFaultWarning, check_streams
 from jaxpush.measurements import Measurements
 from jaxpush.run import Run
@@ -37,7 +38,6 @@ __all__ = ["CameraFrames", "Estimates", "write", "read", "add_estimates", "FINGE
 
 FINGERS, TAG, TRUTH = "/fingers", "/tag", "/truth"
 DISPLAY_HZ = 20.0  # rate of the Foxglove scene, frames and poses
-FORCE_ARROW_M_PER_N = 0.02  # a 1 N force is drawn 2 cm long
 ON_FAULT = ("raise", "mask")
 _DATA_SCHEMAS = {FINGERS: ("jaxpush.FingerSample",), TAG: ("jaxpush.PlanarPose", "foxglove.PoseInFrame"),
                  TRUTH: ("jaxpush.PlanarPose", "foxglove.PoseInFrame")}
@@ -134,11 +134,6 @@ class _Log:
             writer.add_message(channels[topic], log_time=log_ns, data=data, publish_time=log_ns, sequence=sequence)
 
 
-def _planar(stamp_ns, pose, frame=S.WORLD) -> dict:
-    return {"timestamp": S.time(stamp_ns), "frame_id": frame, "x": S.finite_or_none(pose[0]),
-            "y": S.finite_or_none(pose[1]), "theta": S.finite_or_none(pose[2])}
-
-
 def _data_messages(log: _Log, streams: Streams, epoch_ns: int):
     f = streams.fingers
     for t_ns, i, p, force, has_p, has_f in zip(_ns(f.t, epoch_ns), f.finger, f.position, f.force, f.has_position,
@@ -148,33 +143,12 @@ def _data_messages(log: _Log, streams: Streams, epoch_ns: int):
                                                         "force": S.xy(force) if has_f else None})
     tags = streams.tags
     for capture, arrival, pose in zip(_ns(tags.t_capture, epoch_ns), _ns(tags.t_arrival, epoch_ns), tags.pose):
-        log.add(TAG, "jaxpush.PlanarPose", arrival, _planar(capture, pose))
+        log.add(TAG, "jaxpush.PlanarPose", arrival, S.planar_pose(capture, pose))
         if np.all(np.isfinite(pose)):
-            log.add("/foxglove/tag", "foxglove.PoseInFrame", arrival,
-                    {"timestamp": S.time(capture), "frame_id": S.WORLD, "pose": S.pose3(*pose)})
+            log.add("/foxglove/tag", "foxglove.PoseInFrame", arrival, D.pose_in_frame(capture, pose))
     if streams.truth is not None:
         for t_ns, pose in zip(_ns(streams.truth.t, epoch_ns), streams.truth.pose):
-            log.add(TRUTH, "jaxpush.PlanarPose", t_ns, _planar(t_ns, pose))
-
-
-def _outline(shape, pose, colour, thickness=0.002) -> dict:
-    return {"type": 1, "pose": S.pose3(*pose), "thickness": thickness, "scale_invariant": False,
-            "points": [{"x": float(x), "y": float(y), "z": 0.0} for x, y in np.asarray(shape.vertices)],
-            "color": colour, "colors": [], "indices": []}
-
-
-def _ellipse(pose, covariance, colour, sigmas=2.0, n=32) -> dict:
-    """The ``sigmas``-σ ellipse of the x, y covariance about the pose (a line loop, world frame)."""
-    values, vectors = np.linalg.eigh(0.5 * (covariance[:2, :2] + covariance[:2, :2].T))
-    a = np.linspace(0, 2 * np.pi, n, endpoint=False)
-    points = pose[:2] + sigmas * (np.stack([np.cos(a), np.sin(a)], -1) * np.sqrt(np.maximum(values, 0))) @ vectors.T
-    return {"type": 1, "pose": S.pose3(0, 0, 0), "thickness": 0.001, "scale_invariant": False,
-            "points": [{"x": float(x), "y": float(y), "z": 0.0} for x, y in points], "color": colour,
-            "colors": [], "indices": []}
-
-
-_GREEN, _BLUE, _GREY, _RED = ({"r": r, "g": g, "b": b, "a": 1.0} for r, g, b in
-                              ((0.2, 0.7, 0.3), (0.2, 0.4, 0.9), (0.5, 0.5, 0.5), (0.9, 0.2, 0.2)))
+            log.add(TRUTH, "jaxpush.PlanarPose", t_ns, S.planar_pose(t_ns, pose))
 
 
 def _display_ticks(run: Run, epoch_ns: int, t0: float):
@@ -186,20 +160,12 @@ def _display_ticks(run: Run, epoch_ns: int, t0: float):
 
 def _object_display(log: _Log, run: Run, name: str, k: int, t_ns: int, pose, covariance, colour):
     """The object's contour at ``pose`` (and the 2σ ellipse of ``covariance``), its frame and its pose."""
-    if not np.all(np.isfinite(pose)):
+    entity = D.object_entity(run.shape, t_ns, pose, covariance, colour, f"object_{name}")
+    if entity is None:
         return
-    stamp = S.time(t_ns)
-    lines = [_outline(run.shape, pose, colour)]
-    if covariance is not None and np.all(np.isfinite(covariance)):
-        lines.append(_ellipse(pose, covariance, colour))
-    log.add(f"/foxglove/scene/{name}", "foxglove.SceneUpdate", t_ns, {"deletions": [], "entities": [
-        {"timestamp": stamp, "frame_id": S.WORLD, "id": f"object_{name}", "lifetime": {"sec": 0, "nsec": 0},
-         "frame_locked": False, "lines": lines}]})
-    log.add(f"/foxglove/tf/{name}", "foxglove.FrameTransforms", t_ns, {"transforms": [
-        {"timestamp": stamp, "parent_frame_id": S.WORLD, "child_frame_id": f"object_{name}",
-         "translation": {"x": float(pose[0]), "y": float(pose[1]), "z": 0.0}, "rotation": S.quaternion(float(pose[2]))}]})
-    log.add(f"/foxglove/{name}", "foxglove.PoseInFrame", t_ns,
-            {"timestamp": stamp, "frame_id": S.WORLD, "pose": S.pose3(*pose)})
+    log.add(f"/foxglove/scene/{name}", "foxglove.SceneUpdate", t_ns, D.scene_update([entity]))
+    log.add(f"/foxglove/tf/{name}", "foxglove.FrameTransforms", t_ns, D.frame_transforms(t_ns, pose, f"object_{name}"))
+    log.add(f"/foxglove/{name}", "foxglove.PoseInFrame", t_ns, D.pose_in_frame(t_ns, pose))
 
 
 def _sensor_display(log: _Log, run: Run, epoch_ns: int, t0: float):
@@ -207,27 +173,17 @@ def _sensor_display(log: _Log, run: Run, epoch_ns: int, t0: float):
     m = run.measurements
     pos, force = np.asarray(m.finger_pos), np.asarray(m.finger_force)
     for k, t_ns in _display_ticks(run, epoch_ns, t0):
-        fingers = {"timestamp": S.time(t_ns), "frame_id": S.WORLD, "id": "fingers",
-                   "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False, "arrows": [], "cylinders": [
-                       {"pose": S.pose3(x, y, 0.0, z=0.01), "size": {"x": 2 * run.finger_radius,
-                                                                    "y": 2 * run.finger_radius, "z": 0.02},
-                        "bottom_scale": 1.0, "top_scale": 1.0, "color": _GREY} for x, y in pos[k]]}
-        for (x, y), (fx, fy) in zip(pos[k], force[k]):
-            size = math.hypot(fx, fy)
-            if math.isfinite(size) and size > 0:
-                fingers["arrows"].append({"pose": S.pose3(x, y, math.atan2(fy, fx), z=0.02),
-                                          "shaft_length": FORCE_ARROW_M_PER_N * size, "shaft_diameter": 0.002,
-                                          "head_length": 0.006, "head_diameter": 0.005, "color": _RED})
-        log.add("/foxglove/scene/fingers", "foxglove.SceneUpdate", t_ns, {"deletions": [], "entities": [fingers]})
+        log.add("/foxglove/scene/fingers", "foxglove.SceneUpdate", t_ns,
+                D.scene_update([D.fingers_entity(t_ns, pos[k], force[k], run.finger_radius)]))
         if run.truth is not None:
-            _object_display(log, run, "truth", k, t_ns, run.truth[k], None, _GREEN)
+            _object_display(log, run, "truth", k, t_ns, run.truth[k], None, D.GREEN)
 
 
 def _estimate_display(log: _Log, run: Run, epoch_ns: int, t0: float, e: Estimates):
     """Foxglove display of one estimate (contour, covariance ellipse, frame, pose) at ``DISPLAY_HZ``."""
     for k, t_ns in _display_ticks(run, epoch_ns, t0):
         _object_display(log, run, e.name, k, t_ns, np.asarray(e.poses)[k],
-                        None if e.covariances is None else np.asarray(e.covariances)[k], _BLUE)
+                        None if e.covariances is None else np.asarray(e.covariances)[k], D.BLUE)
 
 
 def _estimate_messages(log: _Log, run: Run, epoch_ns: int, t0: float, e: Estimates):
@@ -240,10 +196,8 @@ def _estimate_messages(log: _Log, run: Run, epoch_ns: int, t0: float, e: Estimat
         raise ValueError(f"write: estimates {e.name!r}: covariances must have shape ({T}, 3, 3); got {cov.shape}")
     fresh = np.ones(T, bool) if e.fresh is None else np.asarray(e.fresh, bool)
     for k, t_ns in enumerate(_ns(t0 + run.t, epoch_ns)):
-        message = _planar(t_ns, poses[k])
-        message["covariance"] = [] if cov is None else [S.finite_or_none(v) for v in cov[k].ravel()]
-        message["fresh"] = bool(fresh[k])
-        log.add(f"/estimate/{e.name}", "jaxpush.PlanarEstimate", t_ns, message)
+        log.add(f"/estimate/{e.name}", "jaxpush.PlanarEstimate", t_ns,
+                S.planar_estimate(t_ns, poses[k], None if cov is None else cov[k], fresh[k]))
 
 
 def write(path, run_or_streams, estimates: Estimates | list[Estimates] | None = None, *,

@@ -163,6 +163,21 @@ def pose3(x, y, theta, z=0.0) -> dict:
     return {"position": {"x": float(x), "y": float(y), "z": float(z)}, "orientation": quaternion(theta)}
 
 
+def planar_pose(stamp_ns: int, pose, frame: str = WORLD) -> dict:
+    """A ``jaxpush.PlanarPose`` of ``pose`` (3,) (x m, y m, θ rad) in ``frame`` (non-finite values as null)."""
+    return {"timestamp": time(stamp_ns), "frame_id": frame, "x": finite_or_none(pose[0]),
+            "y": finite_or_none(pose[1]), "theta": finite_or_none(pose[2])}
+
+
+def planar_estimate(stamp_ns: int, pose, covariance=None, fresh=True) -> dict:
+    """A ``jaxpush.PlanarEstimate`` of ``pose`` (3,) (x m, y m, θ rad), its ``covariance`` (3, 3)
+    (m², m·rad, rad²; None: empty) and ``fresh``, in the ``world`` frame."""
+    message = planar_pose(stamp_ns, pose)
+    message["covariance"] = [] if covariance is None else [finite_or_none(v) for row in covariance for v in row]
+    message["fresh"] = bool(fresh)
+    return message
+
+
 def rotation_quaternion(R) -> dict:
     """The quaternion ``{"x", "y", "z", "w"}`` (w >= 0) of a rotation matrix ``R`` (3, 3)."""
     (a, b, c), (d, e, f), (g, h, i) = ((float(v) for v in row) for row in R)
