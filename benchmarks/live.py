@@ -303,9 +303,10 @@ def main():
         results["soak"] = soak(log, folder, soak_s, every=min(30.0, soak_s / 3))
     results["targets"] = {"missed_deadline_fraction_below": 0.001, "equivalence_max_abs": 1e-9,
                           "compiles_after_first_report": 0}
-    RESULTS.parent.mkdir(exist_ok=True)
-    RESULTS.write_text(json.dumps(results, indent=1))
-    print(f"written to {RESULTS}")
+    path = RESULTS.with_name("live_quick.json") if args.quick else RESULTS
+    path.parent.mkdir(exist_ok=True)
+    path.write_text(json.dumps(results, indent=1))
+    print(f"written to {path}")
 
 
 if __name__ == "__main__":

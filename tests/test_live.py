@@ -165,8 +165,11 @@ def served(log, tmp_path_factory):
     shape, params, meas, _ = log
     path = tmp_path_factory.mktemp("live") / "session.mcap"
     threads = threading.active_count()
+    from jaxpush.live_view import LiveView
+
+    view = LiveView(shape, finger_radius=0.004, port=0)
     server = Server(shape, params, finger_radius=0.004, num_fingers=meas.num_fingers, size=20,
-                    sensors="tcp://127.0.0.1:0", estimates="tcp://127.0.0.1:0", record=path).start()
+                    sensors="tcp://127.0.0.1:0", estimates="tcp://127.0.0.1:0", record=path, view=view).start()
     context = zmq.Context()
     sub = context.socket(zmq.SUB)
     sub.setsockopt(zmq.SUBSCRIBE, b"")
@@ -206,7 +209,8 @@ def test_the_bridge_publishes_what_it_records_and_closes_everything(served):
     from jaxpush import recording
 
     server, path, got, sent, threads = served
-    assert threading.active_count() == threads  # receiver, loop and reader threads ended
+    assert threading.active_count() == threads  # receiver, loop, reader and view threads ended
+    assert server.view.shown == len(got) and server.view._closed  # the live view saw every estimate
     estimates, recorded = recording.rerun(path)
     assert len(recorded) > 20 and len(got) == len(recorded)
     for message, again in zip(got, recorded):  # what the subscriber got is what was recorded
