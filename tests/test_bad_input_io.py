@@ -361,6 +361,11 @@ CLI_CASES = [
     ("command-missing", [], ["command"]),
     ("out-is-a-file", ["demo", "--out", "{tmp}/taken"], ["--out", "{tmp}/taken", "not a folder"]),
     ("out-cannot-be-created", ["demo", "--out", "{tmp}/taken/figures"], ["--out", "{tmp}/taken/figures", "cannot create"]),
+    ("serve-shape-unknown", ["serve", "--shape", "blob"], ["--shape", "'blob'", *jaxpush.shapes.names()]),
+    ("serve-rate-zero", ["serve", "--shape", "rect1", "--rate", "0"], ["--rate", "'0'"]),
+    ("serve-record-nowhere", ["serve", "--shape", "rect1", "--record", "{tmp}/no/such/s.mcap"], ["--record",
+                                                                                                "does not exist"]),
+    ("replay-no-file", ["replay", "{tmp}/none.mcap"], ["{tmp}/none.mcap", "no such file"]),
 ]
 
 
