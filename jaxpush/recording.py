@@ -58,8 +58,7 @@ def _xy(value):
 
 def _planar(t, pose) -> dict:
     """A kept pose (3,) as a ``jaxpush.PlanarPose`` message, with ``t`` (s) exact."""
-    return {"timestamp": S.time(_ns(t)), "t": float(t), "frame_id": S.WORLD,
-            **{k: float(v) for k, v in zip(("x", "y", "theta"), pose)}}
+    return {**S.planar_pose(_ns(t), pose), "t": float(t)}
 
 
 def _from_xy(value):
@@ -72,10 +71,8 @@ def _pose(m):
 
 def estimate_message(e: Estimate) -> dict:
     """An estimate as its ``/estimate/live`` message (exact: floats as JSON round-trip)."""
-    return {"timestamp": S.time(_ns(e.t)), "frame_id": S.WORLD, "t": float(e.t),
-            **{k: float(v) for k, v in zip(("x", "y", "theta"), e.pose)},
-            "covariance": [float(c) for c in np.asarray(e.covariance).reshape(-1)],
-            "fresh": bool(e.health.get("fresh", True)), "health": e.health}
+    return {**S.planar_estimate(_ns(e.t), e.pose, np.asarray(e.covariance), e.health.get("fresh", True)),
+            "t": float(e.t), "health": e.health}
 
 
 class Recorder:

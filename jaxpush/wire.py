@@ -56,8 +56,12 @@ class Message:
     pose: np.ndarray | None = None
 
 
+def _ns(seconds: float) -> int:
+    return int(round(seconds * 1e9))
+
+
 def _stamp(seconds: float) -> dict:
-    return S.time(int(round(seconds * 1e9)))
+    return S.time(_ns(seconds))
 
 
 def _xy(value):
@@ -72,15 +76,12 @@ def finger(t: float, index: int, position=None, force=None) -> bytes:
 
 def pose(topic: str, t: float, value) -> bytes:
     """A ``/tag`` (``t``: capture time, s) or ``/truth`` message with ``value`` (3,) (m, m, rad)."""
-    return _encode({"topic": topic, "timestamp": _stamp(t), "frame_id": S.WORLD,
-                    **{k: S.finite_or_none(v) for k, v in zip(("x", "y", "theta"), value)}})
+    return _encode({"topic": topic, **S.planar_pose(_ns(t), value)})
 
 
 def estimate(t: float, value, covariance, fresh: bool, health: dict) -> bytes:
     """An ``/estimate/live`` message: pose (3,) and covariance (3, 3) at ``t`` (s), with health."""
-    return _encode({"topic": ESTIMATE, "timestamp": _stamp(t), "frame_id": S.WORLD,
-                    **{k: float(v) for k, v in zip(("x", "y", "theta"), value)},
-                    "covariance": [float(c) for c in np.asarray(covariance).reshape(-1)], "fresh": bool(fresh),
+    return _encode({"topic": ESTIMATE, **S.planar_estimate(_ns(t), value, np.asarray(covariance), fresh),
                     "health": health})
 
 
