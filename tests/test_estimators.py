@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 import jaxpush
-from jaxpush.solvers import blocktri
 from jaxpush.solvers.pushing_graph import GraphConstants, build_chain, prepare
 from jaxpush.solvers.window import window_step_from_leaves
 from helpers import linear_gaussian_log, short_log
@@ -22,9 +21,9 @@ def pushing():
 
 def test_window_longer_than_log_equals_batch(pushing):
     shape, log, params = pushing
-    meas = log.measurements[:90]
+    meas = log.measurements[:50]  # 50 ticks: the batch solve's compile is the dense-inverse test's (T = 50)
     pose0 = log.measurements.vision_pose[0]
-    est = jaxpush.WindowEstimator(shape, params, size=96, iterations=12)
+    est = jaxpush.WindowEstimator(shape, params, size=64, iterations=12)
     state = est.init(pose0)
     for t in range(len(meas)):
         state, pose = est.step(state, meas[t])
@@ -39,29 +38,26 @@ def linear():
 
 
 def test_marginalisation_is_exact_on_a_linear_gaussian_chain(linear):
+    from jaxpush.solvers.batch import smooth_with_covariance
+
     meas, params = linear
     shape = jaxpush.shapes.get("rect1")
     pose0 = jnp.array([0.0, 0.0, 0.0])
     est = jaxpush.WindowEstimator(shape, params, size=8, iterations=3)
     online = np.asarray(est.run(meas, pose0))
+    T = len(meas)  # the whole log (the batch solve and its marginals are the EKF covariance test's, T = 40)
     state = est.init(pose0)
-    for t in range(30):
+    for t in range(T):
         state, _ = est.step(state, meas[t])
-    # long after the window filled, and after the vision outage: the newest pose equals the
-    # last pose of the batch solution over everything so far ...
-    T = 30
-    batch = jaxpush.smooth(meas[:T], shape, params, init=pose0)
+    # long after the window filled, and after the vision outage (ticks 13..19): the newest
+    # pose equals the last pose of the batch solution over everything so far ...
+    batch, marginals = smooth_with_covariance(meas[:T], shape, params, init=pose0)
     np.testing.assert_allclose(online[T - 1], batch.poses[-1], atol=1e-10)
     np.testing.assert_allclose(state.newest_pose, batch.poses[-1], atol=1e-10)
-    # ... and its covariance the batch marginal at the last pose
-    @jax.jit
-    def batch_marginal(m, poses):
-        chain = build_chain(prepare(m, params)[0], jnp.ones(T), jnp.arange(T) == 0, poses,
-                            GraphConstants(params, shape, pose0, params.initial.sqrt_info))
-        D, B, _, _ = chain.linearize(poses)
-        return blocktri.marginal_covariances(D, B)[-1]
-
-    np.testing.assert_allclose(state.newest_covariance, batch_marginal(meas[:T], batch.poses), rtol=1e-8, atol=1e-18)
+    # ... and its covariance the batch marginal at the last pose (the diagonal block of the
+    # inverse Gauss-Newton matrix; smooth_with_covariance is checked against the dense
+    # inverse in test_batch_covariances_are_the_dense_gauss_newton_inverse)
+    np.testing.assert_allclose(state.newest_covariance, marginals[-1], rtol=1e-8, atol=1e-18)
 
 
 def test_window_of_one_equals_ekf_on_linear_gaussian_chain(linear):
@@ -108,7 +104,7 @@ def test_window_started_without_a_pose_waits_for_the_first_tag(pushing):
     """``init()`` (no pose0): ticks before the first tag are not taken in, the state says it has
     not started, and from the first tag on the estimates are those of a window started there."""
     shape, log, params = pushing
-    meas = log.measurements[:40]
+    meas = log.measurements  # the whole log: run() shares its compile with the tests below
     k0 = 6
     blind = eqx.tree_at(lambda m: m.vision_valid, meas, meas.vision_valid.at[:k0].set(False))
     k0 = int(np.argmax(np.asarray(blind.vision_valid)))
@@ -226,7 +222,7 @@ def test_batch_covariances_are_the_dense_gauss_newton_inverse(pushing):
         prior = params.initial.sqrt_info @ (x[0] - pose0)
         return jnp.concatenate([unary.ravel(), links.ravel(), prior])
 
-    J = np.asarray(jax.jacfwd(residuals)(result.poses.ravel()))
+    J = np.asarray(jax.jit(jax.jacfwd(residuals))(result.poses.ravel()))  # one compile, not op by op
     dense = np.linalg.inv(J.T @ J)
     blocks = np.stack([dense[3 * k:3 * k + 3, 3 * k:3 * k + 3] for k in range(T)])
     np.testing.assert_allclose(marginals, blocks, rtol=1e-6, atol=1e-16)
@@ -239,7 +235,7 @@ def test_the_camera_correction_undoes_a_camera_transform(pushing):
     from jaxpush.geometry import compose
 
     shape, log, params = pushing
-    meas = log.measurements[:60]
+    meas = log.measurements  # the whole log: the estimators' compiles are those of the tests above
     E = jnp.array([0.012, -0.007, 0.05])
     E_inverse = jnp.concatenate([-jaxpush.geometry.unrotate(E[2], E[:2]), -E[2:]])
     seen = eqx.tree_at(lambda m: m.vision_pose, meas, compose(E, meas.vision_pose))
