@@ -18,13 +18,15 @@ def test_window_run_gradient_matches_finite_differences():
     weights = jnp.asarray(np.random.default_rng(1).normal(size=(60, 3)))[:40]
     pose0 = meas.vision_pose[0]
 
-    @jax.jit
     def f(c):
         est = jaxpush.WindowEstimator(shape, eqx.tree_at(lambda p: p.pressure_constant, params, c),
                                       size=8, iterations=10)
         return jnp.sum(weights * est.run(meas, pose0))
 
+    # one compiled program gives both the gradient and the values the differences need (jit
+    # of f beside grad of jit f compiled the forward pass a second time, ~11 s)
+    value_and_grad = jax.jit(jax.value_and_grad(f))
     c0 = params.pressure_constant
-    g = float(jax.grad(f)(c0))
-    fd = central_difference(f, c0, 1e-6)
+    g = float(value_and_grad(c0)[1])
+    fd = central_difference(lambda c: value_and_grad(c)[0], c0, 1e-6)
     np.testing.assert_allclose(g, fd, rtol=5e-3)
