@@ -4,6 +4,7 @@ degradation (never a silent NaN, never a frozen estimate).
 The readers and the command line have their own matrix in ``tests/test_bad_input_io.py``.
 """
 
+import dataclasses
 import warnings
 
 import equinox as eqx
@@ -34,9 +35,12 @@ def _with(meas, **fields):
 
 @pytest.fixture(scope="module")
 def log():
-    """Two random pushes (1154 ticks, 211 tag frames) and an estimator shared by the tests."""
+    """Two random pushes (1154 ticks, 211 tag frames) and an estimator shared by the tests.
+    The contact flags are filled in (as the estimators fill in absent ones), so that the
+    logs the tests build with explicit flags go through the same compiled run."""
     run = jaxpush.sim.random_pushes("rect1", "plywood", seed=1, num_pushes=2)
     params = run.default_params()
+    run = dataclasses.replace(run, measurements=run.measurements.with_contact(params.contact_threshold))
     est = jaxpush.WindowEstimator(run.shape, params, size=SIZE)
     clean, health = est.run_with_health(run.measurements)
     return run, params, est, np.asarray(clean), health
@@ -250,7 +254,8 @@ def test_window_with_unusable_parameters_never_freezes_and_recovers(log):
     frame and is back on track within a second."""
     run, params, est, clean, _ = log
     meas, truth = run.measurements, run.truth
-    bad = eqx.tree_at(lambda p: p.pressure_constant, params, jnp.asarray(np.nan))
+    # NaN of the same dtype (not weakly typed): the bad and the good parameters share one compile
+    bad = eqx.tree_at(lambda p: p.pressure_constant, params, jnp.full_like(params.pressure_constant, np.nan))
     recovery = Recovery()
     state, poses, fresh, statuses = est.init(meas.vision_pose[np.argmax(np.asarray(meas.vision_valid))],
                                              num_fingers=meas.num_fingers), [], [], []
@@ -314,8 +319,10 @@ def test_object_moved_by_hand_is_followed_within_a_second(log):
     run, params, est, _, _ = log
     other = jaxpush.sim.random_pushes("rect1", "plywood", seed=2, num_pushes=2,
                                       pose0=tuple(np.asarray(run.truth[-1]) + [0.1, 0.0, 0.5]))
-    meas, truth = _concat(run.measurements, other.measurements), np.concatenate([run.truth, other.truth])
     T0 = len(run.measurements)
+    # its first T0 of 1225 ticks, flags filled in as in the fixture: the run of it alone is the fixture's compile
+    other_meas, other_truth = other.measurements.with_contact(params.contact_threshold)[:T0], other.truth[:T0]
+    meas, truth = _concat(run.measurements, other_meas), np.concatenate([run.truth, other_truth])
     assert not np.asarray(meas.contact_mask(params.contact_threshold))[T0 - 50:T0 + 50].any()  # nothing touches
     poses, health = est.run_with_health(meas)
     first_tag = T0 + int(np.argmax(np.asarray(meas.vision_valid)[T0:]))
@@ -323,6 +330,6 @@ def test_object_moved_by_hand_is_followed_within_a_second(log):
     assert err[first_tag - 1] > 50.0  # the jump, not yet seen
     assert int(health.relocalisations[first_tag + 100]) == 1
     assert err[first_tag + 100:first_tag + 300].max() < 25.0
-    clean_other = _trans_err_mm(est.run(other.measurements), other.truth)
+    clean_other = _trans_err_mm(est.run(other_meas), other_truth)
     k = first_tag - T0
     assert err[first_tag + 100:].mean() <= 1.2 * clean_other[k + 100:].mean() + 1.0
