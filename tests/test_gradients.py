@@ -2,7 +2,6 @@
 window's: test_gradients_window.py; vmap against loops: test_vmap.py)."""
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -23,11 +22,16 @@ def setup():
     return shape, meas, params, weights
 
 
-def _scalar_of_smooth(shape, weights):
-    @jax.jit
-    def f(params, meas):
+def _value_and_grad_of_smooth(shape, weights):
+    """``(params, meas) -> (value, (grad_params, grad_meas))`` of a weighted sum of the
+    smoother's poses, as one compiled program: the finite differences read its values, so
+    the forward pass is not compiled a second time on its own (bool masks are not
+    differentiated)."""
+    def f(pm):
+        params, meas = pm
         return jnp.sum(weights * jaxpush.smooth(meas, shape, params, init=meas.vision_pose[0]).poses)
-    return f
+    value_and_grad = eqx.filter_jit(eqx.filter_value_and_grad(f))
+    return lambda params, meas: value_and_grad((params, meas))
 
 
 def _fd(f, x, eps):
@@ -47,8 +51,12 @@ def _entry_gradient_and_fd(f, tree, grad_tree, field, index, eps):
 
 def test_smooth_gradient_matches_finite_differences(setup):
     shape, meas, params, weights = setup
-    f = _scalar_of_smooth(shape, weights)
-    grad_p, grad_m = eqx.filter_grad(lambda pm: f(*pm))((params, meas))  # bool masks are not differentiated
+    value_and_grad = _value_and_grad_of_smooth(shape, weights)
+    _, (grad_p, grad_m) = value_and_grad(params, meas)
+
+    def f(params, meas):
+        return value_and_grad(params, meas)[0]
+
     t = int(np.argmax(np.asarray(meas.vision_valid)[10:])) + 10
     checks = [
         ("pressure_constant", lambda p: p.pressure_constant, ()),
