@@ -52,6 +52,11 @@ def _flat_residuals(chain, poses):
 
 _cost = jax.jit(lambda c, x: c.cost(x))
 _cost_gradient = jax.jit(lambda c, x: jax.grad(c.cost)(x))
+_linearize = jax.jit(lambda c, x: c.linearize(x))
+# LM to convergence with the iteration cap traced: the tests on chains of one structure
+# share this one compilation (a fresh jax.jit(lambda ...) per test compiled it each time)
+_to_convergence = jax.jit(lambda c, x, n: lm.to_convergence(c, x, max_iterations=n))
+MAX_ITERATIONS = 100  # lm.to_convergence's default
 
 
 def test_linearize_matches_dense_jacobian(problem):
@@ -67,7 +72,7 @@ def test_linearize_matches_dense_jacobian(problem):
 
     J = np.asarray(jax.jit(jax.jacfwd(weighted))(poses)).reshape(-1, 3 * T)
     H = J.T @ J
-    D, B, g, cost = jax.jit(lambda c, x: c.linearize(x))(chain, poses)
+    D, B, g, cost = _linearize(chain, poses)
     np.testing.assert_allclose(blocktri.to_dense(D, B), H, rtol=1e-9, atol=1e-9 * np.abs(H).max())
     np.testing.assert_allclose(g.ravel(), _cost_gradient(chain, poses).ravel(), rtol=1e-8, atol=1e-8 * np.abs(g).max())
     np.testing.assert_allclose(cost, _cost(chain, poses), rtol=1e-12)
@@ -86,16 +91,16 @@ def test_lm_matches_optimistix_dense_reference(problem):
 
     reference = optx.least_squares(residuals, optx.LevenbergMarquardt(rtol=1e-12, atol=1e-14, linear_solver=lx.SVD()),
                                    poses, max_steps=500)
-    ours = jax.jit(lambda c, x: lm.to_convergence(c, x))(quadratic, poses)
+    ours = _to_convergence(quadratic, poses, MAX_ITERATIONS)
     np.testing.assert_allclose(ours.poses, reference.value, atol=1e-9)
     np.testing.assert_allclose(ours.cost, _cost(quadratic, reference.value), rtol=1e-10)
 
 
 def test_robust_lm_reaches_a_stationary_point(problem):
     chain, poses, truth = problem
-    result = jax.jit(lambda c, x: lm.to_convergence(c, x))(chain, poses)
+    result = _to_convergence(chain, poses, MAX_ITERATIONS)
     grad = np.asarray(_cost_gradient(chain, result.poses))
-    D, _, _, _ = jax.jit(lambda c, x: c.linearize(x))(chain, result.poses)
+    D, _, _, _ = _linearize(chain, result.poses)
     scale = np.sqrt(np.asarray(jnp.diagonal(D, axis1=1, axis2=2)))  # gradient relative to curvature
     assert np.max(np.abs(grad) / scale) < 1e-5
     assert float(result.cost) < float(_cost(chain, poses))
@@ -112,17 +117,16 @@ def test_fixed_iterations_never_increase_cost(problem):
 
 def test_status_converged_and_iteration_cap(problem):
     chain, poses, _ = problem
-    run = jax.jit(lambda c, x, n: lm.to_convergence(c, x, max_iterations=n))  # n traced: one compilation
-    done = run(chain, poses, 100)
+    done = _to_convergence(chain, poses, MAX_ITERATIONS)  # n traced: one compilation for both
     assert bool(done.converged) and lm.REASONS[int(done.reason)] == "converged"
-    capped = run(chain, poses, 1)
+    capped = _to_convergence(chain, poses, 1)
     assert not bool(capped.converged) and lm.REASONS[int(capped.reason)] == "iteration cap"
     assert int(capped.iterations) == 1
 
 
 def test_status_non_finite(problem):
     chain, poses, _ = problem
-    result = jax.jit(lambda c, x: lm.to_convergence(c, x))(chain, poses.at[3, 0].set(jnp.nan))
+    result = _to_convergence(chain, poses.at[3, 0].set(jnp.nan), MAX_ITERATIONS)
     assert not bool(result.converged) and lm.REASONS[int(result.reason)] == "non-finite"
     assert int(result.iterations) == 0  # it stops at once instead of inflating the damping
 
@@ -142,7 +146,7 @@ def test_status_damping_saturated_when_no_step_lowers_the_cost(problem):
 
     uphill = PoseChain(chain.unary, chain.binary, chain.unary_data, chain.binary_data, chain.shared, wrong_unary,
                        wrong_binary, chain.unary_quadratic)
-    result = jax.jit(lambda c, x: lm.to_convergence(c, x))(uphill, poses)
+    result = _to_convergence(uphill, poses, MAX_ITERATIONS)
     assert lm.REASONS[int(result.reason)] == "damping saturated" and not bool(result.converged)
     assert float(result.damping) >= lm.MAX_DAMPING
     np.testing.assert_array_equal(result.poses, poses)
