@@ -283,27 +283,35 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="20 s of the log and a 30 s soak")
     parser.add_argument("--soak", type=float, default=None, help="soak seconds (default 600; --quick: 30)")
+    parser.add_argument("--only", default=None, help="comma-separated sections to run (delay, equivalence, served, "
+                                                         "soak); the others are kept from the JSON file")
     args = parser.parse_args()
     seconds = 20.0 if args.quick else None
     soak_s = args.soak if args.soak is not None else (30.0 if args.quick else 600.0)
-    results = {"quick": args.quick, "machine": {"cpus": os.cpu_count()}}
-    print("delay compensation (in process, tick by tick):", flush=True)
-    results["delay"] = delay(seconds)
-    print("equivalence:", flush=True)
-    results["equivalence"] = equivalence(seconds)
+    path = RESULTS.with_name("live_quick.json") if args.quick else RESULTS
+    sections = {"delay", "equivalence", "served", "soak"} if args.only is None else set(args.only.split(","))
+    results = json.loads(path.read_text()) if args.only is not None and path.exists() else {}
+    results.update(quick=args.quick, machine={"cpus": os.cpu_count()})
+    if "delay" in sections:
+        print("delay compensation (in process, tick by tick):", flush=True)
+        results["delay"] = delay(seconds)
+    if "equivalence" in sections:
+        print("equivalence:", flush=True)
+        results["equivalence"] = equivalence(seconds)
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         log = folder / "push.mcap"
         mcap.write(log, simulated(0.05)[1])  # frames arriving 50 ms after capture
         replay_s = 20.0 if args.quick else 50.0
-        print("serve + replay, separate processes:", flush=True)
-        results["idle"] = served(log, folder, "idle", replay_s, burn=False)
-        results["loaded"] = served(log, folder, "loaded", replay_s, burn=True)
-        print("soak:", flush=True)
-        results["soak"] = soak(log, folder, soak_s, every=min(30.0, soak_s / 3))
+        if "served" in sections:
+            print("serve + replay, separate processes:", flush=True)
+            results["idle"] = served(log, folder, "idle", replay_s, burn=False)
+            results["loaded"] = served(log, folder, "loaded", replay_s, burn=True)
+        if "soak" in sections:
+            print("soak:", flush=True)
+            results["soak"] = soak(log, folder, soak_s, every=min(30.0, soak_s / 3))
     results["targets"] = {"missed_deadline_fraction_below": 0.001, "equivalence_max_abs": 1e-9,
                           "compiles_after_first_report": 0}
-    path = RESULTS.with_name("live_quick.json") if args.quick else RESULTS
     path.parent.mkdir(exist_ok=True)
     path.write_text(json.dumps(results, indent=1))
     print(f"written to {path}")

@@ -132,6 +132,7 @@ class LiveEstimator:
         self._latest_arrival = math.nan  # the clock when the last sample was kept
         self._state = self.window.init(pose0, num_fingers=num_fingers)
         self._started = pose0 is not None  # the window has its first pose
+        self._health = {}  # the window's health record after the last tick
         self._fingers = [_Finger() for _ in range(num_fingers)]
         self._frames = []  # arrived, not yet placed: (t_capture, pose (3,))
         self._tick_times = collections.deque(maxlen=size)  # the window's ticks, oldest first
@@ -278,6 +279,7 @@ class LiveEstimator:
             covariance = _last_covariance(state)
             health = host_health(state)
             self._started = health.pop("started")
+            self._health = health
             estimate = Estimate(float(now), np.asarray(pose), np.asarray(covariance), {**health, **self.counts}, tick)
         self._publish(estimate)
         return estimate
@@ -359,6 +361,13 @@ class LiveEstimator:
 
     def __exit__(self, *exc):
         self.stop()
+
+    @property
+    def health(self) -> dict:
+        """The counters, with the window's health record after the last tick (as in every
+        estimate's ``health``)."""
+        with self._lock:
+            return {**self._health, **self.counts}
 
     @property
     def running(self) -> bool:

@@ -119,6 +119,7 @@ def test_bad_samples_are_dropped_and_counted_and_the_ticks_go_on(log):
     assert (c["bad_finger_index"], c["bad_values"], c["bad_timestamps"], c["out_of_order"], c["too_far_ahead"]) \
         == (2, 3, 3, 2, 1)
     assert c["ticks"] == 2 and c["finger_samples"] == 2 and c["tag_frames"] == 1
+    assert live.health == c  # the same record, between ticks
 
 
 def test_the_loop_ticks_on_its_own_and_stops_cleanly(log):
