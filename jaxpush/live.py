@@ -43,7 +43,7 @@ from jaxpush.measurements import Measurements
 from jaxpush.solvers.window import WindowEstimator, _last_covariance, host_health, insert_tag
 
 PLACEMENTS = ("capture", "arrival")
-TIMING_KEPT = 200_000  # the loop's per-tick timings kept (33 min at 100 Hz)
+TIMING_KEPT = 200_000  # the loop's per-tick timings kept (33 min at 100 Hz; 4.8 MB, allocated at once)
 MAX_AHEAD_S = 1.0  # a sample stamped further than this after the latest tick is dropped (clock jump)
 DEADLINE_S = 0.010  # a tick finished later than this after it was due missed its deadline
 COUNTERS = ("ticks", "finger_samples", "tag_frames", "truth_samples", "tag_frames_on_time", "tag_frames_late_placed", "tag_frames_started",
@@ -75,6 +75,28 @@ def _array(value, n: int):
     except (TypeError, ValueError):
         return None
     return value if value.shape == (n,) and np.all(np.isfinite(value)) else None
+
+
+class _Rows:
+    """The newest ``capacity`` rows of ``width`` floats, in memory allocated once (a ring), so
+    that a loop running for hours keeps its resident memory flat."""
+
+    def __init__(self, capacity: int, width: int):
+        self._rows = np.full((capacity, width), np.nan)
+        self._count = 0
+
+    def append(self, row):
+        self._rows[self._count % len(self._rows)] = row
+        self._count += 1
+
+    def __len__(self) -> int:
+        return min(self._count, len(self._rows))
+
+    def __array__(self, dtype=None, copy=None):
+        """The rows kept, oldest first (len × width)."""
+        n, start = len(self), self._count % len(self._rows)
+        rows = self._rows[:n] if n < len(self._rows) else np.roll(self._rows, -start, axis=0)
+        return rows if dtype is None else rows.astype(dtype)
 
 
 class _Finger:
@@ -128,7 +150,7 @@ class LiveEstimator:
         self.estimates: queue.Queue | None = queue.Queue(maxsize=queue_size) if queue_size else None
         self.counts = {name: 0 for name in (*COUNTERS, *extra_counters)}
         self.journal = journal
-        self.timing = collections.deque(maxlen=TIMING_KEPT)  # the loop's ticks: (due, finished, latest arrival)
+        self.timing = _Rows(TIMING_KEPT, 3)  # the loop's ticks: (due, finished, latest arrival)
         self._latest_arrival = math.nan  # the clock when the last sample was kept
         self._state = self.window.init(pose0, num_fingers=num_fingers)
         self._started = pose0 is not None  # the window has its first pose
@@ -379,7 +401,7 @@ def timing_summary(timing) -> dict:
     ``missed_deadline_fraction`` (finished later than :data:`DEADLINE_S` after due),
     ``p50_ms``/``p99_ms``/``max_ms`` of the latency from the newest sample's arrival to the
     estimate (over the ticks that had a new sample), and ``late_p99_ms``/``late_max_ms``: how long after due the ticks finished."""
-    rows = np.asarray(list(timing), np.float64).reshape(-1, 3)
+    rows = np.asarray(timing, np.float64).reshape(-1, 3)
     due, finished, arrival = rows.T
     latency = (finished - arrival)[np.isfinite(arrival)] * 1e3
     late = (finished - due) * 1e3
