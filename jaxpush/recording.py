@@ -91,7 +91,7 @@ class Recorder:
         self.path = Path(path)
         self.clock = clock
         self._lock = threading.Lock()
-        self._sequence = 0
+        self._sequence = self._log_ns = 0
         self._file = open(self.path, "wb")
         self._writer = Writer(self._file, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library="jaxpush")
@@ -120,7 +120,9 @@ class Recorder:
             if self.closed:
                 return
             t = self.clock() if log_time is None else log_time
-            self._writer.add_message(self._channels[topic], log_time=_ns(t), publish_time=_ns(t),
+            # arrival order is the sequence order: log times never go back (the clock map moves)
+            self._log_ns = max(_ns(t), self._log_ns)
+            self._writer.add_message(self._channels[topic], log_time=self._log_ns, publish_time=self._log_ns,
                                      data=json.dumps(message).encode(), sequence=self._sequence)
             self._sequence += 1
 

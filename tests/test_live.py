@@ -5,6 +5,7 @@ counted and dropped; the loop starts and stops cleanly."""
 import json
 import threading
 import time
+import warnings
 
 import numpy as np
 import pytest
@@ -230,7 +231,9 @@ def test_the_recording_is_a_log_the_offline_estimators_read(served):
     from jaxpush.io import mcap
 
     server, path, got, sent, _ = served
-    run = mcap.read(path, on_fault="mask")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # nothing in it is faulty: no sample masked
+        run = mcap.read(path, on_fault="mask")
     assert run.measurements.num_fingers == 2 and len(run) > 40 and len(run.streams.fingers) == 2 * T
     assert len(run.streams.tags) == server.estimator.counts["tag_frames"]  # the NaN frame is masked
 
