@@ -24,8 +24,9 @@ Figures (printed and written to ``benchmarks/results/live.json``):
   resident memory at the start and the end, compilations after the first tick (target 0),
   and the queue lengths at the start and the end (no growth).
 
-Usage: ``python benchmarks/live.py [--quick] [--soak SECONDS]`` (``--quick``: 20 s of the
-log, a 30 s soak, under 3 minutes). Run it on an otherwise idle machine: ``idle`` means it.
+Usage: ``python benchmarks/live.py [--quick] [--soak SECONDS] [--only SECTIONS]``
+(``--quick``: 10 s of the log in process, 15 s replayed, a 15 s soak, under 3 minutes).
+Run it on an otherwise idle machine: ``idle`` means it.
 """
 
 from __future__ import annotations
@@ -281,13 +282,13 @@ def soak(log: Path, folder: Path, seconds: float, every: float):
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--quick", action="store_true", help="20 s of the log and a 30 s soak")
-    parser.add_argument("--soak", type=float, default=None, help="soak seconds (default 600; --quick: 30)")
+    parser.add_argument("--quick", action="store_true", help="10 s of the log in process, 15 s replayed, a 15 s soak")
+    parser.add_argument("--soak", type=float, default=None, help="soak seconds (default 600; --quick: 15)")
     parser.add_argument("--only", default=None, help="comma-separated sections to run (delay, equivalence, served, "
                                                          "soak); the others are kept from the JSON file")
     args = parser.parse_args()
-    seconds = 20.0 if args.quick else None
-    soak_s = args.soak if args.soak is not None else (30.0 if args.quick else 600.0)
+    seconds = 10.0 if args.quick else None
+    soak_s = args.soak if args.soak is not None else (15.0 if args.quick else 600.0)
     path = RESULTS.with_name("live_quick.json") if args.quick else RESULTS
     sections = {"delay", "equivalence", "served", "soak"} if args.only is None else set(args.only.split(","))
     results = json.loads(path.read_text()) if args.only is not None and path.exists() else {}
@@ -302,7 +303,7 @@ def main():
         folder = Path(tmp)
         log = folder / "push.mcap"
         mcap.write(log, simulated(0.05)[1])  # frames arriving 50 ms after capture
-        replay_s = 20.0 if args.quick else 50.0
+        replay_s = 15.0 if args.quick else 50.0
         if "served" in sections:
             print("serve + replay, separate processes:", flush=True)
             results["idle"] = served(log, folder, "idle", replay_s, burn=False)
