@@ -51,18 +51,9 @@ def _ns(t) -> int:
     return max(0, int(round(float(t) * 1e9)))
 
 
-def _xy(value):
-    """A kept (2,) value (finite) as the log format's ``{"x", "y"}``, or None."""
-    return None if value is None else {"x": float(value[0]), "y": float(value[1])}
-
-
 def _planar(t, pose) -> dict:
     """A kept pose (3,) as a ``jaxpush.PlanarPose`` message, with ``t`` (s) exact."""
     return {**S.planar_pose(_ns(t), pose), "t": float(t)}
-
-
-def _from_xy(value):
-    return None if value is None else np.array([value["x"], value["y"]])
 
 
 def _pose(m):
@@ -132,7 +123,7 @@ class Recorder:
         if dropped:
             return self._dropped(dropped, FINGERS, t, finger, position, force)
         self._add(FINGERS, {"timestamp": S.time(_ns(t)), "t": float(t), "finger": int(finger),
-                            "position": _xy(position), "force": _xy(force)})
+                            "position": S.xy(position), "force": S.xy(force)})
 
     def tag(self, t_capture, pose, dropped=None):
         if dropped:
@@ -200,7 +191,7 @@ def rerun(path) -> tuple[list[Estimate], list[dict]]:
     estimates, recorded = [], []
     for _, topic, m in messages:
         if topic == FINGERS:
-            estimator.push_finger(m["t"], m["finger"], _from_xy(m["position"]), _from_xy(m["force"]))
+            estimator.push_finger(m["t"], m["finger"], S.from_xy(m["position"]), S.from_xy(m["force"]))
         elif topic == TAG:
             estimator.push_tag(m["t"], _pose(m))
         elif topic == TRUTH:

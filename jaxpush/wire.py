@@ -64,14 +64,10 @@ def _stamp(seconds: float) -> dict:
     return S.time(_ns(seconds))
 
 
-def _xy(value):
-    return None if value is None else {"x": S.finite_or_none(value[0]), "y": S.finite_or_none(value[1])}
-
-
 def finger(t: float, index: int, position=None, force=None) -> bytes:
     """A ``/fingers`` message: finger ``index`` at ``t`` (s), ``position``/``force`` (2,) or None."""
-    return _encode({"topic": FINGERS, "timestamp": _stamp(t), "finger": int(index), "position": _xy(position),
-                    "force": _xy(force)})
+    return _encode({"topic": FINGERS, "timestamp": _stamp(t), "finger": int(index), "position": S.xy(position),
+                    "force": S.xy(force)})
 
 
 def pose(topic: str, t: float, value) -> bytes:
