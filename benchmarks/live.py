@@ -45,10 +45,10 @@ import jax
 import numpy as np
 
 import jaxpush
-from jaxpush import replay as _replay, wire
+from jaxpush.live import replay as _replay, wire
 from jaxpush.geometry import relative
 from jaxpush.io import mcap
-from jaxpush.live import LiveEstimator, warm_up
+from jaxpush.live.estimator import LiveEstimator, warm_up
 from jaxpush.sim import standard_procedure
 from jaxpush.streams import TickSettings, assemble
 

@@ -18,11 +18,12 @@ from jaxpush.solvers.batch import SmoothResult, smooth  # noqa: E402
 from jaxpush.solvers.ekf import ekf  # noqa: E402
 from jaxpush.solvers.window import WindowEstimator, WindowState  # noqa: E402
 from jaxpush.run import Run  # noqa: E402
+from jaxpush.camera_frames import CameraFrames  # noqa: E402
 from jaxpush.io.health import SensorFault  # noqa: E402
 from jaxpush import calibration, costs, evaluation, io, sim  # noqa: E402
 
 __all__ = [
-    "Measurements", "NoiseModel", "Params", "Run", "SensorFault", "Shape", "SmoothResult", "WindowEstimator",
+    "CameraFrames", "Measurements", "NoiseModel", "Params", "Run", "SensorFault", "Shape", "SmoothResult", "WindowEstimator",
     "WindowState", "calibration", "costs", "ekf", "evaluation", "geometry", "io", "metrics", "realtime", "shapes", "sim", "smooth",
     "vision_baseline",
 ]

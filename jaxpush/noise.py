@@ -15,6 +15,9 @@ import numpy as np
 
 from jaxpush._tracing import is_concrete
 
+NOISE_FIELDS = ("vision", "contact", "motion", "stationary", "initial")  # the noise models of Params, one per cost
+RESIDUAL_DIM = 3  # rows of every cost's residual, and so of each noise model's square-root information
+
 
 def sqrt_information(covariance) -> jax.Array:
     """Lower-triangular square-root information ``R = L⁻¹`` (``RᵀR = Σ⁻¹``, ``Σ = LLᵀ``) of a covariance (n, n)."""

@@ -15,14 +15,13 @@ import numpy as np
 
 from jaxpush._tracing import is_concrete
 from jaxpush.costs.motion import MOTION_FORMS
-from jaxpush.noise import NoiseModel
+from jaxpush import params_file
+from jaxpush.noise import NOISE_FIELDS, RESIDUAL_DIM, NoiseModel
 
 MM = 1e-3
 DEG = np.pi / 180.0
 
 # the costs, each with one NoiseModel in Params; all residuals have 3 rows
-NOISE_FIELDS = ("vision", "contact", "motion", "stationary", "initial")
-RESIDUAL_DIM = 3
 
 PAPER_STATIONARY_SIGMAS = (0.114 * MM, 0.128 * MM, 1.29 * DEG)  # per tick, the authors' values
 PUSHING_STATIONARY_SIGMAS = (1.0 * MM, 1.12 * MM, 0.5 * DEG)  # per tick, jaxpush's default
@@ -205,8 +204,6 @@ class Params(eqx.Module):
         """Write these parameters to ``path`` as JSON with units and ``provenance`` (``method``,
         ``logs``, ``shape``, ``notes``; the date and version are added); exact round trip
         through :meth:`load`. Format: ``jaxpush/params_file.py``. Returns the path."""
-        from jaxpush import params_file
-
         return params_file.save(self, path, **provenance)
 
     @classmethod
@@ -215,9 +212,17 @@ class Params(eqx.Module):
         naming the file and the field when it is not one. A calibration's file holds c per
         shape: pass ``shape`` (a :class:`jaxpush.Shape`) to get that shape's c (or, for a
         shape it was not fitted on, its shared multiplier times the polygon's c)."""
-        from jaxpush import params_file
+        return cls.from_dict(params_file.read(path), str(path), shape)
 
-        return params_file.load(path, shape)
+    @classmethod
+    def from_dict(cls, content: dict, where: str = "parameters", shape=None) -> "Params":
+        """Parameters from a parameter file's parsed ``content`` (``jaxpush/params_file.py``),
+        for ``shape`` as in :meth:`load`; ``ValueError`` naming ``where`` and the field."""
+        fields = params_file.fields(content, where, shape)
+        try:
+            return cls(**fields)
+        except ValueError as e:
+            raise ValueError(f"{where}: {e}") from None
 
     @classmethod
     def paper(cls, shape=None, **kwargs) -> "Params":

@@ -18,7 +18,7 @@ other ``pressure_multiplier`` × its polygon's uniform-pressure c; without a sha
 without the section, c is ``constants.pressure_constant``.
 
 ``sqrt_info`` and the constants are what is read back; floats are written with Python's
-shortest round-tripping repr, so :func:`load` gives back exactly the saved values
+shortest round-tripping repr, so ``Params.load`` gives back exactly the saved values
 (``inf`` is the string ``"inf"``). ``sigmas`` (the square roots of the covariance's
 diagonal, in the residual's units) are written for people and ignored on reading.
 """
@@ -34,8 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxpush._json import jsonable
-from jaxpush.noise import NoiseModel
-from jaxpush.params import NOISE_FIELDS, RESIDUAL_DIM, Params
+from jaxpush.noise import NOISE_FIELDS, RESIDUAL_DIM, NoiseModel
 
 FORMAT, VERSION = "jaxpush.params", 1
 
@@ -70,10 +69,11 @@ def _units(cost: str, motion_form: str):
     return list(units[motion_form] if isinstance(units, dict) else units)
 
 
-def to_dict(params: Params, *, method: str | None = None, logs=(), shape: str | None = None,
+def to_dict(params, *, method: str | None = None, logs=(), shape: str | None = None,
             notes: str | None = None, pressure_constants: dict | None = None,
             pressure_multiplier: float | None = None, report: dict | None = None) -> dict:
-    """The file's content (a JSON-serialisable dict) for concrete ``params``; with
+    """The file's content (a JSON-serialisable dict) for concrete ``params`` (a
+    :class:`jaxpush.Params`); with
     ``pressure_constants`` ({shape name: c (m)}) and ``pressure_multiplier`` the ``shapes``
     section, and ``report`` (JSON-serialisable) under ``provenance.report``."""
     models = {}
@@ -125,9 +125,11 @@ def shape_section(content: dict, where: str = "parameters") -> tuple[dict, float
     return constants, multiplier
 
 
-def from_dict(content: dict, where: str = "parameters", shape=None) -> Params:
-    """:class:`Params` from the file's content (for ``shape``, a :class:`jaxpush.Shape`, if
-    the file has a ``shapes`` section); ``ValueError`` naming ``where`` and the field."""
+def fields(content: dict, where: str = "parameters", shape=None) -> dict:
+    """The keyword arguments of :class:`jaxpush.Params` that the file's content holds (for
+    ``shape``, a :class:`jaxpush.Shape`, if the file has a ``shapes`` section):
+    ``Params.from_dict`` builds the parameters from them. ``ValueError`` naming ``where`` and
+    the field."""
     if not isinstance(content, dict) or content.get("format") != FORMAT:
         raise ValueError(f"{where}: not a jaxpush parameter file (no \"format\": \"{FORMAT}\")")
     if content.get("version") != VERSION:
@@ -173,10 +175,7 @@ def from_dict(content: dict, where: str = "parameters", shape=None) -> Params:
         fields["pressure_constant"] = constants[shape.name]
     elif shape is not None and multiplier is not None:
         fields["pressure_constant"] = multiplier * float(shape.pressure_constant)
-    try:
-        return Params(**fields, motion_form=content["motion_form"])
-    except ValueError as e:
-        raise ValueError(f"{where}: {e}") from None
+    return {**fields, "motion_form": content["motion_form"]}
 
 
 def dumps(content: dict) -> str:
@@ -184,8 +183,8 @@ def dumps(content: dict) -> str:
     return json.dumps(jsonable(content), indent=1) + "\n"
 
 
-def save(params: Params, path, **provenance) -> Path:
-    """Write ``params`` to ``path`` (JSON); ``provenance``: ``method``, ``logs``, ``shape``,
+def save(params, path, **provenance) -> Path:
+    """Write ``params`` (a :class:`jaxpush.Params`) to ``path`` (JSON); ``provenance``: ``method``, ``logs``, ``shape``,
     ``notes`` (see :func:`to_dict`). Returns the path."""
     path = Path(path)
     path.write_text(dumps(to_dict(params, **provenance)))
@@ -201,12 +200,6 @@ def read(path) -> dict:
         raise FileNotFoundError(f"{path}: no such parameter file") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ValueError(f"{path}: not a JSON parameter file ({e})") from None
-
-
-def load(path, shape=None) -> Params:
-    """:class:`Params` from a file written by :func:`save`, for ``shape`` (see the ``shapes``
-    section in the module docstring)."""
-    return from_dict(read(path), str(path), shape)
 
 
 def provenance(path) -> dict:

@@ -410,7 +410,7 @@ def test_cli_bad_invocation_is_one_line_exit_2_and_writes_nothing(cli_results, c
 def test_cli_valid_arguments_create_the_output_folder_then_run_the_demo(tmp_path, monkeypatch):
     """In process, with the demo itself stubbed out: valid arguments pass, the folder is made, left empty."""
     seen = []
-    monkeypatch.setattr(cli, "_demo", lambda args: seen.append(args) or 0)
+    monkeypatch.setattr(cli.demo, "_run", lambda args: seen.append(args) or 0)
     out = tmp_path / "new" / "deeper"
     argv = ["demo", "--out", str(out), "--shape", "hex", "--surface", "abs", "--seed", "0", "--window", "1",
             "--iterations", "1", "--motion-form", "safe"]
@@ -431,4 +431,4 @@ def test_cli_usage_error_in_process_is_system_exit_2(capsys):
         cli.main(["demo", "--surface", "ice"])
     assert info.value.code == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and err.startswith("jaxpush: error: --surface") and "plywood" in err
+    assert err.count("\n") == 1 and err.startswith("jaxpush: error: argument --surface: invalid choice: 'ice'") and "plywood" in err

@@ -3,7 +3,8 @@ method, is in test_calibration_e2e.py, which shares its compiles)."""
 
 import pytest
 
-from jaxpush import calibrate_command, cli
+from jaxpush import cli
+from jaxpush.cli import calibrate as calibrate_command
 
 
 def test_split_holds_out_every_kth_file():

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 import jaxpush
-from jaxpush import calibrate_command, cli
+from jaxpush import cli
+from jaxpush.cli import calibrate as calibrate_command
 from jaxpush.calibration import Calibration, Refinement, fit
 from jaxpush.calibration.end_to_end import (CAMERA_UNITS, SCALE_RANGE, _init, _step, groups_of, mean_loss,
                                             per_log_losses, refine)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import jaxpush
-from jaxpush.live import LiveEstimator
+from jaxpush.live.estimator import LiveEstimator
 from helpers import short_log
 
 T = 60
@@ -161,13 +161,13 @@ def served(log, tmp_path_factory):
     """A recorded server session fed the log in real time by another thread, with bad
     messages mixed in; its published estimates as a subscriber got them."""
     import zmq
-    from jaxpush import replay, wire
-    from jaxpush.serve import Server
+    from jaxpush.live import replay, wire
+    from jaxpush.live.server import Server
 
     shape, params, meas, _ = log
     path = tmp_path_factory.mktemp("live") / "session.mcap"
     threads = threading.active_count()
-    from jaxpush.live_view import LiveView
+    from jaxpush.live.view import LiveView
 
     view = LiveView(shape, finger_radius=0.004, port=0)
     server = Server(shape, params, finger_radius=0.004, num_fingers=meas.num_fingers, size=20,
@@ -208,7 +208,7 @@ def served(log, tmp_path_factory):
 
 
 def test_the_bridge_publishes_what_it_records_and_closes_everything(served):
-    from jaxpush import recording
+    from jaxpush.live import recording
 
     server, path, got, sent, threads = served
     assert threading.active_count() == threads  # receiver, loop, reader and view threads ended
@@ -240,8 +240,8 @@ def test_the_recording_is_a_log_the_offline_estimators_read(served):
 
 def test_a_flood_is_dropped_and_counted_while_the_loop_keeps_ticking(log):
     import zmq
-    from jaxpush import wire
-    from jaxpush.serve import Server
+    from jaxpush.live import wire
+    from jaxpush.live.server import Server
 
     shape, params, meas, _ = log
     with Server(shape, params, finger_radius=0.004, num_fingers=2, size=20, sensors="tcp://127.0.0.1:0",

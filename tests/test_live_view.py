@@ -1,4 +1,4 @@
-"""The Foxglove live view (jaxpush.live_view): a real WebSocket client, over a raw socket in
+"""The Foxglove live view (jaxpush.live.view): a real WebSocket client, over a raw socket in
 the Foxglove WebSocket protocol the SDK's server speaks (subprotocol ``foxglove.sdk.v1``),
 connects to a LiveView on 127.0.0.1, checks the advertised topics and schemas, subscribes and
 decodes what :meth:`LiveView.show` published; the rate limit; closing frees the port and
@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 import jaxpush
-from jaxpush import live_view as LV
+from jaxpush.live import view as LV
 from jaxpush.io import display as D
 from jaxpush.io import schemas as S
 
@@ -375,6 +375,6 @@ def test_bad_settings_and_a_taken_port_raise(warm):
 def test_without_the_sdk_the_view_names_its_extra(monkeypatch):
     """(``import jaxpush`` imports no foxglove: tests/test_package.py.)"""
     monkeypatch.setitem(sys.modules, "foxglove", None)  # as if foxglove-sdk were not installed
-    monkeypatch.delitem(sys.modules, "jaxpush.live_view")
+    monkeypatch.delitem(sys.modules, "jaxpush.live.view")
     with pytest.raises(ImportError, match=r'pip install "jaxpush\[view\]"'):
-        importlib.import_module("jaxpush.live_view")
+        importlib.import_module("jaxpush.live.view")

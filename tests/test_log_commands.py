@@ -111,7 +111,7 @@ def test_convert_gives_the_mit_readers_run(tmp_path):
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["simulate", "--shape", "disc", "-o", "x.mcap"], "--shape: unknown shape 'disc'; choose from: "),
+    (["simulate", "--shape", "disc", "-o", "x.mcap"], "argument --shape: invalid choice: 'disc' (choose from 'butter', "),
     (["convert", "missing.h5", "-o", "x.mcap"], "missing.h5: no such file"),
     (["estimate", "missing.mcap", "-o", "x.mcap"], "missing.mcap: no such file"),
     (["simulate", "-o", "no/such/folder/x.mcap"], "the folder 'no/such/folder' does not exist"),
@@ -137,7 +137,7 @@ def test_a_bad_log_is_one_line_from_a_real_process(tmp_path):
     assert "Traceback" not in done.stderr and not (tmp_path / "o.mcap").exists()
     done = subprocess.run([sys.executable, "-m", "jaxpush.cli", "simulate", "--surface", "ice", "-o",
                            str(tmp_path / "o.mcap")], capture_output=True, text=True, timeout=300)
-    assert done.returncode == 2 and "--surface: unknown surface 'ice'; choose from:" in done.stderr
+    assert done.returncode == 2 and "argument --surface: invalid choice: 'ice'" in done.stderr
     log = tmp_path / "log.mcap"
     log.write_bytes(b"")
     (tmp_path / "p.json").write_text("{")

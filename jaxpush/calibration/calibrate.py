@@ -57,7 +57,7 @@ class Calibration:
     def load(cls, path) -> "Calibration":
         """A calibration from its file; ``ValueError`` if the file has no per-shape section."""
         content = params_file.read(path)
-        base = params_file.from_dict(content, str(path))
+        base = Params.from_dict(content, str(path))
         constants, multiplier = params_file.shape_section(content, str(path))
         if multiplier is None:
             raise ValueError(f"{path}: a parameter file without a calibration's pressure multiplier; "

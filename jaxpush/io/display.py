@@ -1,5 +1,5 @@
 """Foxglove display messages of one tick, shared by the MCAP logs (:mod:`jaxpush.io.mcap`)
-and the live view (:mod:`jaxpush.live_view`), so that both draw the same scene.
+and the live view (:mod:`jaxpush.live.view`), so that both draw the same scene.
 
 A tick is drawn as ``foxglove.SceneEntity`` dicts (schemas in :mod:`jaxpush.io.schemas`):
 the object's contour at a pose with its 2σ x–y covariance ellipse (:func:`object_entity`),

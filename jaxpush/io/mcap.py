@@ -6,7 +6,7 @@ A log holds the sensor streams (``/fingers``, ``/tag``, ``/truth``, in the data 
 and any masks applied to the ticks (``jaxpush.masks``), so that :func:`read` gives back the
 same run: the ticks are assembled again by :func:`jaxpush.streams.assemble`. Estimates
 (``/estimate/<name>``), Foxglove display topics (``/foxglove/...``) and, optionally, camera
-frames (:class:`jaxpush.io.camera_frames.CameraFrames`: ``/camera/image``,
+frames (:class:`jaxpush.CameraFrames`: ``/camera/image``,
 ``/camera/calibration``) ride along. MCAP
 ``log_time`` is when a message arrived (a tag frame's arrival), its ``timestamp`` when it was
 captured. Times are integer nanoseconds on the recording clock, so times round-trip to 1 ns.
@@ -27,7 +27,8 @@ from jaxpush import shapes as _shapes
 from jaxpush._json import jsonable
 from jaxpush.io import display as D
 from jaxpush.io import schemas as S
-from jaxpush.io.camera_frames import CameraFrames, add_camera_messages
+from jaxpush.camera_frames import CameraFrames
+from jaxpush.io.camera_messages import add_camera_messages
 from jaxpush.io.display import FORCE_ARROW_M_PER_N  # noqa: F401 (its home was here)
 from jaxpush.io.health import Fault, HealthSettings, SensorFault, SensorFaultWarning, check_streams
 from jaxpush.measurements import Measurements
@@ -207,7 +208,7 @@ def write(path, run_or_streams, estimates: Estimates | list[Estimates] | None = 
     bare :class:`jaxpush.streams.Streams`), the assembly settings and masks that give the
     run back, ``estimates`` on the run's ticks, the Foxglove display topics and, given
     ``camera_frames``, each camera's frames and calibration for Foxglove's image panel
-    (:mod:`jaxpush.io.camera_frames`; needs OpenCV). Returns the path. Raises ``ValueError``
+    (:mod:`jaxpush.io.camera_messages`; needs OpenCV). Returns the path. Raises ``ValueError``
     for estimates of the wrong shape or bad frames, ``OSError`` when the file cannot be
     written."""
     streams, settings, t_start, t_end, run = _plan(run_or_streams)

@@ -202,11 +202,11 @@ def log_frames(run, traj, rate_hz: float = 10.0, *, seed: int = 0, format: str =
     :func:`jaxpush.sim.random_trajectory`: its ``run`` and ``traj``) every ``1 / rate_hz`` s,
     rendered as :func:`image_tag_frames` renders the tag channel's frames (the run's
     ``ImageSettings``, or the defaults for a ``vision="model"`` run; render noise from
-    ``seed``), as :class:`jaxpush.io.camera_frames.CameraFrames` for
+    ``seed``), as :class:`jaxpush.CameraFrames` for
     :func:`jaxpush.io.mcap.write`. The frames carry the camera as the detector knows it (its
     pose off by the run's camera error), so the scene drawn into the image is off as the tag
     poses are. The images are rendered as the log is written."""
-    from jaxpush.io.camera_frames import CameraFrames
+    from jaxpush.camera_frames import CameraFrames
     from jaxpush.sim.sensors import OcclusionSettings
     from jaxpush.vision import render_tag_scene
 

@@ -31,10 +31,12 @@ from mcap.writer import CompressionType, Writer
 
 from jaxpush import params_file, shapes as _shapes
 from jaxpush.io import schemas as S
-from jaxpush.live import Estimate, LiveEstimator
+from jaxpush.io import topics as T
+from jaxpush.live.estimator import Estimate, LiveEstimator
+from jaxpush.params import Params
 
-FINGERS, TAG, TRUTH = "/fingers", "/tag", "/truth"
-TICK, ESTIMATE, COUNTED = "/live/tick", "/estimate/live", "/live/counted"
+FINGERS, TAG, TRUTH = T.FINGERS, T.TAG, T.TRUTH
+TICK, ESTIMATE, COUNTED = T.LIVE_TICK, T.LIVE_ESTIMATE, T.LIVE_COUNTED
 _EXTRA_SCHEMAS = {
     "jaxpush.LiveTick": S._object("jaxpush.LiveTick", "A tick of the live estimator at timestamp",
                                   timestamp=S.TIME, t={"type": "number"}),
@@ -181,7 +183,7 @@ def rerun(path) -> tuple[list[Estimate], list[dict]]:
     name = recording["shape"]
     shape = _shapes.get(name) if name in _shapes.names() else _shapes.polygon(
         json.loads(recording["shape_vertices"]), name)
-    params = params_file.from_dict(json.loads(live["params"]), str(path), shape=shape)
+    params = Params.from_dict(json.loads(live["params"]), str(path), shape=shape)
     pose0 = json.loads(live["pose0"])
     counters = json.loads(live["extra_counters"])
     estimator = LiveEstimator(shape, params, num_fingers=int(live["num_fingers"]), size=int(live["size"]),

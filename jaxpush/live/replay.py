@@ -2,7 +2,7 @@
 
 Every finger sample is sent at its time, every tag frame at its *arrival* time (stamped with
 its capture time), the ground truth (when the log has it) at its time, in that merged order
-and as wire messages (:mod:`jaxpush.wire`). Times are moved onto the replayer's monotonic
+and as wire messages (:mod:`jaxpush.live.wire`). Times are moved onto the replayer's monotonic
 clock and divided by ``speed``: the server sees the log as if a robot were running it now.
 """
 
@@ -11,9 +11,13 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import zmq
 
-from jaxpush import wire
+try:
+    import zmq
+except ImportError as error:  # an optional dependency
+    raise ImportError('jaxpush.live.replay needs pyzmq: pip install "jaxpush[live]" (or pip install pyzmq)') from error
+
+from jaxpush.live import wire
 from jaxpush.streams import Streams
 
 LEAD_S = 0.2  # the first message goes this long after the call (the connection settles)

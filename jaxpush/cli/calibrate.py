@@ -1,8 +1,6 @@
 """``jaxpush calibrate LOGS... --out params.json``: learn the noise models and c from labelled
 logs (MIT ``.h5``/``.json`` recordings or the project's ``.mcap`` logs), print a before/after
-table on the training and held-out files, and draw the residual figure.
-:mod:`jaxpush.cli` parses the arguments and calls :func:`add_command`, :func:`check` and
-:func:`run`."""
+table on the training and held-out files, and draw the residual figure."""
 
 from __future__ import annotations
 
@@ -10,10 +8,13 @@ import math
 import time
 from pathlib import Path
 
+from jaxpush.cli._common import check_input_file, int_at_least
+
 SUFFIXES = (".h5", ".json", ".mcap")
 
 
-def add_command(sub, int_at_least) -> None:
+def add_commands(sub) -> None:
+    """Add ``calibrate`` to the ``argparse`` sub-parsers ``sub``."""
     from jaxpush.calibration.calibrate import MLE_COSTS
     from jaxpush.calibration.end_to_end import MAX_STEPS
 
@@ -38,16 +39,15 @@ def add_command(sub, int_at_least) -> None:
     calibrate.add_argument("--window", type=int_at_least(1), default=200, help="window size of the table's "
                                                                                "estimator (default: %(default)s)")
     calibrate.add_argument("--figure", default=None, help="the residual figure (default: OUT with .png)")
+    calibrate.set_defaults(check=check, func=_calibrate)
 
 
 def check(parser, args) -> None:
     """Usage errors before any work: missing or unknown log files, too few files to hold
     some out, an output that cannot be written."""
     for name in args.logs:
-        path = Path(name)
-        if not path.is_file():
-            parser.error(f"{name}: no such file")
-        if path.suffix.lower() not in SUFFIXES:
+        check_input_file(parser, name)
+        if Path(name).suffix.lower() not in SUFFIXES:
             parser.error(f"{name}: not a log jaxpush reads (expected {', '.join(SUFFIXES)})")
     from jaxpush.calibration.calibrate import MLE_COSTS
 
@@ -85,13 +85,6 @@ def read_log(path, vision_seed: int, camera_seed: int = 0):
 
         return mcap.read(path)
     return io.read_mitpush(path, vision_seed=vision_seed, camera_seed=camera_seed)
-
-
-def run(args) -> int:
-    """Run ``jaxpush calibrate``; data errors print one line and return 2."""
-    from jaxpush.log_commands import with_one_line_errors
-
-    return with_one_line_errors(_calibrate, args)
 
 
 def _calibrate(args) -> int:

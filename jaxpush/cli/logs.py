@@ -1,35 +1,31 @@
-"""The command line's log commands: ``jaxpush simulate``, ``jaxpush convert`` and
-``jaxpush estimate`` (MCAP logs, ``docs/log-format.md``). :mod:`jaxpush.cli` parses the
-arguments and calls :func:`add_commands` and :func:`run`."""
+"""``jaxpush simulate``, ``jaxpush convert`` and ``jaxpush estimate``: write a simulated log,
+convert an MIT dataset file, and estimate the poses in a log (MCAP, ``docs/log-format.md``)."""
 
 from __future__ import annotations
 
-import sys
 import time
 from pathlib import Path
-from typing import NamedTuple
 
 import numpy as np
+
+from jaxpush.cli._common import (add_shape, add_surface, check_input_file, check_output_file, int_at_least,
+                                 load_params, params_for)
 
 ESTIMATORS = ("window", "batch", "ekf")
 
 
-def add_commands(sub, int_at_least) -> None:
+def add_commands(sub) -> None:
     """Add the three commands to the ``argparse`` sub-parsers ``sub``."""
-    from jaxpush import shapes
-    from jaxpush.sim import SURFACES
-
     simulate = sub.add_parser("simulate", help="write a simulated pushing log with ground truth (MCAP)")
-    simulate.add_argument("--shape", default="rect1", help=f"built-in shape: {', '.join(shapes.names())} "
-                                                          "(default: %(default)s)")
-    simulate.add_argument("--surface", default="plywood", help=f"table surface: {', '.join(sorted(SURFACES))} "
-                                                              "(default: %(default)s)")
+    add_shape(simulate, default="rect1")
+    add_surface(simulate)
     simulate.add_argument("--seed", type=int_at_least(0), default=0, help="seed, >= 0 (default: %(default)s)")
     simulate.add_argument("--pushes", type=int_at_least(0), default=0,
                           help="random pushes instead of the standard procedure (0: the paper's 50 s procedure)")
     simulate.add_argument("--camera-seed", type=int_at_least(0), default=0,
                           help="the camera's extrinsic error, shared by the logs of one camera (default: %(default)s)")
     simulate.add_argument("-o", "--output", required=True, help="the .mcap file to write")
+    simulate.set_defaults(check=_check_output, func=_simulate)
 
     convert = sub.add_parser("convert", help="convert an MIT pushing dataset file (.h5 or .json) to MCAP")
     convert.add_argument("file", help="the dataset file")
@@ -41,6 +37,7 @@ def add_commands(sub, int_at_least) -> None:
                          help="faulty streams: refuse (default) or mask them")
     convert.add_argument("--tags", choices=("arrival", "capture"), default="arrival",
                          help="where the tag frames go on the ticks (default: %(default)s)")
+    convert.set_defaults(check=_check_input_and_output, func=_convert)
 
     estimate = sub.add_parser("estimate", help="estimate the poses in an MCAP log; copy it with the estimates added")
     estimate.add_argument("file", help="the .mcap log")
@@ -52,97 +49,26 @@ def add_commands(sub, int_at_least) -> None:
                                                          "(default: Params.default for the log's shape)")
     estimate.add_argument("--figure", default=None, help="the errors figure (default: OUTPUT with .png; written "
                                                          "when the log has ground truth)")
+    estimate.set_defaults(check=_check_estimate, func=_estimate)
 
 
-class ParameterFile(NamedTuple):
-    """A ``--params`` file, read and checked: its ``path``, parsed ``content`` and ``params``
-    (without a shape: its own ``pressure_constant``)."""
-
-    path: str
-    content: dict
-    params: object
-
-    @property
-    def motion_form(self) -> str:
-        return self.params.motion_form
-
-    def for_shape(self, shape):
-        """The parameters for ``shape``: a calibration's file holds c per shape."""
-        from jaxpush import params_file
-
-        return params_file.from_dict(self.content, self.path, shape)
+def _check_output(parser, args) -> None:
+    """One-line usage errors (``parser.error``) before any work: an output file that cannot be written."""
+    check_output_file(parser, args.output)
 
 
-def load_params(parser, path) -> ParameterFile | None:
-    """The parameter file ``path`` (``--params``), or None for None; ``parser.error`` (one
-    line) when the file is missing or not a parameter file."""
-    from jaxpush import params_file
-
-    if path is None:
-        return None
-    try:
-        content = params_file.read(path)
-        return ParameterFile(str(path), content, params_file.from_dict(content, str(path)))
-    except (OSError, ValueError) as error:
-        parser.error(f"--params: {' '.join(str(error).split())}")
+def _check_input_and_output(parser, args) -> None:
+    """A missing input file, an output that would overwrite it or cannot be written."""
+    check_input_file(parser, args.file)
+    if Path(args.output).resolve() == Path(args.file).resolve():
+        parser.error(f"-o {args.output}: the output would overwrite the input")
+    check_output_file(parser, args.output)
 
 
-def params_for(run, loaded: ParameterFile | None, **defaults):
-    """The parameters of ``loaded`` for the run's shape, or without a file
-    ``run.default_params(**defaults)``."""
-    return run.default_params(**defaults) if loaded is None else loaded.for_shape(run.shape)
-
-
-def check(parser, args) -> None:
-    """One-line usage errors (``parser.error``) before any work: unknown names, missing input
-    files, unreadable parameter files, output files that cannot be written."""
-    from jaxpush import shapes
-    from jaxpush.sim import SURFACES
-
-    if args.command == "simulate":
-        if args.shape not in shapes.names():
-            parser.error(f"--shape: unknown shape {args.shape!r}; choose from: {', '.join(shapes.names())}")
-        if args.surface not in SURFACES:
-            parser.error(f"--surface: unknown surface {args.surface!r}; choose from: {', '.join(sorted(SURFACES))}")
-    else:
-        source = Path(args.file)
-        if not source.is_file():
-            parser.error(f"{args.file}: no such file")
-        if Path(args.output).resolve() == source.resolve():
-            parser.error(f"-o {args.output}: the output would overwrite the input")
-        if args.command == "estimate":
-            args.loaded_params = load_params(parser, args.params)
-    output = Path(args.output)
-    if output.is_dir():
-        parser.error(f"-o {args.output}: is a folder; give a file name")
-    if not output.parent.exists() and str(output.parent) not in ("", "."):
-        parser.error(f"-o {args.output}: the folder {str(output.parent)!r} does not exist")
-    try:
-        existed = output.exists()
-        with open(output, "ab"):
-            pass
-        if not existed:
-            output.unlink()
-    except OSError as error:
-        parser.error(f"-o {args.output}: cannot write the file ({error.strerror or error})")
-
-
-def run(args) -> int:
-    """Run the parsed command; data errors (a faulty or unreadable file) print one line and return 2."""
-    commands = {"simulate": _simulate, "convert": _convert, "estimate": _estimate}
-    return with_one_line_errors(commands[args.command], args)
-
-
-def with_one_line_errors(command, args) -> int:
-    """``command(args)``; a data error (``ValueError``, ``OSError``, ``SensorFault``: a faulty
-    or unreadable file) prints one line, ``jaxpush: error: ...``, to stderr and returns 2."""
-    import jaxpush
-
-    try:
-        return command(args)
-    except (ValueError, OSError, jaxpush.SensorFault) as error:
-        print(f"jaxpush: error: {' '.join(str(error).split())}", file=sys.stderr)
-        return 2
+def _check_estimate(parser, args) -> None:
+    """As :func:`_check_input_and_output`, and an unreadable ``--params`` file."""
+    _check_input_and_output(parser, args)
+    args.loaded_params = load_params(parser, args.params)
 
 
 def _phases(names):
@@ -221,7 +147,7 @@ def _estimate(args) -> int:
         bar.set_description(phase)
         if phase == "read":
             run = mcap.read(args.file)
-            params, meas = params_for(run, getattr(args, "loaded_params", None)), run.measurements
+            params, meas = params_for(run, args.loaded_params), run.measurements
             bar.write(f"{args.file}: {_summary(run)}")
             if args.params:
                 bar.write(f"parameters from {args.params}")

@@ -130,7 +130,7 @@ class LiveEstimator:
             with each push's arguments and ``dropped`` (None: kept, else the counter it went
             to), ``counted`` with :meth:`count`'s and ``tick`` with each tick's time, in the
             order they are handled (under the estimator's lock): what
-            :class:`jaxpush.recording.Recorder` writes, so that a session can be re-run.
+            :class:`jaxpush.live.recording.Recorder` writes, so that a session can be re-run.
         extra_counters: names of counters the caller increments with :meth:`count` (e.g.
             refused wire messages); they are in every estimate's ``health``.
     """

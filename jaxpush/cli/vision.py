@@ -1,80 +1,59 @@
-"""The command line's camera commands: ``jaxpush calibrate-camera`` (intrinsics from ChArUco
+"""``jaxpush calibrate-camera`` (intrinsics from ChArUco
 board views, extrinsics from a tag on the table, to a camera file) and ``jaxpush detect``
 (tag poses in camera frames, image files or the frames of video files, to JSON or into an
 MCAP log: ``--into LOG.mcap -o OUT.mcap`` writes LOG with its tag stream replaced by the
 detections, everything else of it, its masks included, kept, and what made the stream
-recorded under ``run.settings["tag_source"]``). :mod:`jaxpush.cli` parses the
-arguments and calls :func:`add_commands`, :func:`check` and :func:`run`; OpenCV is imported
-only when one of these commands runs."""
+recorded under ``run.settings["tag_source"]``). OpenCV
+(``jaxpush[vision]``) is imported only when one of these commands runs."""
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 from pathlib import Path
 
-COMMANDS = ("calibrate-camera", "detect")
+from jaxpush.cli._common import check_input_file, finite, int_at_least, length
 
 
-def _length(text):
-    """An argparse type: a finite length > 0 (m)."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a length > 0 in metres; got {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be a length > 0 in metres; got {text!r}")
-    return value
-
-
-def _finite(text):
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number; got {text!r}") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"must be finite; got {text!r}")
-    return value
-
-
-def add_commands(sub, int_at_least) -> None:
+def add_commands(sub) -> None:
     """Add the two commands to the ``argparse`` sub-parsers ``sub``."""
     cal = sub.add_parser("calibrate-camera", help="calibrate a camera from ChArUco board views and a tag lying on "
                                                   "the table; write a camera file (JSON)")
     cal.add_argument("images", nargs="+", help="views of the ChArUco board (at least 4, from several directions)")
     cal.add_argument("--table-tag", required=True, help="an image, from the camera in place, of a 36h11 tag lying "
                                                         "flat on the table")
-    cal.add_argument("--tag-size", type=_length, required=True, help="that tag's black square side (m)")
-    cal.add_argument("--tag-pose", type=_finite, nargs=3, default=(0.0, 0.0, 0.0), metavar=("X", "Y", "THETA"),
+    cal.add_argument("--tag-size", type=length, required=True, help="that tag's black square side (m)")
+    cal.add_argument("--tag-pose", type=finite, nargs=3, default=(0.0, 0.0, 0.0), metavar=("X", "Y", "THETA"),
                      help="that tag's planar pose in the world (m, m, rad; default: the origin)")
     cal.add_argument("--tag-id", type=int_at_least(0), default=None, help="that tag's id (when several are seen)")
     cal.add_argument("--board-squares", type=int_at_least(3), nargs=2, default=(7, 5), metavar=("COLUMNS", "ROWS"),
                      help="the board's squares (default: 7 5)")
-    cal.add_argument("--square-size", type=_length, default=0.030, help="the board's square side (m; default 0.030)")
-    cal.add_argument("--marker-size", type=_length, default=0.022, help="the board's marker side (m; default 0.022)")
+    cal.add_argument("--square-size", type=length, default=0.030, help="the board's square side (m; default 0.030)")
+    cal.add_argument("--marker-size", type=length, default=0.022, help="the board's marker side (m; default 0.022)")
     cal.add_argument("--board-dictionary", default="DICT_5X5_100", help="the board's ArUco dictionary "
                                                                         "(default: %(default)s)")
     cal.add_argument("--out", required=True, help="the camera file to write (JSON)")
+    cal.set_defaults(check=check, func=_calibrate)
 
     det = sub.add_parser("detect", help="detect the object's tag in camera frames; write the tag poses (JSON) or "
                                         "put them into an MCAP log")
     det.add_argument("frames", nargs="+", help="the frames, in capture order: image files, or video files "
                                                "(.avi, .mp4, ...: each gives its frames in order)")
     det.add_argument("--camera", required=True, help="the camera file (jaxpush calibrate-camera)")
-    det.add_argument("--tag-size", type=_length, required=True, help="the tag's black square side (m)")
-    det.add_argument("--tag-height", type=_length, required=True, help="the tag plane's height above the table (m)")
+    det.add_argument("--tag-size", type=length, required=True, help="the tag's black square side (m)")
+    det.add_argument("--tag-height", type=length, required=True, help="the tag plane's height above the table (m)")
     det.add_argument("--tag-id", type=int_at_least(0), default=None, help="the object's tag id (default: every tag; "
                                                                           "with --into, the one tag seen)")
-    det.add_argument("--rate-hz", type=_length, default=30.0, help="frame rate: frame i is captured at T0 + i / "
+    det.add_argument("--rate-hz", type=length, default=30.0, help="frame rate: frame i is captured at T0 + i / "
                                                                     "RATE (default: %(default)s)")
-    det.add_argument("--t0", type=_finite, default=0.0, help="capture time of the first frame (s, on the log's "
+    det.add_argument("--t0", type=finite, default=0.0, help="capture time of the first frame (s, on the log's "
                                                              "clock; default 0)")
-    det.add_argument("--latency", type=_finite, default=0.0, help="delay from capture to arrival (s; default 0)")
+    det.add_argument("--latency", type=finite, default=0.0, help="delay from capture to arrival (s; default 0)")
     det.add_argument("--into", default=None, help="an MCAP log whose tag stream the detections replace (needs an "
                                                   ".mcap output)")
     det.add_argument("-o", "--output", required=True, help="the file to write: .json (detections per frame) or "
                                                            ".mcap (with --into)")
+    det.set_defaults(check=check, func=_detect)
 
 
 def check(parser, args) -> None:
@@ -85,8 +64,7 @@ def check(parser, args) -> None:
     if args.command == "detect" and args.into:
         inputs.append(args.into)
     for name in inputs:
-        if not Path(name).is_file():
-            parser.error(f"{name}: no such file")
+        check_input_file(parser, name)
     output = Path(args.out if args.command == "calibrate-camera" else args.output)
     if args.command == "detect":
         if output.suffix not in (".json", ".mcap"):
@@ -102,13 +80,6 @@ def check(parser, args) -> None:
         parser.error(f"{output}: is a folder; give a file name")
     if not output.parent.exists() and str(output.parent) not in ("", "."):
         parser.error(f"{output}: the folder {str(output.parent)!r} does not exist")
-
-
-def run(args) -> int:
-    """Run the parsed command; data errors print one line and return 2."""
-    from jaxpush.log_commands import with_one_line_errors
-
-    return with_one_line_errors(_calibrate if args.command == "calibrate-camera" else _detect, args)
 
 
 def _calibrate(args) -> int:

@@ -42,15 +42,16 @@ import numpy as np
 try:
     import foxglove
 except ImportError as error:  # an optional dependency
-    raise ImportError('jaxpush.live_view needs the Foxglove SDK (foxglove-sdk 0.30): pip install "jaxpush[view]" '
+    raise ImportError('jaxpush.live.view needs the Foxglove SDK (foxglove-sdk 0.30): pip install "jaxpush[view]" '
                       '(or pip install "foxglove-sdk>=0.30,<0.31")') from error
 
 from jaxpush.io import display as D
 from jaxpush.io import schemas as S
+from jaxpush.io import topics as T
 
 __all__ = ["LiveView", "SCENE", "ESTIMATE", "POSE", "TF", "TOPICS", "OBJECT_FRAME", "TAG_HOLD_S", "CLOSE_TIMEOUT_S"]
 
-SCENE, ESTIMATE, POSE, TF = "/foxglove/scene", "/estimate/live", "/foxglove/estimate", "/foxglove/tf"
+SCENE, ESTIMATE, POSE, TF = T.foxglove("scene"), T.LIVE_ESTIMATE, T.foxglove("estimate"), T.foxglove("tf")
 TOPICS = {SCENE: "foxglove.SceneUpdate", ESTIMATE: "jaxpush.PlanarEstimate", POSE: "foxglove.PoseInFrame",
           TF: "foxglove.FrameTransforms"}  # topic -> schema name
 OBJECT_FRAME = "object_live"  # the frame of the estimated object (/foxglove/tf)

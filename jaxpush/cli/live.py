@@ -1,6 +1,5 @@
-"""The ``serve`` and ``replay`` commands (``jaxpush serve --help``): the live estimator on
-ZeroMQ sockets (:mod:`jaxpush.serve`), and a log played into it in real time
-(:mod:`jaxpush.replay`)."""
+"""``jaxpush serve`` and ``jaxpush replay``: the live estimator behind ZeroMQ sockets, and a
+log played into it in real time (``docs/wire.md``)."""
 
 from __future__ import annotations
 
@@ -9,34 +8,23 @@ import signal
 import threading
 from pathlib import Path
 
-COMMANDS = ("serve", "replay")
+from jaxpush.cli._common import add_shape, check_input_file, int_at_least, load_params, positive
+
 SENSORS, ESTIMATES = "tcp://127.0.0.1:5555", "tcp://127.0.0.1:5556"
 
 
-def _positive(text):
-    value = float(text)
-    if not value > 0:
-        raise ValueError(text)
-    return value
-
-
-_positive.__name__ = "positive number"
-
-
-def add_commands(sub, int_at_least) -> None:
+def add_commands(sub) -> None:
     """Add the two commands to the ``argparse`` sub-parsers ``sub``."""
-    from jaxpush import shapes
-
     serve = sub.add_parser("serve", help="run the live estimator: sensor messages in on ZeroMQ, estimates out "
                                          "(docs/wire.md); Ctrl-C stops it")
-    serve.add_argument("--shape", required=True, help=f"the object: {', '.join(shapes.names())}")
-    serve.add_argument("--finger-radius", type=_positive, default=None,
+    add_shape(serve, required=True)
+    serve.add_argument("--finger-radius", type=positive, default=None,
                        help="m (default: the parameter file's, else Params.default's)")
     serve.add_argument("--fingers", type=int_at_least(1), default=2, help="fingers reported (default: %(default)s)")
     serve.add_argument("--params", default=None, help="parameters saved by Params.save or jaxpush calibrate")
     serve.add_argument("--window", type=int_at_least(1), default=200, help="window size N (default: %(default)s)")
     serve.add_argument("--iterations", type=int_at_least(1), default=2, help="LM iterations per tick")
-    serve.add_argument("--rate", type=_positive, default=100.0, help="ticks per second (default: %(default)s)")
+    serve.add_argument("--rate", type=positive, default=100.0, help="ticks per second (default: %(default)s)")
     serve.add_argument("--tags", choices=("capture", "arrival"), default="capture",
                        help="late tag frames in their capture slot (default) or on arrival")
     serve.add_argument("--sensors", default=SENSORS, help="endpoint to bind for sensor messages (PULL; default: "
@@ -46,41 +34,31 @@ def add_commands(sub, int_at_least) -> None:
     serve.add_argument("--record", default=None, help="record the session to this .mcap file")
     serve.add_argument("--view", type=int_at_least(0), default=None, metavar="PORT",
                        help="publish a Foxglove live view on ws://127.0.0.1:PORT (needs jaxpush[view])")
-    serve.add_argument("--duration", type=_positive, default=None, help="stop after this many seconds")
+    serve.add_argument("--duration", type=positive, default=None, help="stop after this many seconds")
     serve.add_argument("--stats", default=None, help="write the loop's timing and counters to this JSON file on exit")
-    serve.add_argument("--report-every", type=_positive, default=None, metavar="S",
+    serve.add_argument("--report-every", type=positive, default=None, metavar="S",
                        help="print a 'report: {json}' line (memory, compilations, queue lengths) every S seconds")
     serve.add_argument("--all-cpus", action="store_true",
-                       help="leave XLA its thread pool (default: one CPU thread, jaxpush.realtime)")
+                       help="leave XLA its thread pool (default: one CPU thread beside the loop)")
+    serve.set_defaults(check=_check_serve, func=_serve)
 
     replay = sub.add_parser("replay", help="play a log's sensor streams into a running jaxpush serve in real time")
     replay.add_argument("file", help="the .mcap log")
     replay.add_argument("--to", default=SENSORS, help="the server's sensor endpoint (default: %(default)s)")
-    replay.add_argument("--speed", type=_positive, default=1.0, help="playback speed (default: %(default)s)")
-    replay.add_argument("--seconds", type=_positive, default=None, help="play only this much of the log")
+    replay.add_argument("--speed", type=positive, default=1.0, help="playback speed (default: %(default)s)")
+    replay.add_argument("--seconds", type=positive, default=None, help="play only this much of the log")
+    replay.set_defaults(check=lambda parser, args: check_input_file(parser, args.file),
+                        func=_replay)
 
 
-def check(parser, args) -> None:
-    """One-line usage errors before any work."""
-    from jaxpush import shapes
-    from jaxpush.log_commands import load_params
-
-    if args.command == "serve":
-        if args.shape not in shapes.names():
-            parser.error(f"--shape: unknown shape {args.shape!r}; choose from: {', '.join(shapes.names())}")
-        args.loaded_params = load_params(parser, args.params)
-        for name in ("record", "stats"):
-            path = getattr(args, name)
-            if path is not None and not Path(path).resolve().parent.is_dir():
-                parser.error(f"--{name} {path}: the folder does not exist")
-    elif not Path(args.file).is_file():
-        parser.error(f"{args.file}: no such file")
-
-
-def run(args) -> int:
-    from jaxpush.log_commands import with_one_line_errors
-
-    return with_one_line_errors(_serve if args.command == "serve" else _replay, args)
+def _check_serve(parser, args) -> None:
+    """One-line usage errors before any work: an unreadable parameter file, a folder to write
+    the recording or the statistics in that does not exist."""
+    args.loaded_params = load_params(parser, args.params)
+    for name in ("record", "stats"):
+        path = getattr(args, name)
+        if path is not None and not Path(path).resolve().parent.is_dir():
+            parser.error(f"--{name} {path}: the folder does not exist")
 
 
 def _serve(args) -> int:
@@ -89,8 +67,8 @@ def _serve(args) -> int:
 
         use_one_cpu_thread()
     from jaxpush import Params, shapes
-    from jaxpush.live import timing_summary
-    from jaxpush.serve import Server
+    from jaxpush.live.estimator import timing_summary
+    from jaxpush.live.server import Server
 
     shape = shapes.get(args.shape)
     params = Params.default(shape) if args.loaded_params is None else args.loaded_params.for_shape(shape)
@@ -98,7 +76,7 @@ def _serve(args) -> int:
         params = params.replace(finger_radius=args.finger_radius)
     view = None
     if args.view is not None:
-        from jaxpush.live_view import LiveView
+        from jaxpush.live.view import LiveView
 
         view = LiveView(shape, finger_radius=float(params.finger_radius), port=args.view)
     server = Server(shape, params, finger_radius=float(params.finger_radius), num_fingers=args.fingers,
@@ -146,7 +124,7 @@ def _wait(stop: threading.Event, server, duration, every):
 
 def _replay(args) -> int:
     from jaxpush.io import mcap
-    from jaxpush.replay import replay
+    from jaxpush.live.replay import replay
 
     run = mcap.read(args.file, on_fault="mask")
     print(f"replaying {args.file} into {args.to} at {args.speed}x", flush=True)
@@ -155,4 +133,4 @@ def _replay(args) -> int:
     return 0
 
 
-__all__ = ["COMMANDS", "add_commands", "check", "run"]
+__all__ = ["add_commands"]

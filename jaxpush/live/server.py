@@ -2,7 +2,7 @@
 any language.
 
 A :class:`Server` binds a PULL socket for sensor messages and a PUB socket for estimates
-(the wire schema, :mod:`jaxpush.wire`). One thread receives, decodes and pushes the
+(the wire schema, :mod:`jaxpush.live.wire`). One thread receives, decodes and pushes the
 messages into a :class:`jaxpush.live.LiveEstimator`; the estimator's own loop ticks at
 ``rate_hz`` and publishes each estimate (and hands it to the recorder and the live view).
 
@@ -27,11 +27,14 @@ import statistics
 import threading
 import time
 
-import zmq
+try:
+    import zmq
+except ImportError as error:  # an optional dependency
+    raise ImportError('jaxpush.live.server needs pyzmq: pip install "jaxpush[live]" (or pip install pyzmq)') from error
 
-from jaxpush import wire
-from jaxpush.live import LiveEstimator, warm_up
-from jaxpush.recording import Recorder
+from jaxpush.live import wire
+from jaxpush.live.estimator import LiveEstimator, warm_up
+from jaxpush.live.recording import Recorder
 
 SYNC_SAMPLES = 64  # finger messages whose delay sets the clock offset (their median)
 BATCH = 500  # messages handled per pass before the flood counter is flushed
@@ -65,8 +68,8 @@ class Server:
         num_fingers, size, iterations, rate_hz, tags, pose0: the :class:`LiveEstimator`'s.
         sensors, estimates: the endpoints to bind (``tcp://127.0.0.1:0`` picks a free port;
             :attr:`sensors_endpoint` and :attr:`estimates_endpoint` tell which).
-        record: an ``.mcap`` path to record the session to (:mod:`jaxpush.recording`), or None.
-        view: a :class:`jaxpush.live_view.LiveView` (or anything with ``show`` and ``close``)
+        record: an ``.mcap`` path to record the session to (:mod:`jaxpush.live.recording`), or None.
+        view: a :class:`jaxpush.live.view.LiveView` (or anything with ``show`` and ``close``)
             given every estimate, or None.
         max_messages_per_s: the flood limit.
     """

@@ -1,0 +1,174 @@
+"""What the command groups share: the one-line usage and data errors, argument types, the
+shape and surface choices, and the ``--params`` file."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import tempfile
+from pathlib import Path
+from typing import NamedTuple
+
+
+class Parser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are one line on stderr, ``jaxpush: error: ...``, exit status 2."""
+
+    def error(self, message):
+        self.exit(2, f"jaxpush: error: {' '.join(str(message).split())}\n")
+
+
+def int_at_least(low: int):
+    """An argparse type: an integer >= ``low`` (a one-line usage error otherwise)."""
+
+    def convert(text):
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {low}; got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {low}; got {value}")
+        return value
+
+    convert.__name__ = f"integer >= {low}"
+    return convert
+
+
+def _number(text, what: str, accept) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be {what}; got {text!r}") from None
+    if not (math.isfinite(value) and accept(value)):
+        raise argparse.ArgumentTypeError(f"must be {what}; got {text!r}")
+    return value
+
+
+def positive(text) -> float:
+    """An argparse type: a finite number > 0."""
+    return _number(text, "a finite number > 0", lambda v: v > 0)
+
+
+def length(text) -> float:
+    """An argparse type: a finite length > 0 (m)."""
+    return _number(text, "a length > 0 in metres", lambda v: v > 0)
+
+
+def finite(text) -> float:
+    """An argparse type: a finite number."""
+    return _number(text, "a finite number", lambda v: True)
+
+
+positive.__name__, length.__name__, finite.__name__ = "positive number", "length", "finite number"
+
+
+def add_shape(parser, **options) -> None:
+    """``--shape``, one of the built-in shapes (argparse lists them on a wrong name)."""
+    from jaxpush import shapes
+
+    default = options.get("default")
+    note = f" (default: {default})" if default else ""
+    parser.add_argument("--shape", choices=shapes.names(), metavar="SHAPE",
+                        help=f"the object, a built-in shape: {', '.join(shapes.names())}{note}", **options)
+
+
+def add_surface(parser) -> None:
+    """``--surface``, one of the simulator's table surfaces (default plywood)."""
+    from jaxpush.sim import SURFACES
+
+    parser.add_argument("--surface", default="plywood", choices=sorted(SURFACES), metavar="SURFACE",
+                        help=f"table surface: {', '.join(sorted(SURFACES))} (default: %(default)s)")
+
+
+def with_one_line_errors(command, args) -> int:
+    """``command(args)``; a data error (``ValueError``, ``OSError``, ``SensorFault``: a faulty
+    or unreadable file) prints one line, ``jaxpush: error: ...``, to stderr and returns 2."""
+    from jaxpush.io.health import SensorFault
+
+    try:
+        return command(args)
+    except (ValueError, OSError, SensorFault) as error:
+        print(f"jaxpush: error: {' '.join(str(error).split())}", file=sys.stderr)
+        return 2
+
+
+class ParameterFile(NamedTuple):
+    """A ``--params`` file, read and checked: its ``path``, parsed ``content`` and ``params``
+    (without a shape: its own ``pressure_constant``)."""
+
+    path: str
+    content: dict
+    params: object
+
+    @property
+    def motion_form(self) -> str:
+        return self.params.motion_form
+
+    def for_shape(self, shape):
+        """The parameters for ``shape``: a calibration's file holds c per shape."""
+        from jaxpush.params import Params
+
+        return Params.from_dict(self.content, self.path, shape)
+
+
+def load_params(parser, path) -> ParameterFile | None:
+    """The parameter file ``path`` (``--params``), or None for None; ``parser.error`` (one
+    line) when the file is missing or not a parameter file."""
+    from jaxpush import params_file
+    from jaxpush.params import Params
+
+    if path is None:
+        return None
+    try:
+        content = params_file.read(path)
+        return ParameterFile(str(path), content, Params.from_dict(content, str(path)))
+    except (OSError, ValueError) as error:
+        parser.error(f"--params: {' '.join(str(error).split())}")
+
+
+def params_for(run, loaded: ParameterFile | None, **defaults):
+    """The parameters of ``loaded`` for the run's shape, or without a file
+    ``run.default_params(**defaults)``."""
+    return run.default_params(**defaults) if loaded is None else loaded.for_shape(run.shape)
+
+
+def output_folder_problem(out: Path, flag: str = "--out") -> str | None:
+    """Create ``out`` if missing and check that a file can be written in it; the problem in words, or None."""
+    if out.exists() and not out.is_dir():
+        return f"{flag} {str(out)!r}: exists and is not a folder"
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        return f"{flag} {str(out)!r}: cannot create the output folder ({e.strerror or e})"
+    try:
+        fd, probe = tempfile.mkstemp(dir=out, prefix=".jaxpush-write-check-")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        return f"{flag} {str(out)!r}: the output folder is not writable ({e.strerror or e})"
+    return None
+
+
+def check_output_file(parser, path, flag: str = "-o") -> None:
+    """``parser.error`` unless ``path`` names a file that can be written in an existing folder
+    (nothing is left behind when it did not exist)."""
+    output = Path(path)
+    if output.is_dir():
+        parser.error(f"{flag} {path}: is a folder; give a file name")
+    if not output.parent.exists() and str(output.parent) not in ("", "."):
+        parser.error(f"{flag} {path}: the folder {str(output.parent)!r} does not exist")
+    try:
+        existed = output.exists()
+        with open(output, "ab"):
+            pass
+        if not existed:
+            output.unlink()
+    except OSError as error:
+        parser.error(f"{flag} {path}: cannot write the file ({error.strerror or error})")
+
+
+def check_input_file(parser, path) -> None:
+    """``parser.error`` unless ``path`` is an existing file."""
+    if not Path(path).is_file():
+        parser.error(f"{path}: no such file")
