@@ -5,13 +5,15 @@ Cross-process timing comparisons on a shared VM drift by tens of percent between
 see the same machine. :func:`import_past` extracts ``jaxpush/`` at a commit with
 ``git archive`` into a temporary folder, renames the package (``jaxpush`` → ``name`` in every
 import, and the native kernel's XLA FFI target, which may be registered only once per
-process) and imports it. Benchmarks only: it needs the repository's git history.
+process) and imports it from that folder by file location, so ``sys.path`` is never changed
+and no other module can be picked up from the temporary folder. Benchmarks only: it needs the
+repository's git history.
 """
 
 from __future__ import annotations
 
 import atexit
-import importlib
+import importlib.util
 import io
 import re
 import shutil
@@ -28,7 +30,10 @@ _NATIVE_TARGET = '"jaxpush_blocktri_solve"'
 def import_past(commit: str, name: str = "jaxpush_before"):
     """The ``jaxpush`` package as it was at ``commit``, imported as module ``name``.
 
-    Raises ``RuntimeError`` when git cannot give the commit (no history in this checkout)."""
+    Raises ``RuntimeError`` when git cannot give the commit (no history in this checkout). As
+    with ``import``, a module already imported under ``name`` is returned as it is."""
+    if name in sys.modules:
+        return sys.modules[name]
     try:
         archive = subprocess.run(["git", "-C", str(REPO), "archive", "--format=tar", commit, "jaxpush"],
                                  check=True, capture_output=True).stdout
@@ -46,8 +51,26 @@ def import_past(commit: str, name: str = "jaxpush_before"):
     for source in package.rglob("*.py"):
         text = pattern.sub(name, source.read_text())
         source.write_text(text.replace(_NATIVE_TARGET, f'"{name}_blocktri_solve"'))
-    sys.path.insert(0, str(folder))
+    return _import_package(name, package)
+
+
+def _import_package(name: str, package: Path):
+    """Import the package folder ``package`` as top-level module ``name``.
+
+    The module is registered in ``sys.modules`` before its ``__init__`` runs, so that the
+    package's own ``import name.x`` and ``from name import y`` resolve to it; its submodules are
+    found through ``submodule_search_locations`` (the package's ``__path__``). On failure the
+    module and any submodules it imported are removed again, as a failed ``import`` does."""
+    spec = importlib.util.spec_from_file_location(name, package / "__init__.py",
+                                                  submodule_search_locations=[str(package)])
+    if spec is None or spec.loader is None:
+        raise RuntimeError(f"cannot import {package} as {name!r}: no package there")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
     try:
-        return importlib.import_module(name)
-    finally:
-        sys.path.remove(str(folder))
+        spec.loader.exec_module(module)
+    except BaseException:
+        for key in [key for key in sys.modules if key == name or key.startswith(name + ".")]:
+            del sys.modules[key]
+        raise
+    return module
