@@ -270,6 +270,205 @@ def _ticks_after_bad_samples(t_ticks, a, keep, bad_rows):
     return mask
 
 
+# -- the stages of read_mitpush -------------------------------------------------------------
+# Each takes and returns numpy arrays and plain values; read_mitpush chains them:
+# arguments -> parse (load_mitpush_arrays) -> faults -> usable samples -> tick span -> sensor
+# streams and synthesised vision -> assemble (jaxpush.streams) -> fault masks -> settings.
+
+
+def _check_arguments(path, vision_seed, on_fault, tick_hz, tag_settings, shape, health, tags):
+    """The validated arguments of :func:`read_mitpush`: ``(path, file-name fields, shape,
+    tag settings, health settings)``; ``ValueError``/``TypeError`` naming the bad one, and
+    what :func:`_check_file` raises for a missing file or a folder."""
+    if on_fault not in ON_FAULT:
+        raise ValueError(f"on_fault must be one of {ON_FAULT}; got {on_fault!r}")
+    if tags not in TAG_PLACEMENTS:
+        raise ValueError(f"tags must be one of {TAG_PLACEMENTS}; got {tags!r}")
+    if isinstance(tick_hz, bool) or not isinstance(tick_hz, (int, float, np.integer, np.floating)) \
+            or not (math.isfinite(tick_hz) and tick_hz > 0):
+        raise ValueError(f"tick_hz must be a positive finite number; got {tick_hz!r}")
+    if isinstance(vision_seed, bool) or not isinstance(vision_seed, (int, np.integer)) or vision_seed < 0:
+        raise ValueError(f"vision_seed must be an integer >= 0; got {vision_seed!r}")
+    tag = TagSettings() if tag_settings is None else tag_settings
+    hs = HealthSettings() if health is None else health
+    if not isinstance(tag, TagSettings):
+        raise TypeError(f"tag_settings must be a jaxpush.sim.sensors.TagSettings; got {type(tag).__name__}")
+    if not isinstance(hs, HealthSettings):
+        raise TypeError(f"health must be a jaxpush.io.HealthSettings; got {type(hs).__name__}")
+    path = _check_file(path)
+    fields = parse_name(path)
+    if shape is None:
+        if "shape" not in fields:
+            raise ValueError(f"{path}: no 'shape=<name>' field in the file name; pass shape=")
+        if fields["shape"] not in _shapes.names():
+            raise ValueError(f"{path}: unknown shape {fields['shape']!r} in the file name's 'shape' field; known "
+                             f"shapes: {', '.join(_shapes.names())} (or pass shape=)")
+        shape = fields["shape"]
+    shape = _shapes.get(shape) if isinstance(shape, str) else shape
+    if not isinstance(shape, _shapes.Shape):
+        raise TypeError(f"shape must be a jaxpush.Shape or a built-in shape name; got {type(shape).__name__}")
+    return path, fields, shape, tag, hs
+
+
+def _check_faults(path, raw, hs: HealthSettings, on_fault: str) -> list[Fault]:
+    """The faults :func:`jaxpush.io.check_streams` finds in ``raw`` (the three ``N x 4``
+    streams, UNIX s in column 0), when ``on_fault`` lets the read go on with them.
+
+    Raises :class:`SensorFault` naming ``path`` for any fault with ``on_fault="raise"``, and
+    with ``"mask"`` for the faults that cannot be masked (:func:`_unmaskable`), listed with
+    the other faults of their streams and a note saying why."""
+    faults = check_streams(raw, hs)
+    if faults and on_fault == "raise":
+        raise SensorFault(path, faults)
+    unmaskable = [f for f in faults if _unmaskable(f)]
+    if unmaskable:
+        spoilt = {f.stream for f in unmaskable}
+        context = [f for f in faults if f.stream in spoilt and f not in unmaskable]
+        raise SensorFault(path, unmaskable + context, note="on_fault='mask' cannot mask this: " + "; ".join(
+            sorted({_UNMASKABLE_WHY[f.kind if f.kind in _UNMASKABLE_WHY else f.stream] for f in unmaskable})))
+    return faults
+
+
+def _usable_samples(raw, hs: HealthSettings):
+    """``(kept, repairs)``: per stream the rows a tick may use (``kept[name]``: (N,) bool, see
+    :func:`jaxpush.io.clean_stream`), and one repair note per stream whose late samples
+    (receive-time jitter, at most ``hs.reorder_tolerance_s`` back) were dropped, with the
+    rows and how late the latest one was (``max_late_ms``, ms)."""
+    kept, repairs = {}, []
+    for name in STREAMS:
+        keep, info = clean_stream(raw[name], hs)
+        kept[name] = keep
+        if info["jitter"]:
+            a = raw[name]
+            back = max(float(np.nanmax(a[:i, 0]) - a[i, 0]) for i in info["jitter"])
+            repairs.append({"stream": name, "repair": "dropped late sample(s) (receive-time jitter)",
+                            "rows": info["jitter"], "max_late_ms": 1e3 * back})
+    return kept, repairs
+
+
+def _tick_span(path, raw, kept) -> tuple[float, float]:
+    """``(t0, t1)``, UNIX s: the span the ticks cover, from the latest first usable sample to
+    the earliest last one of the streams with at least ``MIN_USABLE`` usable samples (a
+    masked ``ft_wrench`` without them does not bound the ticks)."""
+    usable = [n for n in STREAMS if np.count_nonzero(kept[n]) >= MIN_USABLE]
+    t0 = max(float(raw[n][kept[n], 0][0]) for n in usable)
+    t1 = min(float(raw[n][kept[n], 0][-1]) for n in usable)
+    if not t1 > t0:  # pragma: no cover - check_streams reports it first ("no time overlap")
+        raise SensorFault(path, [Fault("all", "no time overlap", "the streams share no time span", "recording")])
+    return t0, t1
+
+
+def _finger_samples(raw, kept, t0: float) -> FingerSamples:
+    """The one finger's samples (times s relative to ``t0``): the pusher's position (m, from
+    ``tip_pose``) and the force (N, from ``ft_wrench``) come from separate devices, so each
+    sample carries one of the two. A force stream with fewer than ``MIN_USABLE`` usable rows
+    (masked: no touch) gives one zero force sample at ``t0`` so that every tick holds one."""
+    tip, ft = (raw[n][kept[n]] for n in ("tip_pose", "ft_wrench"))
+    if np.count_nonzero(kept["ft_wrench"]) < MIN_USABLE:
+        ft = np.zeros((1, 4))
+        ft[0, 0] = t0
+    n_tip, n_ft = len(tip), len(ft)
+    return FingerSamples(t=np.concatenate([tip[:, 0], ft[:, 0]]) - t0, finger=np.zeros(n_tip + n_ft, np.int64),
+                         position=np.concatenate([tip[:, 1:3], np.zeros((n_ft, 2))]),
+                         force=np.concatenate([np.zeros((n_tip, 2)), ft[:, 1:3]]),
+                         has_position=np.arange(n_tip + n_ft) < n_tip, has_force=np.arange(n_tip + n_ft) >= n_tip)
+
+
+def _truth_samples(raw, kept, t0: float) -> PoseSamples:
+    """The Vicon ground truth's usable rows: times (M,) s relative to ``t0``, poses (M, 3)
+    (x m, y m, yaw rad unwrapped with ``np.unwrap``)."""
+    keep = kept["object_pose"]
+    pose = raw["object_pose"][keep, 1:4].copy()
+    pose[:, 2] = np.unwrap(pose[:, 2])
+    return PoseSamples((raw["object_pose"][:, 0] - t0)[keep], pose)
+
+
+def _vision_blocked(faults, raw, truth: PoseSamples, t0: float) -> np.ndarray:
+    """(M,) bool over the truth samples: no tag frame is captured there because the Vicon
+    stream has a gap (samples from a gap's start, inclusive, to its end, exclusive) or a
+    non-finite sample (the truth sample at or before that sample's timestamp)."""
+    t_all = raw["object_pose"][:, 0] - t0
+    blocked = np.zeros(len(truth.t), bool)
+    for f in faults:
+        if f.stream != "object_pose":
+            continue
+        for a, b in f.intervals:
+            blocked |= (truth.t >= a - t0) & (truth.t < b - t0)
+        if f.kind == "non-finite":
+            for i in f.samples:
+                if np.isfinite(t_all[i]):
+                    j = np.searchsorted(truth.t, t_all[i], side="right") - 1
+                    if j >= 0:
+                        blocked[j] = True
+    return blocked
+
+
+def _run_name(shape, fields) -> str:
+    """The run's label: the shape's name and the file name's speed, side, position and angle."""
+    return " ".join([shape.name] + [f"{k}={fields[k]}" for k in ("v", "i", "s", "t") if k in fields])
+
+
+def _fault_tick_masks(faults, raw, kept, t, t0: float):
+    """``(tick_mask, stream_masked)`` of the faults on the ticks ``t`` (T,) (s relative to
+    ``t0``, UNIX s): ``tick_mask[name]`` (T,) bool marks the ticks that would use a stream's
+    unusable data (strictly inside a gap; from a non-finite sample's timestamp, inclusive,
+    to the next usable sample, exclusive); ``stream_masked[name]`` whether a fault spoils
+    the stream as a whole."""
+    by_stream = {n: [f for f in faults if f.stream == n] for n in STREAMS}
+    stream_masked = {n: any(f.scope == "stream" for f in by_stream[n]) for n in STREAMS}
+    tick_mask = {}
+    for n in STREAMS:
+        m = np.zeros(len(t), bool)
+        for f in by_stream[n]:
+            if f.scope != "ticks":
+                continue
+            for a, b in f.intervals:
+                m |= (t > a - t0) & (t < b - t0)
+            if f.kind == "non-finite":
+                m |= _ticks_after_bad_samples(t, np.column_stack([raw[n][:, 0] - t0, raw[n][:, 1:]]), kept[n],
+                                              f.samples)
+        tick_mask[n] = m
+    return tick_mask, stream_masked
+
+
+def _fault_records(faults, tick_mask, stream_masked) -> list[dict]:
+    """Each fault as :meth:`Fault.to_dict` with ``"masked"``: what masking did about it (in
+    words, with the number of ticks masked where it masks ticks)."""
+    records = []
+    for f in faults:
+        d = f.to_dict()
+        if f.scope == "stream":
+            d["masked"] = ("finger_force zeroed and contact False at every tick (vision and prior only)"
+                           if f.stream in ("ft_wrench", "tip_pose") else "not maskable")
+        elif f.scope == "samples":
+            d["masked"] = f"{len(f.samples)} duplicated sample(s) dropped"
+        elif f.stream in ("ft_wrench", "tip_pose") and stream_masked[f.stream]:
+            d["masked"] = "finger_force zeroed and contact False at every tick (the whole stream is masked)"
+        elif f.stream == "object_pose":
+            d["masked"] = (f"no tag frames captured over {int(tick_mask[f.stream].sum())} tick(s); "
+                           "truth interpolated across")
+        else:
+            d["masked"] = f"finger_force zeroed (no contact) at {int(tick_mask[f.stream].sum())} tick(s)"
+        records.append(d)
+    return records
+
+
+def _mask_touch(meas: Measurements, tick_mask, stream_masked):
+    """``(measurements, force_off, touch_off)``: ``meas`` (T ticks, one finger) with the
+    finger force (N) zeroed at the ticks ``force_off`` (T,) bool where ``ft_wrench`` or
+    ``tip_pose`` is unusable; when either is spoilt as a whole (``touch_off``) at every tick,
+    with ``contact`` (T, 1) False, else ``contact`` None (left to the estimator)."""
+    touch_off = stream_masked["ft_wrench"] or stream_masked["tip_pose"]
+    force_off = tick_mask["ft_wrench"] | tick_mask["tip_pose"]
+    if touch_off:
+        force_off[:] = True
+    contact = np.zeros((len(force_off), 1), bool) if touch_off else None
+    finger_force = np.asarray(meas.finger_force).copy()
+    finger_force[force_off] = 0.0
+    return Measurements(meas.vision_pose, meas.vision_valid, meas.finger_pos, finger_force, contact), force_off, \
+        bool(touch_off)
+
+
 def read_mitpush(path, vision_seed: int = 0, on_fault: str = "raise", tick_hz: float = 100.0,
                  tag_settings: TagSettings | None = None, *, shape=None,
                  health: HealthSettings | None = None, tags: str = "arrival", camera_seed: int = 0) -> Run:
@@ -330,139 +529,24 @@ def read_mitpush(path, vision_seed: int = 0, on_fault: str = "raise", tick_hz: f
     the file, the stream and the fault as described above. Faulty values never surface as
     ``IndexError``, ``ZeroDivisionError`` or a numpy error.
     """
-    if on_fault not in ON_FAULT:
-        raise ValueError(f"on_fault must be one of {ON_FAULT}; got {on_fault!r}")
-    if tags not in TAG_PLACEMENTS:
-        raise ValueError(f"tags must be one of {TAG_PLACEMENTS}; got {tags!r}")
-    if isinstance(tick_hz, bool) or not isinstance(tick_hz, (int, float, np.integer, np.floating)) \
-            or not (math.isfinite(tick_hz) and tick_hz > 0):
-        raise ValueError(f"tick_hz must be a positive finite number; got {tick_hz!r}")
-    if isinstance(vision_seed, bool) or not isinstance(vision_seed, (int, np.integer)) or vision_seed < 0:
-        raise ValueError(f"vision_seed must be an integer >= 0; got {vision_seed!r}")
-    tag = TagSettings() if tag_settings is None else tag_settings
-    hs = HealthSettings() if health is None else health
-    if not isinstance(tag, TagSettings):
-        raise TypeError(f"tag_settings must be a jaxpush.sim.sensors.TagSettings; got {type(tag).__name__}")
-    if not isinstance(hs, HealthSettings):
-        raise TypeError(f"health must be a jaxpush.io.HealthSettings; got {type(hs).__name__}")
-    path = _check_file(path)
-    fields = parse_name(path)
-    if shape is None:
-        if "shape" not in fields:
-            raise ValueError(f"{path}: no 'shape=<name>' field in the file name; pass shape=")
-        if fields["shape"] not in _shapes.names():
-            raise ValueError(f"{path}: unknown shape {fields['shape']!r} in the file name's 'shape' field; known "
-                             f"shapes: {', '.join(_shapes.names())} (or pass shape=)")
-        shape = fields["shape"]
-    shape = _shapes.get(shape) if isinstance(shape, str) else shape
-    if not isinstance(shape, _shapes.Shape):
-        raise TypeError(f"shape must be a jaxpush.Shape or a built-in shape name; got {type(shape).__name__}")
-
+    path, fields, shape, tag, hs = _check_arguments(path, vision_seed, on_fault, tick_hz, tag_settings, shape, health,
+                                                    tags)
     raw = load_mitpush_arrays(path)
-    faults = check_streams(raw, hs)
-    if faults and on_fault == "raise":
-        raise SensorFault(path, faults)
-    unmaskable = [f for f in faults if _unmaskable(f)]
-    if unmaskable:
-        spoilt = {f.stream for f in unmaskable}
-        context = [f for f in faults if f.stream in spoilt and f not in unmaskable]
-        raise SensorFault(path, unmaskable + context, note="on_fault='mask' cannot mask this: " + "; ".join(
-            sorted({_UNMASKABLE_WHY[f.kind if f.kind in _UNMASKABLE_WHY else f.stream] for f in unmaskable})))
-
-    kept, repairs = {}, []
-    for name in STREAMS:
-        keep, info = clean_stream(raw[name], hs)
-        kept[name] = keep
-        if info["jitter"]:
-            a = raw[name]
-            back = max(float(np.nanmax(a[:i, 0]) - a[i, 0]) for i in info["jitter"])
-            repairs.append({"stream": name, "repair": "dropped late sample(s) (receive-time jitter)",
-                            "rows": info["jitter"], "max_late_ms": 1e3 * back})
-    # a stream without usable samples (only ft_wrench can be masked so) does not bound the ticks
-    usable = [n for n in STREAMS if np.count_nonzero(kept[n]) >= MIN_USABLE]
-
-    t0 = max(float(raw[n][kept[n], 0][0]) for n in usable)
-    t1 = min(float(raw[n][kept[n], 0][-1]) for n in usable)
-    if not t1 > t0:  # pragma: no cover - check_streams reports it first ("no time overlap")
-        raise SensorFault(path, [Fault("all", "no time overlap", "the streams share no time span", "recording")])
-    T = int(math.floor((t1 - t0) * tick_hz + 1e-9)) + 1
-    t = np.arange(T) / tick_hz  # relative to t0 (the ticks of assemble below)
-    rel = {n: raw[n][:, 0] - t0 for n in STREAMS}
-    # the sensor streams (times relative to t0): the pusher's position and the force sensor
-    # are separate devices, so each finger sample carries one of the two
-    tip, ft = (raw[n][kept[n]] for n in ("tip_pose", "ft_wrench"))
-    if "ft_wrench" not in usable:  # masked below (touch off); a placeholder force sample at the first tick
-        ft = np.zeros((1, 4))
-        ft[0, 0] = t0
-    n_tip, n_ft = len(tip), len(ft)
-    fingers = FingerSamples(t=np.concatenate([tip[:, 0], ft[:, 0]]) - t0, finger=np.zeros(n_tip + n_ft, np.int64),
-                            position=np.concatenate([tip[:, 1:3], np.zeros((n_ft, 2))]),
-                            force=np.concatenate([np.zeros((n_tip, 2)), ft[:, 1:3]]),
-                            has_position=np.arange(n_tip + n_ft) < n_tip, has_force=np.arange(n_tip + n_ft) >= n_tip)
-    # ground truth: the Vicon pose (unwrapped yaw)
-    ob_keep = kept["object_pose"]
-    t_ob = rel["object_pose"][ob_keep]
-    pose_ob = raw["object_pose"][ob_keep, 1:4].copy()
-    pose_ob[:, 2] = np.unwrap(pose_ob[:, 2])
-    # masks
-    by_stream = {n: [f for f in faults if f.stream == n] for n in STREAMS}
-    stream_masked = {n: any(f.scope == "stream" for f in by_stream[n]) for n in STREAMS}
-    tick_mask = {}
-    for n in STREAMS:
-        m = np.zeros(T, bool)
-        for f in by_stream[n]:
-            if f.scope != "ticks":
-                continue
-            for a, b in f.intervals:
-                m |= (t > a - t0) & (t < b - t0)
-            if f.kind == "non-finite":
-                m |= _ticks_after_bad_samples(t, np.column_stack([rel[n], raw[n][:, 1:]]), kept[n], f.samples)
-        tick_mask[n] = m
-    records = []
-    for f in faults:
-        d = f.to_dict()
-        if f.scope == "stream":
-            d["masked"] = ("finger_force zeroed and contact False at every tick (vision and prior only)"
-                           if f.stream in ("ft_wrench", "tip_pose") else "not maskable")
-        elif f.scope == "samples":
-            d["masked"] = f"{len(f.samples)} duplicated sample(s) dropped"
-        elif f.stream in ("ft_wrench", "tip_pose") and stream_masked[f.stream]:
-            d["masked"] = "finger_force zeroed and contact False at every tick (the whole stream is masked)"
-        elif f.stream == "object_pose":
-            d["masked"] = (f"no tag frames captured over {int(tick_mask[f.stream].sum())} tick(s); "
-                           "truth interpolated across")
-        else:
-            d["masked"] = f"finger_force zeroed (no contact) at {int(tick_mask[f.stream].sum())} tick(s)"
-        records.append(d)
-
-    touch_off = stream_masked["ft_wrench"] or stream_masked["tip_pose"]
-    force_off = tick_mask["ft_wrench"] | tick_mask["tip_pose"]
-    if touch_off:
-        force_off[:] = True
-    contact = np.zeros((T, 1), bool) if touch_off else None
-
-    # synthesised vision: tag frames of the Vicon pose, none captured inside object_pose gaps
-    occluded = np.zeros(len(t_ob), bool)
-    for f in by_stream["object_pose"]:
-        for a, b in f.intervals:
-            occluded |= (t_ob >= a - t0) & (t_ob < b - t0)
-        if f.kind == "non-finite":
-            for i in f.samples:
-                if np.isfinite(rel["object_pose"][i]):
-                    j = np.searchsorted(t_ob, rel["object_pose"][i], side="right") - 1
-                    if j >= 0:
-                        occluded[j] = True
-    rng = np.random.default_rng(vision_seed)
-    name = " ".join([shape.name] + [f"{k}={fields[k]}" for k in ("v", "i", "s", "t") if k in fields])
-    frames, tag_info = tag_frames(t_ob, pose_ob, rng, tag, occluded=occluded if occluded.any() else None,
-                                  camera=camera_error(camera_seed, tag))
-    streams = Streams(fingers=fingers, tags=frames, truth=PoseSamples(t_ob, pose_ob), num_fingers=1, shape=shape,
+    faults = _check_faults(path, raw, hs, on_fault)
+    kept, repairs = _usable_samples(raw, hs)
+    t0, t1 = _tick_span(path, raw, kept)
+    truth = _truth_samples(raw, kept, t0)
+    blocked = _vision_blocked(faults, raw, truth, t0)
+    frames, tag_info = tag_frames(truth.t, truth.pose, np.random.default_rng(vision_seed), tag,
+                                  occluded=blocked if blocked.any() else None, camera=camera_error(camera_seed, tag))
+    name = _run_name(shape, fields)
+    streams = Streams(fingers=_finger_samples(raw, kept, t0), tags=frames, truth=truth, num_fingers=1, shape=shape,
                       finger_radius=FINGER_RADIUS, epoch=t0, name=name)
     assembled = assemble(streams, TickSettings(rate_hz=tick_hz, tags=tags), t_start=0.0, t_end=t1 - t0)
-    t, meas = assembled.t, assembled.measurements
-    finger_force = np.asarray(meas.finger_force).copy()
-    finger_force[force_off] = 0.0
-    meas = Measurements(meas.vision_pose, meas.vision_valid, meas.finger_pos, finger_force, contact)
+    t = assembled.t
+    tick_mask, stream_masked = _fault_tick_masks(faults, raw, kept, t, t0)
+    records = _fault_records(faults, tick_mask, stream_masked)
+    meas, force_off, touch_off = _mask_touch(assembled.measurements, tick_mask, stream_masked)
     tag_info["frames_delivered"] = int(np.asarray(meas.vision_valid).sum())
 
     summary = "; ".join(f"{f.stream}: {f.kind} -> {r['masked']}" for f, r in zip(faults, records))
@@ -494,8 +578,8 @@ def read_mitpush(path, vision_seed: int = 0, on_fault: str = "raise", tick_hz: f
         "health": {"checks": dataclasses.asdict(hs), "found": [f.to_dict() for f in faults],
                    "repairs": repairs, "ok": not faults},
         "faults": records,
-        "masked_ticks": {"finger_force": int(force_off.sum()), "touch_stream_masked": bool(touch_off),
-                         "vision_capture_blocked_samples": int(occluded.sum())},
+        "masked_ticks": {"finger_force": int(force_off.sum()), "touch_stream_masked": touch_off,
+                         "vision_capture_blocked_samples": int(blocked.sum())},
         "truth_interpolated_ticks": np.flatnonzero(tick_mask["object_pose"]).tolist(),
     }
     return Run(measurements=meas, truth=assembled.truth, t=t, shape=shape, finger_radius=FINGER_RADIUS,
