@@ -438,6 +438,165 @@ def _ticks_without_force(run: Run, touch_off, gaps) -> np.ndarray:
     return off
 
 
+# -- the stages of read ---------------------------------------------------------------------
+# read chains them: parse (_Reader.load) -> the recording's description -> per stream:
+# decode, check (_ordered, _finite, _force_checks) and keep the usable samples -> Streams ->
+# assemble (jaxpush.streams, as the log's metadata says) -> masks on the ticks.
+
+
+def _recording_description(reader: _Reader, recording: dict, shape, finger_radius):
+    """``(shape, finger_radius m, epoch_ns)`` from the ``jaxpush.recording`` metadata, where
+    the caller does not pass them; ``ValueError`` naming the file when neither has them."""
+    if shape is None:
+        if "shape" not in recording:
+            raise reader.error("no object shape in the metadata ('jaxpush.recording'); pass shape=")
+        name = recording["shape"]
+        shape = _shapes.get(name) if name in _shapes.names() else _shapes.polygon(
+            json.loads(recording["shape_vertices"]), name)
+    shape = _shapes.get(shape) if isinstance(shape, str) else shape
+    if finger_radius is None:
+        if "finger_radius" not in recording:
+            raise reader.error("no finger radius in the metadata ('jaxpush.recording'); pass finger_radius=")
+        finger_radius = float(recording["finger_radius"])
+    return shape, finger_radius, int(recording.get("epoch_ns", 0))
+
+
+@dataclasses.dataclass(frozen=True)
+class _FingerRows:
+    """The ``/fingers`` messages in arrival order (M of them): ``finger`` (M,) int64,
+    ``t_ns`` (M,) int64 timestamps, ``position`` and ``force`` (M, 2) (m, N; zeros where a
+    message has none), ``has_position``/``has_force`` (M,) bool, and ``num_fingers``."""
+
+    finger: np.ndarray
+    t_ns: np.ndarray
+    position: np.ndarray
+    force: np.ndarray
+    has_position: np.ndarray
+    has_force: np.ndarray
+    num_fingers: int
+
+
+def _decode_fingers(reader: _Reader, messages, recording: dict) -> _FingerRows:
+    """The ``/fingers`` messages (``[(log ns, sequence, message dict)]``) as arrays;
+    ``ValueError`` naming the file and channel for a malformed message, no message, or a
+    finger index below 0 or beyond the recording's ``num_fingers`` (default: the largest
+    index + 1)."""
+    rows = [reader.field(FINGERS, m, lambda m: (int(m[2]["finger"]), S.ns(m[2]["timestamp"]),
+                                                 S.from_xy(m[2].get("position")), S.from_xy(m[2].get("force"))))
+            for m in messages]
+    fingers = np.array([r[0] for r in rows], np.int64)
+    if len(rows) == 0:
+        raise reader.error(f"channel {FINGERS!r} holds no messages")
+    if fingers.min() < 0:
+        raise reader.error(f"channel {FINGERS!r}: negative finger index {int(fingers.min())}")
+    num_fingers = int(recording.get("num_fingers", fingers.max() + 1))
+    if fingers.max() >= num_fingers:
+        raise reader.error(f"channel {FINGERS!r}: finger index {int(fingers.max())} out of range for "
+                           f"{num_fingers} finger(s)")
+    t_ns = np.array([r[1] for r in rows], np.int64)
+    has_p = np.array([r[2] is not None for r in rows])
+    has_f = np.array([r[3] is not None for r in rows])
+    position = np.array([r[2] if r[2] is not None else (0.0, 0.0) for r in rows], np.float64).reshape(-1, 2)
+    force = np.array([r[3] if r[3] is not None else (0.0, 0.0) for r in rows], np.float64).reshape(-1, 2)
+    return _FingerRows(fingers, t_ns, position, force, has_p, has_f, num_fingers)
+
+
+def _usable_finger_rows(reader: _Reader, rows: _FingerRows, on_fault: str):
+    """``(keep_position, keep_force)``, (M,) bool: the rows whose position (force) a tick may
+    use. Each finger's position and force are a stream of their own: a sample is dropped
+    when its timestamp repeats or goes back (checked first, for every stream) or its value
+    is not finite; each is a fault in ``reader.faults`` and, with ``on_fault="raise"``,
+    raises :class:`SensorFault`."""
+    keep_p, keep_f = rows.has_position.copy(), rows.has_force.copy()
+    fields = ((rows.has_position, rows.position, keep_p, "position"), (rows.has_force, rows.force, keep_f, "force"))
+    for i in range(rows.num_fingers):
+        for present, _, kept, label in fields:
+            idx = np.flatnonzero((rows.finger == i) & present)
+            kept[idx] = _ordered(reader, f"{FINGERS} finger {i} {label}", rows.t_ns[idx], on_fault)
+    for i in range(rows.num_fingers):
+        for _, values, kept, label in fields:
+            idx = np.flatnonzero((rows.finger == i) & kept)
+            kept[idx] = _finite(reader, f"{FINGERS} finger {i} {label}", values[idx], on_fault)
+    return keep_p, keep_f
+
+
+def _finger_samples(rows: _FingerRows, keep_p, keep_f, epoch_ns: int) -> FingerSamples:
+    """The rows with a usable position or force, times in s from the epoch."""
+    used = keep_p | keep_f
+    return FingerSamples(_seconds(rows.t_ns[used], epoch_ns), rows.finger[used], rows.position[used],
+                         rows.force[used], keep_p[used], keep_f[used])
+
+
+def _tag_samples(reader: _Reader, schema: str, messages, epoch_ns: int, on_fault: str) -> TagSamples:
+    """The ``/tag`` frames (log time: arrival; the message's timestamp: capture), in order of
+    capture, times in s from the epoch, poses (K, 3) (x m, y m, θ rad). Frames whose capture
+    time repeats or goes back, or with non-finite poses, are faults (see :func:`_ordered`,
+    :func:`_finite`) and dropped; a frame that arrived before its capture is a
+    ``ValueError`` naming the file and the channel."""
+    frames = [(m[0],) + reader.field(TAG, m, lambda m: _planar_pose(schema, m[2])) for m in messages]
+    capture = np.array([f[1] for f in frames], np.int64)
+    order = np.argsort(capture, kind="stable")
+    keep = _ordered(reader, TAG, capture[order], on_fault)
+    order = order[keep]
+    order = order[_finite(reader, TAG, np.array([frames[j][2] for j in order], np.float64).reshape(-1, 3), on_fault)]
+    arrival = np.array([f[0] for f in frames], np.int64)
+    early = order[arrival[order] < capture[order]]
+    if early.size:
+        raise reader.error(f"channel {TAG!r}: frame captured at {int(capture[early[0]])} ns arrived earlier, at "
+                           f"{int(arrival[early[0]])} ns")
+    return TagSamples(_seconds(capture[order], epoch_ns), _seconds(arrival[order], epoch_ns),
+                      np.array([frames[j][2] for j in order], np.float64).reshape(-1, 3))
+
+
+def _truth_samples(reader: _Reader, data: dict, epoch_ns: int, on_fault: str) -> PoseSamples | None:
+    """The ``/truth`` poses (times in s from the epoch, poses (M, 3): x m, y m, θ rad) or None
+    without that channel; repeated, backward or non-finite samples are faults and dropped."""
+    if TRUTH not in data:
+        return None
+    schema, messages = data[TRUTH]
+    poses = [reader.field(TRUTH, m, lambda m: _planar_pose(schema, m[2])) for m in messages]
+    t_truth = np.array([p[0] for p in poses], np.int64)
+    pose = np.array([p[1] for p in poses], np.float64).reshape(-1, 3)
+    keep = _ordered(reader, TRUTH, t_truth, on_fault)
+    keep[keep] = _finite(reader, TRUTH, pose[keep], on_fault)
+    return PoseSamples(_seconds(t_truth[keep], epoch_ns), pose[keep])
+
+
+def _tick_plan(metadata: dict, ticks: TickSettings | None):
+    """``(tick settings, t_start, t_end)`` (s from the epoch, None: the streams' span): the
+    caller's ``ticks`` over the default span, else the log's ``jaxpush.ticks``, else
+    ``TickSettings()``."""
+    if ticks is not None:
+        return ticks, None, None
+    saved = metadata.get("jaxpush.ticks")
+    if saved is None:
+        return TickSettings(), None, None
+    return (TickSettings(float(saved["rate_hz"]), saved["tags"], float(saved["max_tag_delay_s"]),
+                         json.loads(saved["contact_threshold"])), float(saved["t_start"]), float(saved["t_end"]))
+
+
+def _mask_ticks(run: Run, masks: dict, touch_off, gaps):
+    """``(measurements, number of (tick, finger) forces masked)``: ``run``'s measurements (T
+    ticks, F fingers) with the log's masks applied again (``jaxpush.masks``: ``force_zeroed``
+    ``[[tick, finger]]``, ``contact`` (T, F) flags or null) and the force faults found while
+    reading: the force (N) zeroed and contact False at the ticks of
+    :func:`_ticks_without_force`. Unchanged measurements where nothing is masked."""
+    zeroed = json.loads(masks.get("force_zeroed", "[]"))
+    contact = json.loads(masks.get("contact", "null"))
+    m = run.measurements
+    ticks_off = _ticks_without_force(run, touch_off, gaps)
+    if zeroed or contact is not None or ticks_off.any():
+        force = np.asarray(m.finger_force).copy()
+        for k, i in zeroed:
+            force[k, i] = 0.0
+        force[ticks_off] = 0.0
+        flags = m.contact if contact is None else np.asarray(contact, bool)
+        if flags is not None:
+            flags = np.asarray(flags) & ~ticks_off
+        m = Measurements(m.vision_pose, m.vision_valid, m.finger_pos, force, flags)
+    return m, len(zeroed) + int(ticks_off.sum())
+
+
 def read(path, on_fault: str = "raise", *, shape=None, finger_radius: float | None = None,
          ticks: TickSettings | None = None, health: HealthSettings | None = None) -> Run:
     """The :class:`jaxpush.Run` of an MCAP log (``run.truth`` when it has a ``/truth`` channel).
@@ -473,119 +632,34 @@ def read(path, on_fault: str = "raise", *, shape=None, finger_radius: float | No
     reader = _Reader(path)
     metadata, data, other = reader.load()
     recording = metadata.get("jaxpush.recording", {})
+    shape, finger_radius, epoch_ns = _recording_description(reader, recording, shape, finger_radius)
 
-    # what the log says about the recording, or what the caller passes
-    if shape is None:
-        if "shape" not in recording:
-            raise reader.error("no object shape in the metadata ('jaxpush.recording'); pass shape=")
-        name = recording["shape"]
-        shape = _shapes.get(name) if name in _shapes.names() else _shapes.polygon(
-            json.loads(recording["shape_vertices"]), name)
-    shape = _shapes.get(shape) if isinstance(shape, str) else shape
-    if finger_radius is None:
-        if "finger_radius" not in recording:
-            raise reader.error("no finger radius in the metadata ('jaxpush.recording'); pass finger_radius=")
-        finger_radius = float(recording["finger_radius"])
-    epoch_ns = int(recording.get("epoch_ns", 0))
-
-    # fingers: one stream per finger and field
-    schema, messages = data[FINGERS]
-    rows = [reader.field(FINGERS, m, lambda m: (int(m[2]["finger"]), S.ns(m[2]["timestamp"]),
-                                                 S.from_xy(m[2].get("position")), S.from_xy(m[2].get("force"))))
-            for m in messages]
-    fingers = np.array([r[0] for r in rows], np.int64)
-    if len(rows) == 0:
-        raise reader.error(f"channel {FINGERS!r} holds no messages")
-    if fingers.min() < 0:
-        raise reader.error(f"channel {FINGERS!r}: negative finger index {int(fingers.min())}")
-    num_fingers = int(recording.get("num_fingers", fingers.max() + 1))
-    if fingers.max() >= num_fingers:
-        raise reader.error(f"channel {FINGERS!r}: finger index {int(fingers.max())} out of range for "
-                           f"{num_fingers} finger(s)")
-    t_ns = np.array([r[1] for r in rows], np.int64)
-    has_p = np.array([r[2] is not None for r in rows])
-    has_f = np.array([r[3] is not None for r in rows])
-    keep_p, keep_f = has_p.copy(), has_f.copy()
-    for i in range(num_fingers):
-        for flags, kept, label in ((has_p, keep_p, "position"), (has_f, keep_f, "force")):
-            idx = np.flatnonzero((fingers == i) & flags)
-            kept[idx] = _ordered(reader, f"{FINGERS} finger {i} {label}", t_ns[idx], on_fault)
-    position = np.array([r[2] if r[2] is not None else (0.0, 0.0) for r in rows], np.float64).reshape(-1, 2)
-    force = np.array([r[3] if r[3] is not None else (0.0, 0.0) for r in rows], np.float64).reshape(-1, 2)
-    for i in range(num_fingers):
-        for values, kept, label in ((position, keep_p, "position"), (force, keep_f, "force")):
-            idx = np.flatnonzero((fingers == i) & kept)
-            kept[idx] = _finite(reader, f"{FINGERS} finger {i} {label}", values[idx], on_fault)
-    touch_off, gaps = _force_checks(reader, fingers, t_ns, position, force, keep_p, keep_f, num_fingers, epoch_ns,
-                                    on_fault, health)
-    used = keep_p | keep_f
-    samples = FingerSamples(_seconds(t_ns[used], epoch_ns), fingers[used], position[used], force[used],
-                            keep_p[used], keep_f[used])
-
-    # tag frames: log time is arrival, the timestamp capture
-    schema, messages = data[TAG]
-    frames = [(m[0],) + reader.field(TAG, m, lambda m: _planar_pose(schema, m[2])) for m in messages]
-    capture = np.array([f[1] for f in frames], np.int64)
-    order = np.argsort(capture, kind="stable")
-    keep = _ordered(reader, TAG, capture[order], on_fault)
-    order = order[keep]
-    order = order[_finite(reader, TAG, np.array([frames[j][2] for j in order], np.float64).reshape(-1, 3), on_fault)]
-    arrival = np.array([f[0] for f in frames], np.int64)
-    early = order[arrival[order] < capture[order]]
-    if early.size:
-        raise reader.error(f"channel {TAG!r}: frame captured at {int(capture[early[0]])} ns arrived earlier, at "
-                           f"{int(arrival[early[0]])} ns")
-    tags = TagSamples(_seconds(capture[order], epoch_ns), _seconds(arrival[order], epoch_ns),
-                      np.array([frames[j][2] for j in order], np.float64).reshape(-1, 3))
-
-    truth = None
-    if TRUTH in data:
-        schema, messages = data[TRUTH]
-        poses = [reader.field(TRUTH, m, lambda m: _planar_pose(schema, m[2])) for m in messages]
-        t_truth = np.array([p[0] for p in poses], np.int64)
-        keep = _ordered(reader, TRUTH, t_truth, on_fault)
-        keep[keep] = _finite(reader, TRUTH, np.array([p[1] for p in poses], np.float64).reshape(-1, 3)[keep], on_fault)
-        truth = PoseSamples(_seconds(t_truth[keep], epoch_ns),
-                            np.array([p[1] for p in poses], np.float64).reshape(-1, 3)[keep])
+    rows = _decode_fingers(reader, data[FINGERS][1], recording)
+    keep_p, keep_f = _usable_finger_rows(reader, rows, on_fault)
+    touch_off, gaps = _force_checks(reader, rows.finger, rows.t_ns, rows.position, rows.force, keep_p, keep_f,
+                                    rows.num_fingers, epoch_ns, on_fault, health)
+    samples = _finger_samples(rows, keep_p, keep_f, epoch_ns)
+    tags = _tag_samples(reader, data[TAG][0], data[TAG][1], epoch_ns, on_fault)
+    truth = _truth_samples(reader, data, epoch_ns, on_fault)
 
     settings = json.loads(recording.get("settings", "{}"))
     try:
-        streams = Streams(samples, tags, truth, num_fingers, shape, float(finger_radius), epoch_ns / 1e9, settings,
-                          recording.get("name", path.stem))
+        streams = Streams(samples, tags, truth, rows.num_fingers, shape, float(finger_radius), epoch_ns / 1e9,
+                          settings, recording.get("name", path.stem))
     except ValueError as error:
         raise reader.error(error) from None
-    t_start = t_end = None
-    if ticks is None:
-        saved = metadata.get("jaxpush.ticks")
-        if saved is not None:
-            ticks = TickSettings(float(saved["rate_hz"]), saved["tags"], float(saved["max_tag_delay_s"]),
-                                 json.loads(saved["contact_threshold"]))
-            t_start, t_end = float(saved["t_start"]), float(saved["t_end"])
-        else:
-            ticks = TickSettings()
+    ticks, t_start, t_end = _tick_plan(metadata, ticks)
     try:
         run = assemble(streams, ticks, t_start=t_start, t_end=t_end)
     except ValueError as error:
         raise reader.error(error) from None
-    masks = metadata.get("jaxpush.masks", {})
-    zeroed = json.loads(masks.get("force_zeroed", "[]"))
-    contact = json.loads(masks.get("contact", "null"))
-    m = run.measurements
-    ticks_off = _ticks_without_force(run, touch_off, gaps)
-    if zeroed or contact is not None or ticks_off.any():
-        force = np.asarray(m.finger_force).copy()
-        for k, i in zeroed:
-            force[k, i] = 0.0
-        force[ticks_off] = 0.0
-        flags = m.contact if contact is None else np.asarray(contact, bool)
-        if flags is not None:
-            flags = np.asarray(flags) & ~ticks_off
-        m = Measurements(m.vision_pose, m.vision_valid, m.finger_pos, force, flags)
+    m, masked = _mask_ticks(run, metadata.get("jaxpush.masks", {}), touch_off, gaps)
+
     faults = [f.to_dict() for f in reader.faults]
     if faults:
         warnings.warn(f"{path}: masked faulty data: " + "; ".join(f.describe() + " -> dropped" for f in reader.faults),
                       SensorFaultWarning, stacklevel=2)
     run_settings = {**run.settings, "file": str(path), "format": "mcap", "on_fault": on_fault, "faults": faults,
-                    "masked_ticks": {"finger_force": len(zeroed) + int(ticks_off.sum()),
-                                     "touch_stream_masked": sorted(touch_off)}, "other_channels": other}
+                    "masked_ticks": {"finger_force": masked, "touch_stream_masked": sorted(touch_off)},
+                    "other_channels": other}
     return dataclasses.replace(run, measurements=m, settings=jsonable(run_settings))
