@@ -15,15 +15,17 @@ from jaxpush.params import Params  # noqa: E402
 from jaxpush.shapes import Shape  # noqa: E402
 from jaxpush.solvers.baseline import vision_baseline  # noqa: E402
 from jaxpush.solvers.batch import SmoothResult, smooth  # noqa: E402
+from jaxpush.solvers.solution import Solution  # noqa: E402
 from jaxpush.solvers.ekf import ekf  # noqa: E402
 from jaxpush.solvers.window import WindowEstimator, WindowState  # noqa: E402
 from jaxpush.run import Run  # noqa: E402
 from jaxpush.camera_frames import CameraFrames  # noqa: E402
+from jaxpush.estimators import estimate  # noqa: E402
 from jaxpush.io.health import SensorFault  # noqa: E402
 from jaxpush import calibration, costs, evaluation, io, sim  # noqa: E402
 
 __all__ = [
-    "CameraFrames", "Measurements", "NoiseModel", "Params", "Run", "SensorFault", "Shape", "SmoothResult", "WindowEstimator",
-    "WindowState", "calibration", "costs", "ekf", "evaluation", "geometry", "io", "metrics", "realtime", "shapes", "sim", "smooth",
+    "CameraFrames", "Measurements", "NoiseModel", "Params", "Run", "SensorFault", "Shape", "SmoothResult", "Solution", "WindowEstimator",
+    "WindowState", "calibration", "costs", "ekf", "estimate", "evaluation", "geometry", "io", "metrics", "realtime", "shapes", "sim", "smooth",
     "vision_baseline",
 ]

@@ -29,12 +29,13 @@ import numpy as np
 
 from jaxpush import metrics
 from jaxpush.measurements import Measurements
+from jaxpush.estimators import estimate as estimate_poses
 from jaxpush.solvers.baseline import vision_baseline
 from jaxpush.solvers.batch import smooth
 from jaxpush.solvers.ekf import ekf
 from jaxpush.solvers.window import WindowEstimator
 
-ESTIMATORS = ("vision", "ekf", "window", "batch")
+ESTIMATORS = ("vision", "ekf", "window", "batch")  # the order of the tables
 LABELS = {"vision": "vision baseline", "ekf": "EKF", "batch": "batch smoother"}
 BUCKET = 200  # ticks: logs are padded to a multiple of this
 
@@ -45,20 +46,12 @@ def label(kind: str, size: int = 200) -> str:
 
 
 def estimate(kind: str, meas: Measurements, shape, params, *, size: int = 200, iterations: int = 2) -> np.ndarray:
-    """Poses (T, 3) of one estimator on ``meas``, each started at the first valid tag pose:
-    ``"vision"`` (the held tag pose), ``"ekf"``, ``"window"`` (``size`` poses, ``iterations``
-    LM iterations per tick) or ``"batch"`` (the batch smoother)."""
-    if kind == "vision":
-        out = vision_baseline(meas)
-    elif kind == "ekf":
-        out = ekf(meas, shape, params)
-    elif kind == "window":
-        out = WindowEstimator(shape, params, size=size, iterations=iterations).run(meas)
-    elif kind == "batch":
-        out = smooth(meas, shape, params).poses
-    else:
-        raise ValueError(f"unknown estimator {kind!r}; estimators are {ESTIMATORS}")
-    return np.asarray(jax.block_until_ready(out))
+    """Poses (T, 3), as NumPy, of one estimator on ``meas`` (:func:`jaxpush.estimate`), each
+    started at the first valid tag pose: ``"vision"`` (the held tag pose), ``"ekf"``,
+    ``"window"`` (``size`` poses, ``iterations`` LM iterations per tick) or ``"batch"`` (the
+    batch smoother)."""
+    options = {"size": size, "iterations": iterations} if kind == "window" else {}
+    return np.asarray(jax.block_until_ready(estimate_poses(meas, shape, params, kind, **options).poses))
 
 
 def estimate_all(meas: Measurements, shape, params, kinds: dict, ticks: int | None = None) -> dict:

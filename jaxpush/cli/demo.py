@@ -93,11 +93,11 @@ def _run(args) -> int:
 
     print("running the EKF and the batch smoother (first calls compile)...", flush=True)
     estimates = {
-        "vision baseline": np.asarray(jaxpush.vision_baseline(meas)),
-        "EKF": np.asarray(jaxpush.ekf(meas, shape, params)),
+        "vision baseline": np.asarray(jaxpush.estimate(meas, shape, params, "vision").poses),
+        "EKF": np.asarray(jaxpush.estimate(meas, shape, params, "ekf").poses),
         f"window {args.window}": window,
     }
-    batch = jaxpush.smooth(meas, shape, params)
+    batch = jaxpush.estimate(meas, shape, params, "batch")
     estimates["batch smoother"] = np.asarray(batch.poses)
 
     print(f"\nTable II ({args.shape}/{args.surface}, seed {args.seed}; paper's iSAM-200: 6.0 mm / 2.3 deg)")

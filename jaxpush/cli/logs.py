@@ -121,20 +121,13 @@ def _convert(args) -> int:
 def _run_estimator(args, run, params):
     """``(poses (T, 3), covariances (T, 3, 3), fresh (T,) or None)`` of the chosen estimator."""
     import jaxpush
-    from jaxpush.solvers.batch import smooth_with_covariance
-    from jaxpush.solvers.ekf import ekf_with_covariance
 
-    meas = run.measurements
-    if args.estimator == "window":
-        est = jaxpush.WindowEstimator(run.shape, params, size=args.window, iterations=args.iterations)
-        poses, health, covariances = est.run_with_covariance(meas)
-        return np.asarray(poses), np.asarray(covariances), np.asarray(health.fresh)
+    options = {"size": args.window, "iterations": args.iterations} if args.estimator == "window" else {}
+    solution = jaxpush.estimate(run.measurements, run.shape, params, args.estimator, covariance=True, **options)
     if args.estimator == "batch":
-        result, covariances = smooth_with_covariance(meas, run.shape, params)
-        print(f"batch smoother: {result.status} after {int(result.iterations)} LM iterations")
-        return np.asarray(result.poses), np.asarray(covariances), None
-    poses, covariances = ekf_with_covariance(meas, run.shape, params)
-    return np.asarray(poses), np.asarray(covariances), None
+        print(f"batch smoother: {solution.status} after {int(solution.iterations)} LM iterations")
+    fresh = None if solution.health is None else np.asarray(solution.health.fresh)
+    return np.asarray(solution.poses), np.asarray(solution.covariances), fresh
 
 
 def _estimate(args) -> int:
@@ -160,7 +153,8 @@ def _estimate(args) -> int:
             path = mcap.add_estimates(args.file, args.output, run, estimates)
     print(f"written to {path}")
     if run.truth is not None:
-        rows = {"vision only": np.asarray(jaxpush.vision_baseline(meas)), args.estimator: poses}
+        vision = jaxpush.estimate(meas, run.shape, params, "vision").poses
+        rows = {"vision only": np.asarray(vision), args.estimator: poses}
         print(f"{'estimator':<14} {'trans. RMSE (mm)':>18} {'rot. RMSE (deg)':>16}")
         for name, p in rows.items():
             err = metrics.rmse(p, run.truth)

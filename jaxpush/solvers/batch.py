@@ -17,30 +17,10 @@ from jaxpush.solvers.ekf import _ekf
 from jaxpush.solvers.implicit import solve_implicit
 from jaxpush.solvers.lm import CONVERGED, REASONS, ToConvergence
 from jaxpush.solvers.pushing_graph import GraphConstants, build_chain, prepare
+from jaxpush.solvers.solution import Solution
 
 
-class SmoothResult(eqx.Module):
-    """``poses`` (T, 3) (m, m, rad), final robust ``cost`` (), LM ``iterations`` (), the
-    solver's status: ``converged`` () bool and ``reason`` () int32, an index into
-    ``jaxpush.solvers.lm.REASONS`` ("converged", "iteration cap", "damping saturated",
-    "non-finite"), which :attr:`status` gives as a string; and ``masked`` () int32, the
-    measurement entries (tag poses, fingers at a tick) left out as sensor faults: not
-    finite, or a force beyond ``Params.max_force``."""
-
-    poses: jax.Array
-    cost: jax.Array
-    iterations: jax.Array
-    converged: jax.Array
-    reason: jax.Array
-    masked: jax.Array
-
-    @property
-    def status(self) -> str:
-        """Why the solver stopped, in words (needs concrete values: not inside ``jit``)."""
-        reason = np.asarray(self.reason)
-        if reason.ndim == 0:
-            return REASONS[int(reason)]
-        return ", ".join(f"{n}: {REASONS[k]}" for k, n in zip(*np.unique(reason, return_counts=True)))
+SmoothResult = Solution  # the batch smoother's result: a Solution with cost, iterations, reason and masked
 
 
 def initial_trajectory(meas: Measurements, shape, params: Params, init=None):
@@ -72,12 +52,12 @@ def _smooth(meas, shape, params, init, pose0, solver):
     const = GraphConstants(params, shape, pose0, params.initial.sqrt_info)
     chain = build_chain(meas, jnp.ones(T), jnp.arange(T) == 0, init, const)
     result = solve_implicit(chain, init, solver)
-    return SmoothResult(result.poses, chain.cost(result.poses), result.iterations, result.converged, result.reason,
-                        jnp.sum(masked))
+    return Solution(result.poses, converged=result.converged, reason=result.reason, cost=chain.cost(result.poses),
+                    iterations=result.iterations, masked=jnp.sum(masked), estimator="batch")
 
 
 def smooth(meas: Measurements, shape, params: Params, *, init=None, max_iterations: int = 100,
-           throw: bool = False) -> SmoothResult:
+           throw: bool = False) -> Solution:
     """Batch smoother over a log of T ticks.
 
     Args:
@@ -91,8 +71,12 @@ def smooth(meas: Measurements, shape, params: Params, *, init=None, max_iteratio
         throw: raise unless the solver converged (also under ``jit``, through
             ``equinox``'s runtime errors: an ``EqxRuntimeError`` naming the reason).
 
-    Returns a :class:`SmoothResult`; read ``converged``/``status`` rather than looking for
-    NaN. Differentiable w.r.t. ``params``, ``shape`` and ``meas`` (implicit function
+    Returns a :class:`jaxpush.Solution` (``estimator="batch"``): ``poses`` (T, 3), the final
+    robust ``cost``, LM ``iterations``, ``converged`` and ``reason`` (an index into
+    ``jaxpush.solvers.lm.REASONS``: "converged", "iteration cap", "damping saturated",
+    "non-finite"; ``status`` in words) and ``masked``, the measurement entries (tag poses,
+    fingers at a tick) left out as sensor faults. Read ``converged``/``status`` rather than
+    looking for NaN. Differentiable w.r.t. ``params``, ``shape`` and ``meas`` (implicit function
     theorem at the solution) and ``vmap``-able over a batch of logs of equal length.
     """
     check_log_arguments("smooth", meas, params)
@@ -117,7 +101,7 @@ def _marginals(meas, shape, params, poses, pose0):
 
 
 def smooth_with_covariance(meas: Measurements, shape, params: Params, *, init=None,
-                           max_iterations: int = 100) -> tuple[SmoothResult, jax.Array]:
+                           max_iterations: int = 100) -> tuple[Solution, jax.Array]:
     """:func:`smooth`, also returning each pose's marginal covariance (T, 3, 3) (m², m·rad,
     rad²): the diagonal blocks of the inverse Gauss–Newton matrix (Huber factors at their
     IRLS weights) at the solution, in O(T) (:func:`jaxpush.solvers.blocktri.marginal_covariances`).
