@@ -106,7 +106,7 @@ def _live_run(run, streams, placement: str, seconds: float | None, lag: int = 0,
         estimates.append(live.tick(tau))
         cpu.append(time.process_time() - start)
         if lag and k >= lag:
-            lagged[k - lag] = np.asarray(live._state.poses[-1 - lag])
+            lagged[k - lag] = np.asarray(live.state.poses[-1 - lag])
     if lag:
         return estimates, np.asarray(cpu), T, lagged
     return estimates, np.asarray(cpu), T

@@ -218,7 +218,7 @@ def _nearest_edge(v, p):
     return start + t[..., None] * edge, idx
 
 
-def _contains(v, p):
+def point_in_polygon(v, p):
     """Crossing-parity point-in-polygon test ``(...)`` bool; no gradient flows through it.
 
     Edge i (from vertex i, vector e) counts when it straddles the horizontal through p and
@@ -239,7 +239,7 @@ def _contains(v, p):
 def _queries(v, p):
     """All point queries at once (one compilation per input shape serves every method)."""
     q, idx = _nearest_edge(v, p)
-    inside = _contains(v, p)
+    inside = point_in_polygon(v, p)
     diff = p - q
     dist = safe_norm(diff)
     e = (jnp.roll(v, -1, axis=0) - v)[idx]

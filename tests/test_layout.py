@@ -179,3 +179,50 @@ def test_the_readme_map_lists_the_tree():
     block = section[section.index("```") + 3:]
     block = block[:block.index("```")]
     assert _layout_names(block) == _tree_names()
+
+
+def private_reaches(name: str, source: str, modules=None) -> list[str]:
+    """Private names (``_x``) of modules in other folders that ``source`` (module ``name``)
+    imports or reads through a module alias: ``from jaxpush.a import _f``,
+    ``import jaxpush.a as A; A._f``. A folder's private names are its own modules' to share
+    (``costs/factors.py`` evaluates each cost's private fused form), and private modules
+    (``jaxpush._json``, ``jaxpush.cli._common``) are the package's own."""
+    modules = MODULES if modules is None else modules
+    tree, found, aliases = ast.parse(source), [], {}
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("jaxpush"):
+            for a in node.names:
+                full = f"{node.module}.{a.name}"
+                if full in modules:
+                    aliases[a.asname or a.name] = full
+                elif a.name.startswith("_") and not _same_folder(node.module, name):
+                    found.append(f"{node.module}.{a.name}")
+        elif isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name in modules and a.asname:
+                    aliases[a.asname] = a.name
+    for node in ast.walk(tree):
+        if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in aliases
+                and node.attr.startswith("_") and not node.attr.startswith("__")
+                and f"{aliases[node.value.id]}.{node.attr}" not in modules
+                and not _same_folder(aliases[node.value.id], name)):
+            found.append(f"{aliases[node.value.id]}.{node.attr}")
+    return found
+
+
+def _same_folder(a: str, b: str) -> bool:
+    return a.rpartition(".")[0] == b.rpartition(".")[0]
+
+
+def test_the_private_name_reader_finds_both_forms():
+    modules = {"jaxpush.io.schemas": 1, "jaxpush.solvers.window": 1, "jaxpush.cli._common": 1, "jaxpush.cli": 1}
+    source = ("from jaxpush.io import schemas as S\nfrom jaxpush.solvers.window import _last, step\n"
+              "from jaxpush.cli import _common\nx = S._object(1) + S.public + _common.Parser")
+    assert private_reaches("jaxpush.live.recording", source, modules) == [
+        "jaxpush.solvers.window._last", "jaxpush.io.schemas._object"]
+    assert private_reaches("jaxpush.solvers.batch", "from jaxpush.solvers.ekf import _ekf", modules) == []
+
+
+def test_no_module_reaches_into_another_modules_private_names():
+    bad = {m: private_reaches(m, p.read_text()) for m, p in MODULES.items()}
+    assert not {m: names for m, names in bad.items() if names}

@@ -21,14 +21,14 @@ Implementation notes (speed under ``vmap`` on the CPU): the per-finger quantitie
 scalars rather than ``(2,)`` vectors, so that under ``vmap`` they are ``(N,)`` arrays that
 XLA fuses into a few loops (a ``(N, 2)`` layout costs reductions and transposes), and the
 values that several outputs read go through :func:`jaxpush.costs._safe.computed_once`. The boundary query
-follows the rule of :func:`jaxpush.shapes._nearest_edge` (what
+follows the nearest-edge rule of :mod:`jaxpush.shapes` (what
 :meth:`jaxpush.Shape.closest_point` uses): every edge's clamped projection on stop-gradient
 values, the nearest edge (``argmin``: lowest index on ties) picked with a one-hot mask rather
 than a gather, then the projection onto that edge recomputed differentiably, so autodiff
-w.r.t. the pose, the finger and the vertices flows through the chosen edge as before. The
+w.r.t. the pose, the finger and the vertices flows through the chosen edge. The
 values agree with the ``Shape`` methods to rounding (an exact tie between two edges, e.g.
 both ends of a vertex, may be broken the other way, giving the same point to the last bit
-or so). The sign of the distance is :func:`jaxpush.shapes._contains`'s crossing parity.
+or so). The sign of the distance is :func:`jaxpush.shapes.point_in_polygon`'s crossing parity.
 """
 
 from typing import NamedTuple
@@ -38,7 +38,7 @@ import jax.numpy as jnp
 
 from jaxpush.costs._safe import computed_once, safe_unit2
 from jaxpush.geometry import safe_unit, to_object, unrotate
-from jaxpush.shapes import _contains
+from jaxpush.shapes import point_in_polygon
 
 # Within this distance (m) of the boundary, ∂sd/∂p is the chosen edge's outward normal
 # (as in :meth:`jaxpush.Shape.outward_normal`) rather than the ill-conditioned radial direction.
@@ -135,7 +135,7 @@ def _contact_terms(pose, finger_pos, finger_force, shape, finger_radius):
     d2 = d_x * d_x + d_y * d_y
     d_ok = d2 > 0.0
     dist = jnp.where(d_ok, jnp.sqrt(jnp.where(d_ok, d2, 1.0)), 0.0)
-    sign = jnp.where(_contains(vertices, jnp.stack([p_x, p_y])), -1.0, 1.0)
+    sign = jnp.where(point_in_polygon(vertices, jnp.stack([p_x, p_y])), -1.0, 1.0)
     residual = jnp.stack([b_x - a_x, b_y - a_y, sign * dist - finger_radius])
     return _ContactTerms(residual, cos, sin, p_x, p_y, b_x, b_y, d_x, d_y, dist, sign, edge_x, edge_y,
                          length2, t_raw)

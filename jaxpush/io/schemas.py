@@ -31,7 +31,7 @@ _NUMBER = {"type": "number"}
 _MAYBE_NUMBER = {"type": ["number", "null"]}  # null: a non-finite value (a sensor fault, kept as NaN)
 
 
-def _object(title=None, description=None, required=True, **properties):
+def object_schema(title=None, description=None, required=True, **properties):
     schema = {"type": "object", "properties": properties}
     if title:
         schema["title"] = title
@@ -43,7 +43,7 @@ def _object(title=None, description=None, required=True, **properties):
 
 
 def _numbers(title, *names):
-    return _object(title, **{name: _NUMBER for name in names})
+    return object_schema(title, **{name: _NUMBER for name in names})
 
 
 def _array(items, length=None):
@@ -61,48 +61,48 @@ DURATION = {"type": "object", "title": "duration", "properties": {"sec": {"type"
                                                                            "maximum": 999_999_999}}}
 VECTOR3 = _numbers("foxglove.Vector3", "x", "y", "z")
 QUATERNION = _numbers("foxglove.Quaternion", "x", "y", "z", "w")
-POSE = _object("foxglove.Pose", position=VECTOR3, orientation=QUATERNION)
+POSE = object_schema("foxglove.Pose", position=VECTOR3, orientation=QUATERNION)
 COLOR = _numbers("foxglove.Color", "r", "g", "b", "a")
 _XY = {"oneOf": [_numbers(None, "x", "y"), {"type": "null"}]}
 
 SCHEMAS = {
-    "jaxpush.FingerSample": _object(
+    "jaxpush.FingerSample": object_schema(
         "jaxpush.FingerSample",
         "One finger sample: the finger centre (m) and/or the force the object exerts on the finger (N), world "
         "frame; null where the sample does not carry it. Non-finite values are written as null inside the vector.",
         required=False, timestamp=TIME, finger={"type": "integer", "minimum": 0}, position=_XY, force=_XY),
-    "jaxpush.PlanarPose": _object(
+    "jaxpush.PlanarPose": object_schema(
         "jaxpush.PlanarPose", "A planar pose (x m, y m, theta rad about z, unwrapped) in frame_id at timestamp; "
         "null for a non-finite value", timestamp=TIME, frame_id={"type": "string"}, x=_MAYBE_NUMBER, y=_MAYBE_NUMBER,
         theta=_MAYBE_NUMBER),
-    "jaxpush.PlanarEstimate": _object(
+    "jaxpush.PlanarEstimate": object_schema(
         "jaxpush.PlanarEstimate", "An estimated planar pose, its 3x3 covariance (row-major; m², m·rad, rad²) and "
         "whether it is fresh (false: the estimator kept a stale pose, see its health record)",
         timestamp=TIME, frame_id={"type": "string"}, x=_NUMBER, y=_NUMBER, theta=_NUMBER,
         covariance=_array(_NUMBER), fresh={"type": "boolean"}),
-    "foxglove.PoseInFrame": _object("foxglove.PoseInFrame", timestamp=TIME, frame_id={"type": "string"}, pose=POSE),
-    "foxglove.CompressedImage": _object(
+    "foxglove.PoseInFrame": object_schema("foxglove.PoseInFrame", timestamp=TIME, frame_id={"type": "string"}, pose=POSE),
+    "foxglove.CompressedImage": object_schema(
         "foxglove.CompressedImage", "A compressed image", timestamp=TIME, frame_id={"type": "string"},
         data={"type": "string", "contentEncoding": "base64"}, format={"type": "string"}),
-    "foxglove.CameraCalibration": _object(
+    "foxglove.CameraCalibration": object_schema(
         "foxglove.CameraCalibration", "Camera calibration parameters", timestamp=TIME, frame_id={"type": "string"},
         width={"type": "integer", "minimum": 0}, height={"type": "integer", "minimum": 0},
         distortion_model={"type": "string"}, D=_array(_NUMBER), K=_array(_NUMBER, 9), R=_array(_NUMBER, 9),
         P=_array(_NUMBER, 12)),
-    "foxglove.FrameTransforms": _object("foxglove.FrameTransforms", transforms=_array(_object(
+    "foxglove.FrameTransforms": object_schema("foxglove.FrameTransforms", transforms=_array(object_schema(
         "foxglove.FrameTransform", timestamp=TIME, parent_frame_id={"type": "string"},
         child_frame_id={"type": "string"}, translation=VECTOR3, rotation=QUATERNION))),
-    "foxglove.SceneUpdate": _object("foxglove.SceneUpdate", deletions=_array(_object(
+    "foxglove.SceneUpdate": object_schema("foxglove.SceneUpdate", deletions=_array(object_schema(
         "foxglove.SceneEntityDeletion", timestamp=TIME, type={"type": "integer"}, id={"type": "string"})),
-        entities=_array(_object(
+        entities=_array(object_schema(
             "foxglove.SceneEntity", required=False, timestamp=TIME, frame_id={"type": "string"},
             id={"type": "string"}, lifetime=DURATION, frame_locked={"type": "boolean"},
-            arrows=_array(_object("foxglove.ArrowPrimitive", pose=POSE, shaft_length=_NUMBER,
+            arrows=_array(object_schema("foxglove.ArrowPrimitive", pose=POSE, shaft_length=_NUMBER,
                                   shaft_diameter=_NUMBER, head_length=_NUMBER, head_diameter=_NUMBER,
                                   color=COLOR)),
-            cylinders=_array(_object("foxglove.CylinderPrimitive", pose=POSE, size=VECTOR3, bottom_scale=_NUMBER,
+            cylinders=_array(object_schema("foxglove.CylinderPrimitive", pose=POSE, size=VECTOR3, bottom_scale=_NUMBER,
                                      top_scale=_NUMBER, color=COLOR)),
-            lines=_array(_object("foxglove.LinePrimitive", required=False, type={"type": "integer"}, pose=POSE,
+            lines=_array(object_schema("foxglove.LinePrimitive", required=False, type={"type": "integer"}, pose=POSE,
                                  thickness=_NUMBER, scale_invariant={"type": "boolean"},
                                  points=_array(_numbers("foxglove.Point3", "x", "y", "z")), color=COLOR,
                                  colors=_array(COLOR), indices=_array({"type": "integer"})))))),

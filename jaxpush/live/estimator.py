@@ -40,7 +40,7 @@ import jax
 import numpy as np
 
 from jaxpush.measurements import Measurements
-from jaxpush.solvers.window import WindowEstimator, _last_covariance, host_health, insert_tag
+from jaxpush.solvers.window import WindowEstimator, WindowState, host_health, insert_tag
 
 PLACEMENTS = ("capture", "arrival")
 TIMING_KEPT = 200_000  # the loop's per-tick timings kept (33 min at 100 Hz; 4.8 MB, allocated at once)
@@ -298,7 +298,7 @@ class LiveEstimator:
             self._state = state
             self._tick_times.append(now)
             self.counts["ticks"] += 1
-            covariance = _last_covariance(state)
+            covariance = state.newest_covariance
             health = host_health(state)
             self._started = health.pop("started")
             self._health = health
@@ -392,6 +392,20 @@ class LiveEstimator:
             return {**self._health, **self.counts}
 
     @property
+    def state(self) -> WindowState:
+        """The window's state after the last tick (its poses, prior and health)."""
+        with self._lock:
+            return self._state
+
+    def report(self) -> dict:
+        """What a soak watches, read together under the lock: ``ticks``, and the lengths of
+        everything that queues: ``frames_pending`` (tag frames waiting for their tick),
+        ``finger_samples_held`` and ``timing_rows`` (per-tick timings kept)."""
+        with self._lock:
+            return {"ticks": self.counts["ticks"], "frames_pending": len(self._frames),
+                    "finger_samples_held": sum(len(f.samples) for f in self._fingers), "timing_rows": len(self.timing)}
+
+    @property
     def running(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
 
@@ -415,9 +429,9 @@ def timing_summary(timing) -> dict:
 def warm_up(estimator: LiveEstimator) -> None:
     """Compile the step, the late-frame placement and the covariance before the first real
     tick (on a copy of the state: the estimator is unchanged)."""
-    state = estimator._state
+    state = estimator.state
     F = estimator.num_fingers
     tick = Measurements(np.zeros(3), False, np.zeros((F, 2)), np.zeros((F, 2)))
     stepped, _ = estimator.window.step(state, tick)
     jax.block_until_ready(insert_tag(estimator.window.params, estimator.window.shape, stepped, 0, np.zeros(3)))
-    jax.block_until_ready(_last_covariance(stepped))
+    jax.block_until_ready(stepped.newest_covariance)

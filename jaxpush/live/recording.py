@@ -38,9 +38,9 @@ from jaxpush.params import Params
 FINGERS, TAG, TRUTH = T.FINGERS, T.TAG, T.TRUTH
 TICK, ESTIMATE, COUNTED = T.LIVE_TICK, T.LIVE_ESTIMATE, T.LIVE_COUNTED
 _EXTRA_SCHEMAS = {
-    "jaxpush.LiveTick": S._object("jaxpush.LiveTick", "A tick of the live estimator at timestamp",
+    "jaxpush.LiveTick": S.object_schema("jaxpush.LiveTick", "A tick of the live estimator at timestamp",
                                   timestamp=S.TIME, t={"type": "number"}),
-    "jaxpush.CountedMessage": S._object(
+    "jaxpush.CountedMessage": S.object_schema(
         "jaxpush.CountedMessage", "A message refused before it reached the estimator: the counter it went to "
         "and its bytes", timestamp=S.TIME, counter={"type": "string"}, n={"type": "integer"},
         data={"type": "string", "contentEncoding": "base64"}),

@@ -183,11 +183,9 @@ class Server:
         held, per-tick timings kept)."""
         from jaxpush.realtime import compile_count, resident_mb
 
-        e = self.estimator
-        with e._lock:
-            return {"rss_mb": resident_mb(), "compiles": compile_count(), "ticks": e.counts["ticks"],
-                    "received": self.received, "frames_pending": len(e._frames),
-                    "finger_samples_held": sum(len(f.samples) for f in e._fingers), "timing_rows": len(e.timing)}
+        queues = self.estimator.report()
+        return {"rss_mb": resident_mb(), "compiles": compile_count(), "ticks": queues.pop("ticks"),
+                "received": self.received, **queues}
 
     # -- the receiver thread --------------------------------------------------------------
 
