@@ -6,8 +6,8 @@ boundary point closest to the finger centre p, B = p − r·f̂ the sensed conta
 finger radius, f̂ the unit force the object exerts on the finger, so −f̂ points into the
 object). Residual ``[B − A, sd(p) − r]`` (m). Departures from the paper:
 
-- the sign, B − A rather than the paper's A − B: kept from the first implementation (and
-  the GTSAM twin); the squared cost, so every estimate, does not depend on it;
+- the sign, B − A rather than the paper's A − B (as the GTSAM twin writes it too); the
+  squared cost, so every estimate, does not depend on it;
 - the third row, the signed distance of the finger centre minus its radius: negative when
   the finger penetrates the object and positive when it is separated, which B − A alone
   cannot tell apart.
