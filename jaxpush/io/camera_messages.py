@@ -18,7 +18,7 @@ import numpy as np
 
 from jaxpush.camera_frames import CameraFrames
 from jaxpush.io import schemas as S
-from jaxpush.io import topics as T
+from jaxpush.io import topics
 
 __all__ = ["add_camera_messages", "calibration"]
 
@@ -65,7 +65,7 @@ def add_camera_messages(add, frames: CameraFrames, epoch_ns: int) -> int:
              "format": frames.format})
         add(f"{frames.topic}/calibration", "foxglove.CameraCalibration", t_ns,
             calibration(frames.camera, stamp, frames.frame_id))
-        add(T.foxglove(f"tf/{frames.frame_id}"), "foxglove.FrameTransforms", t_ns, {"transforms": [
+        add(topics.foxglove(f"tf/{frames.frame_id}"), "foxglove.FrameTransforms", t_ns, {"transforms": [
             {"timestamp": stamp, "parent_frame_id": S.WORLD, "child_frame_id": frames.frame_id,
              "translation": {"x": float(T[0, 3]), "y": float(T[1, 3]), "z": float(T[2, 3])},
              "rotation": S.rotation_quaternion(T[:3, :3])}]})

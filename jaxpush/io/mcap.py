@@ -27,7 +27,7 @@ from jaxpush import shapes as _shapes
 from jaxpush._json import jsonable
 from jaxpush.io import display as D
 from jaxpush.io import schemas as S
-from jaxpush.io import topics as T
+from jaxpush.io import topics
 from jaxpush.camera_frames import CameraFrames
 from jaxpush.io.camera_messages import add_camera_messages
 from jaxpush.io.health import Fault, HealthSettings, SensorFault, SensorFaultWarning, check_streams
@@ -37,7 +37,7 @@ from jaxpush.streams import FingerSamples, PoseSamples, Streams, TagSamples, Tic
 
 __all__ = ["CameraFrames", "Estimates", "write", "read", "add_estimates", "FINGERS", "TAG", "TRUTH"]
 
-FINGERS, TAG, TRUTH = T.FINGERS, T.TAG, T.TRUTH
+FINGERS, TAG, TRUTH = topics.FINGERS, topics.TAG, topics.TRUTH
 DISPLAY_HZ = 20.0  # rate of the Foxglove scene, frames and poses
 ON_FAULT = ("raise", "mask")
 _DATA_SCHEMAS = {FINGERS: ("jaxpush.FingerSample",), TAG: ("jaxpush.PlanarPose", "foxglove.PoseInFrame"),
@@ -146,7 +146,7 @@ def _data_messages(log: _Log, streams: Streams, epoch_ns: int):
     for capture, arrival, pose in zip(_ns(tags.t_capture, epoch_ns), _ns(tags.t_arrival, epoch_ns), tags.pose):
         log.add(TAG, "jaxpush.PlanarPose", arrival, S.planar_pose(capture, pose))
         if np.all(np.isfinite(pose)):
-            log.add(T.foxglove("tag"), "foxglove.PoseInFrame", arrival, D.pose_in_frame(capture, pose))
+            log.add(topics.foxglove("tag"), "foxglove.PoseInFrame", arrival, D.pose_in_frame(capture, pose))
     if streams.truth is not None:
         for t_ns, pose in zip(_ns(streams.truth.t, epoch_ns), streams.truth.pose):
             log.add(TRUTH, "jaxpush.PlanarPose", t_ns, S.planar_pose(t_ns, pose))
@@ -164,9 +164,9 @@ def _object_display(log: _Log, run: Run, name: str, k: int, t_ns: int, pose, cov
     entity = D.object_entity(run.shape, t_ns, pose, covariance, colour, f"object_{name}")
     if entity is None:
         return
-    log.add(T.foxglove(f"scene/{name}"), "foxglove.SceneUpdate", t_ns, D.scene_update([entity]))
-    log.add(T.foxglove(f"tf/{name}"), "foxglove.FrameTransforms", t_ns, D.frame_transforms(t_ns, pose, f"object_{name}"))
-    log.add(T.foxglove(name), "foxglove.PoseInFrame", t_ns, D.pose_in_frame(t_ns, pose))
+    log.add(topics.foxglove(f"scene/{name}"), "foxglove.SceneUpdate", t_ns, D.scene_update([entity]))
+    log.add(topics.foxglove(f"tf/{name}"), "foxglove.FrameTransforms", t_ns, D.frame_transforms(t_ns, pose, f"object_{name}"))
+    log.add(topics.foxglove(name), "foxglove.PoseInFrame", t_ns, D.pose_in_frame(t_ns, pose))
 
 
 def _sensor_display(log: _Log, run: Run, epoch_ns: int, t0: float):
@@ -174,7 +174,7 @@ def _sensor_display(log: _Log, run: Run, epoch_ns: int, t0: float):
     m = run.measurements
     pos, force = np.asarray(m.finger_pos), np.asarray(m.finger_force)
     for k, t_ns in _display_ticks(run, epoch_ns, t0):
-        log.add(T.foxglove("scene/fingers"), "foxglove.SceneUpdate", t_ns,
+        log.add(topics.foxglove("scene/fingers"), "foxglove.SceneUpdate", t_ns,
                 D.scene_update([D.fingers_entity(t_ns, pos[k], force[k], run.finger_radius)]))
         if run.truth is not None:
             _object_display(log, run, "truth", k, t_ns, run.truth[k], None, D.GREEN)
@@ -197,7 +197,7 @@ def _estimate_messages(log: _Log, run: Run, epoch_ns: int, t0: float, e: Estimat
         raise ValueError(f"write: estimates {e.name!r}: covariances must have shape ({T}, 3, 3); got {cov.shape}")
     fresh = np.ones(T, bool) if e.fresh is None else np.asarray(e.fresh, bool)
     for k, t_ns in enumerate(_ns(t0 + run.t, epoch_ns)):
-        log.add(T.estimate(e.name), "jaxpush.PlanarEstimate", t_ns,
+        log.add(topics.estimate(e.name), "jaxpush.PlanarEstimate", t_ns,
                 S.planar_estimate(t_ns, poses[k], None if cov is None else cov[k], fresh[k]))
 
 

@@ -31,12 +31,12 @@ from mcap.writer import CompressionType, Writer
 
 from jaxpush import params_file, shapes as _shapes
 from jaxpush.io import schemas as S
-from jaxpush.io import topics as T
+from jaxpush.io import topics
 from jaxpush.live.estimator import Estimate, LiveEstimator
 from jaxpush.params import Params
 
-FINGERS, TAG, TRUTH = T.FINGERS, T.TAG, T.TRUTH
-TICK, ESTIMATE, COUNTED = T.LIVE_TICK, T.LIVE_ESTIMATE, T.LIVE_COUNTED
+FINGERS, TAG, TRUTH = topics.FINGERS, topics.TAG, topics.TRUTH
+TICK, ESTIMATE, COUNTED = topics.LIVE_TICK, topics.LIVE_ESTIMATE, topics.LIVE_COUNTED
 _EXTRA_SCHEMAS = {
     "jaxpush.LiveTick": S.object_schema("jaxpush.LiveTick", "A tick of the live estimator at timestamp",
                                   timestamp=S.TIME, t={"type": "number"}),

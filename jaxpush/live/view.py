@@ -47,11 +47,11 @@ except ImportError as error:  # an optional dependency
 
 from jaxpush.io import display as D
 from jaxpush.io import schemas as S
-from jaxpush.io import topics as T
+from jaxpush.io import topics
 
 __all__ = ["LiveView", "SCENE", "ESTIMATE", "POSE", "TF", "TOPICS", "OBJECT_FRAME", "TAG_HOLD_S", "CLOSE_TIMEOUT_S"]
 
-SCENE, ESTIMATE, POSE, TF = T.foxglove("scene"), T.LIVE_ESTIMATE, T.foxglove("estimate"), T.foxglove("tf")
+SCENE, ESTIMATE, POSE, TF = topics.foxglove("scene"), topics.LIVE_ESTIMATE, topics.foxglove("estimate"), topics.foxglove("tf")
 TOPICS = {SCENE: "foxglove.SceneUpdate", ESTIMATE: "jaxpush.PlanarEstimate", POSE: "foxglove.PoseInFrame",
           TF: "foxglove.FrameTransforms"}  # topic -> schema name
 OBJECT_FRAME = "object_live"  # the frame of the estimated object (/foxglove/tf)

@@ -25,11 +25,11 @@ import math
 import numpy as np
 
 from jaxpush.io import schemas as S
-from jaxpush.io import topics as T
+from jaxpush.io import topics
 
 VERSION = 1
-FINGERS, TAG, TRUTH, ESTIMATE = T.FINGERS, T.TAG, T.TRUTH, T.LIVE_ESTIMATE
-SENSOR_TOPICS = T.SENSORS
+FINGERS, TAG, TRUTH, ESTIMATE = topics.FINGERS, topics.TAG, topics.TRUTH, topics.LIVE_ESTIMATE
+SENSOR_TOPICS = topics.SENSORS
 # why a message was refused: the counter each kind of refusal goes to
 REASONS = ("wire_garbage", "wire_unknown_version", "wire_unknown_topic", "wire_bad_fields")
 
