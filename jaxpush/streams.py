@@ -43,6 +43,7 @@ from typing import Any
 
 import numpy as np
 
+from jaxpush._checks import at_least, integer_at_least
 from jaxpush.measurements import Measurements
 from jaxpush.resample import interpolate_poses, zero_order_hold_index
 from jaxpush.run import Run
@@ -212,8 +213,7 @@ class Streams:
         if not isinstance(self.shape, Shape):
             raise TypeError(f"Streams.shape must be a jaxpush.Shape; got {type(self.shape).__name__}")
         F = self.num_fingers
-        if isinstance(F, bool) or not isinstance(F, (int, np.integer)) or F < 1:
-            raise ValueError(f"Streams.num_fingers must be an integer >= 1; got {F!r}")
+        integer_at_least(F, 1, "Streams.num_fingers")
         present = set(np.unique(self.fingers.finger).tolist())
         if present - set(range(F)):
             raise ValueError(f"Streams: finger index {max(present)} out of range for num_fingers={F}")
@@ -257,8 +257,7 @@ class TickSettings:
             raise ValueError(f"TickSettings.rate_hz must be a positive finite number; got {self.rate_hz!r}")
         if self.tags not in TAG_PLACEMENTS:
             raise ValueError(f"TickSettings.tags must be one of {TAG_PLACEMENTS}; got {self.tags!r}")
-        if not (self.max_tag_delay_s >= 0):
-            raise ValueError(f"TickSettings.max_tag_delay_s must be >= 0 (s); got {self.max_tag_delay_s!r}")
+        at_least(self.max_tag_delay_s, 0, "TickSettings.max_tag_delay_s", unit="s")
         if self.contact_threshold is not None and not (self.contact_threshold >= 0):
             raise ValueError(f"TickSettings.contact_threshold must be >= 0 (N) or None; got "
                              f"{self.contact_threshold!r}")
@@ -410,11 +409,10 @@ class TickAssembler:
 
     def __init__(self, num_fingers: int, settings: TickSettings = TickSettings(), *, truth: bool = False,
                  t_start: float | None = None):
-        if isinstance(num_fingers, bool) or not isinstance(num_fingers, (int, np.integer)) or num_fingers < 1:
-            raise ValueError(f"TickAssembler: num_fingers must be an integer >= 1; got {num_fingers!r}")
+        num_fingers = integer_at_least(num_fingers, 1, "TickAssembler: num_fingers")
         if not isinstance(settings, TickSettings):
             raise TypeError(f"TickAssembler: settings must be a TickSettings; got {type(settings).__name__}")
-        self.num_fingers, self.settings, self._t_start = int(num_fingers), settings, t_start
+        self.num_fingers, self.settings, self._t_start = num_fingers, settings, t_start
         self._fields = {(i, f): _Held() for i in range(num_fingers) for f in ("position", "force")}
         self._truth = _Held() if truth else None
         self._truth_raw = None  # the last raw yaw and the running unwrap correction

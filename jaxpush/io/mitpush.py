@@ -52,6 +52,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxpush import shapes as _shapes
+from jaxpush._checks import integer_at_least
 from jaxpush._json import jsonable
 from jaxpush.io.health import (MIN_USABLE, STREAMS, Fault, HealthSettings, SensorFault, SensorFaultWarning,
                                check_streams, clean_stream)
@@ -287,8 +288,7 @@ def _check_arguments(path, vision_seed, on_fault, tick_hz, tag_settings, shape, 
     if isinstance(tick_hz, bool) or not isinstance(tick_hz, (int, float, np.integer, np.floating)) \
             or not (math.isfinite(tick_hz) and tick_hz > 0):
         raise ValueError(f"tick_hz must be a positive finite number; got {tick_hz!r}")
-    if isinstance(vision_seed, bool) or not isinstance(vision_seed, (int, np.integer)) or vision_seed < 0:
-        raise ValueError(f"vision_seed must be an integer >= 0; got {vision_seed!r}")
+    integer_at_least(vision_seed, 0, "vision_seed")
     tag = TagSettings() if tag_settings is None else tag_settings
     hs = HealthSettings() if health is None else health
     if not isinstance(tag, TagSettings):

@@ -52,6 +52,7 @@ import math
 
 import numpy as np
 
+from jaxpush._checks import above, at_least, integer_at_least
 from jaxpush.resample import interpolate_poses, zero_order_hold_index
 from jaxpush.streams import TagSamples
 
@@ -93,10 +94,7 @@ class ImageSettings:
 
     def validate(self):
         for name in ("width", "height", "tag_id"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < (0 if name == "tag_id"
-                                                                                              else 1):
-                raise ValueError(f"image_{name} must be an integer >= {0 if name == 'tag_id' else 1}; got {value!r}")
+            integer_at_least(getattr(self, name), 0 if name == "tag_id" else 1, f"image_{name}")
         for name in ("tag_size", "camera_height"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise ValueError(f"image_{name} must be a length > 0 (m); got {getattr(self, name)!r}")
@@ -109,8 +107,7 @@ class ImageSettings:
         if len(self.distortion) != 5 or len(self.target_xy) != 2:
             raise ValueError("image_distortion must be 5 numbers (k1, k2, p1, p2, k3) and image_target_xy 2 (m)")
         for name in ("blur_px", "noise_grey"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"image_{name} must be >= 0; got {getattr(self, name)!r}")
+            at_least(getattr(self, name), 0, f"image_{name}")
 
     def camera(self):
         """The true camera (:class:`jaxpush.vision.Camera`)."""
@@ -210,8 +207,7 @@ def log_frames(run, traj, rate_hz: float = 10.0, *, seed: int = 0, format: str =
     from jaxpush.sim.sensors import OcclusionSettings
     from jaxpush.vision import render_tag_scene
 
-    if not (math.isfinite(rate_hz) and rate_hz > 0):
-        raise ValueError(f"log_frames: rate_hz must be > 0; got {rate_hz!r}")
+    above(rate_hz, 0, "log_frames: rate_hz", finite=True)
     images = _settings_of(run, "image", ImageSettings)
     occlusion = _settings_of(run, "occlusion", OcclusionSettings)
     t = np.arange(traj.t[0], traj.t[-1], 1.0 / rate_hz)

@@ -25,6 +25,7 @@ import math
 
 import numpy as np
 
+from jaxpush._checks import integer_at_least
 from jaxpush.noise import covariance_from_sigmas
 from jaxpush.params import DEG, MM
 from jaxpush.resample import interpolate_poses, zero_order_hold_index
@@ -72,9 +73,8 @@ def camera_error(camera_seed: int, settings: TagSettings = TagSettings()) -> np.
     """The camera's extrinsic error (3,) (x m, y m, θ rad) for ``camera_seed``: the planar
     rigid transform E through which it sees the world (a tag at pose p is seen at E ∘ p).
     ``Params.camera_correction`` = E⁻¹ undoes it."""
-    if isinstance(camera_seed, bool) or not isinstance(camera_seed, (int, np.integer)) or camera_seed < 0:
-        raise ValueError(f"camera_seed must be an integer >= 0; got {camera_seed!r}")
-    rng = np.random.default_rng(np.random.SeedSequence([int(camera_seed), CAMERA_STREAM]))
+    camera_seed = integer_at_least(camera_seed, 0, "camera_seed")
+    rng = np.random.default_rng(np.random.SeedSequence([camera_seed, CAMERA_STREAM]))
     return rng.normal(0.0, settings.camera_sigmas)
 
 

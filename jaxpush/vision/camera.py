@@ -16,6 +16,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from jaxpush._checks import above, integer_at_least
+
 __all__ = ["Camera"]
 
 FORMAT = "jaxpush.camera"
@@ -75,10 +77,7 @@ class Camera:
             raise ValueError("Camera.T_world_camera must be a rigid transform (a rotation with det +1 and a "
                              f"translation, last row 0 0 0 1); got {T.tolist()}")
         for name in ("width", "height"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-                raise ValueError(f"Camera.{name} must be an integer >= 1 (pixels); got {value!r}")
-            object.__setattr__(self, name, int(value))
+            object.__setattr__(self, name, integer_at_least(getattr(self, name), 1, f"Camera.{name}", "pixels"))
         object.__setattr__(self, "K", K)
         object.__setattr__(self, "distortion", distortion)
         object.__setattr__(self, "T_world_camera", T)
@@ -145,8 +144,7 @@ class Camera:
         pixels, principal point at the image centre."""
         if not (0 < fov_deg < 180):
             raise ValueError(f"Camera.looking_down: fov_deg must be in (0, 180); got {fov_deg!r}")
-        if not (height_m > 0):
-            raise ValueError(f"Camera.looking_down: height_m must be > 0 (m); got {height_m!r}")
+        above(height_m, 0, "Camera.looking_down: height_m", unit="m")
         if not (-90 < tilt_deg < 90):
             raise ValueError(f"Camera.looking_down: tilt_deg must be in (-90, 90); got {tilt_deg!r}")
         f = (width / 2) / math.tan(math.radians(fov_deg) / 2)

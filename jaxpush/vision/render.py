@@ -24,6 +24,7 @@ import math
 import cv2
 import numpy as np
 
+from jaxpush._checks import above, at_least
 from jaxpush.vision.board import CharucoBoard
 from jaxpush.vision.camera import Camera
 
@@ -71,8 +72,7 @@ class RenderSettings:
         if isinstance(self.supersample, bool) or not isinstance(self.supersample, int) or self.supersample < 1:
             raise ValueError(f"RenderSettings.supersample must be an integer >= 1; got {self.supersample!r}")
         for name in ("blur_px", "noise_grey", "gradient", "quiet_border_cells"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"RenderSettings.{name} must be >= 0; got {getattr(self, name)!r}")
+            at_least(getattr(self, name), 0, f"RenderSettings.{name}")
         for name in ("gain_range", "offset_range"):
             low, high = getattr(self, name)
             if not low <= high:
@@ -105,8 +105,7 @@ class Occluder:
     @classmethod
     def disc(cls, centre_xy, radius: float, z_high: float, z_low: float = 0.0, sides: int = 32) -> "Occluder":
         """A vertical cylinder (a finger) of ``radius`` (m) at ``centre_xy`` (m)."""
-        if not radius > 0:
-            raise ValueError(f"Occluder.disc: radius must be > 0 (m); got {radius!r}")
+        above(radius, 0, "Occluder.disc: radius", unit="m")
         a = np.linspace(0, 2 * np.pi, sides, endpoint=False)
         return cls(np.asarray(centre_xy, np.float64) + radius * np.c_[np.cos(a), np.sin(a)], z_low, z_high)
 
@@ -280,10 +279,8 @@ def render_tag_scene(camera: Camera, pose, polygon, *, tag_id: int, tag_size: fl
     poly = np.asarray(getattr(polygon, "vertices", polygon), np.float64)
     if poly.ndim != 2 or poly.shape[1] != 2 or len(poly) < 3 or not np.all(np.isfinite(poly)):
         raise ValueError(f"render_tag_scene: polygon must be a finite (V, 2) array, V >= 3; got {poly.shape}")
-    if not (tag_size > 0 and math.isfinite(tag_size)):
-        raise ValueError(f"render_tag_scene: tag_size must be > 0 (m); got {tag_size!r}")
-    if not (tag_height >= 0 and math.isfinite(tag_height)):
-        raise ValueError(f"render_tag_scene: tag_height must be >= 0 (m); got {tag_height!r}")
+    above(tag_size, 0, "render_tag_scene: tag_size", unit="m", finite=True)
+    at_least(tag_height, 0, "render_tag_scene: tag_height", unit="m", finite=True)
     R, t = _planar(pose)
     canvas = _Canvas(camera, settings, settings.table_grey)
     ring = poly @ R.T + t
