@@ -21,7 +21,8 @@ import equinox as eqx
 import numpy as np
 
 from jaxpush import metrics, plots
-from jaxpush.evaluation import SimulatedLogs, estimate, result_path, study_arguments, write_result
+from jaxpush.evaluation import SimulatedLogs, estimate
+from study import result_path, study_arguments, write_result
 from jaxpush.solvers.baseline import vision_baseline
 
 RESULTS = Path(__file__).parent / "results"

@@ -45,7 +45,7 @@ from jaxpush.calibration import Calibration, Refinement, fit, residual_statistic
 from jaxpush.calibration.calibrate import refined
 from jaxpush.calibration.end_to_end import groups_of, mean_loss
 from jaxpush.calibration.scoring import window_errors
-from jaxpush.evaluation import write_result
+from study import write_result
 from jaxpush.sim.objects import ModelSettings
 from jaxpush.geometry import compose
 from jaxpush.sim.sensors import TagSettings, camera_error

@@ -128,7 +128,7 @@ def filtered_map(meas, shape, params, iterations=8) -> np.ndarray:
 def stream_jaxpush(meas, truth, shape, params, size) -> dict:
     est = jaxpush.WindowEstimator(shape, params, size=size, iterations=2)
     ticks = [meas[t] for t in range(len(meas))]
-    state = est.init(jaxpush.vision_baseline(meas)[0])
+    state = est.init(jaxpush.vision_baseline(meas).poses[0])
     start = time.perf_counter()
     state, pose = est.step(state, ticks[0])
     first = np.asarray(pose.block_until_ready())
@@ -173,7 +173,7 @@ def stream_gtsam(kind, meas, truth, t, shape, params, lag_ticks) -> dict:
     log, w = graph_inputs(meas, shape, params)
     dt = float(np.median(np.diff(t)))
     update = _make_gtsam(kind, lag_s=(lag_ticks - 0.5) * dt)  # keys newer than the lag: the last 200 ticks
-    pose0 = np.asarray(jaxpush.vision_baseline(meas)[0])
+    pose0 = np.asarray(jaxpush.vision_baseline(meas).poses[0])
     guess = gtsam.Pose2(*map(float, pose0))
     estimates, times, first_s = [], [], None
     for k in range(len(t)):

@@ -81,7 +81,7 @@ def window_latency(shape, meas, params, size, iterations=2):
         times[k] = time.perf_counter() - start
     ms = times * 1e3
     # the same steps inside one compiled scan (no Python call per tick): the step's own work
-    scan = jax.jit(lambda m, p0: est.run(m, p0))
+    scan = jax.jit(lambda m, p0: est.run(m, p0).poses)
     _timed(scan, meas, meas.vision_pose[0])
     scan_s = min(_timed(scan, meas, meas.vision_pose[0])[1] for _ in range(2))
     # the floor of a per-tick call: a jitted function of the same arguments that does nothing

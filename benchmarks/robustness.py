@@ -41,7 +41,8 @@ import numpy as np
 
 import jaxpush
 from jaxpush import metrics, plots
-from jaxpush.evaluation import SimulatedLogs, format_table, over_seeds, result_path, study_arguments, write_result
+from jaxpush.evaluation import SimulatedLogs, format_table, over_seeds
+from study import result_path, study_arguments, write_result
 from jaxpush.params import MM
 from jaxpush.solvers.health import STATUSES
 from jaxpush.solvers.window import window_step
@@ -237,7 +238,7 @@ def fault_scenarios(logs, seeds):
             faulty, pose0, fault = make(run, meas, params, rng)
             if make is unusable_parameters:
                 bad = eqx.tree_at(lambda p: p.pressure_constant, params, jnp.asarray(np.nan))
-                poses, health = _stepped(est, faulty, jaxpush.vision_baseline(meas)[0], bad, fault)
+                poses, health = _stepped(est, faulty, jaxpush.vision_baseline(meas).poses[0], bad, fault)
             else:
                 poses, health = est.run_with_health(faulty, pose0)
             results[name][seed] = _outcome(poses, health, truth, clean, fault, faulty)
@@ -328,7 +329,7 @@ def gate_contacts(run, meas, params):
     """Contact flags (threshold as usual) kept only where the finger centre lies within GATE_MM
     of the object's outline at the held tag pose (the vision baseline): a gate a real-time
     system can apply before the estimator, since it uses past measurements only."""
-    held = jaxpush.vision_baseline(meas)
+    held = jaxpush.vision_baseline(meas).poses
     local = jaxpush.geometry.to_object(held, meas.finger_pos)
     near = run.shape.signed_distance(local) - params.finger_radius <= GATE_MM * MM
     contact = meas.contact_mask(params.contact_threshold) & near

@@ -50,7 +50,8 @@ import numpy as np
 
 from jaxpush import shapes
 from jaxpush.calibration import residual_statistics
-from jaxpush.evaluation import SimulatedLogs, format_table, over_seeds, result_path, study_arguments, write_result
+from jaxpush.evaluation import SimulatedLogs, format_table, over_seeds
+from study import result_path, study_arguments, write_result
 from jaxpush.geometry import compose, relative
 from jaxpush.measurements import Measurements
 from jaxpush.sim.images import ImageSettings

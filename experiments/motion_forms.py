@@ -5,7 +5,7 @@ batch smoother with ``motion_form="paper"`` (the default) and ``"safe"``
 (``jaxpush/costs/motion.py``), mean ± std over seeds of the per-run RMSE. What it found is
 written up in ``docs/findings.md``.
 
-Usage: ``python experiments/motion_forms.py [--quick]``; writes
+Usage: ``python -m experiments.motion_forms [--quick]`` (from the repository root); writes
 ``experiments/results/motion_forms.json`` (``--quick``: one seed, window only, with the
 suffix ``_quick``).
 """
@@ -15,7 +15,8 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from jaxpush.evaluation import SimulatedLogs, format_table, over_seeds, study_arguments, write_result
+from jaxpush.evaluation import SimulatedLogs, format_table, over_seeds
+from benchmarks.study import study_arguments, write_result
 
 RESULTS = Path(__file__).parent / "results"
 

@@ -8,7 +8,7 @@ sigmas, the true pressure constant, the motion cost's σ × 10, either touch cos
 LM iterations per tick, and the simulator without its tag bias. What it found is written
 up in ``docs/findings.md``.
 
-Usage: ``python experiments/parameter_study.py [--quick]``; writes
+Usage: ``python -m experiments.parameter_study [--quick]`` (from the repository root); writes
 ``experiments/results/parameter_study.json`` and ``parameter_study.png`` (``--quick``: one
 seed, three variants, with the suffix ``_quick``).
 """
@@ -22,7 +22,8 @@ import numpy as np
 
 import jaxpush
 from jaxpush import plots
-from jaxpush.evaluation import SimulatedLogs, format_table, over_seeds, result_path, study_arguments, write_result
+from jaxpush.evaluation import SimulatedLogs, format_table, over_seeds
+from benchmarks.study import result_path, study_arguments, write_result
 from jaxpush.params import DEG, MM, PAPER_STATIONARY_SIGMAS
 
 RESULTS = Path(__file__).parent / "results"

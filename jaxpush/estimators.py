@@ -3,14 +3,14 @@ smoother, the EKF or the vision baseline over a log and returns a :class:`jaxpus
 
 from __future__ import annotations
 
-import jax.numpy as jnp
+import equinox as eqx
 
 from jaxpush.measurements import Measurements
 from jaxpush.params import Params
 from jaxpush.solvers.arguments import check_log_arguments
 from jaxpush.solvers.baseline import vision_baseline
 from jaxpush.solvers.batch import smooth, smooth_with_covariance
-from jaxpush.solvers.ekf import ekf_with_covariance
+from jaxpush.solvers.ekf import ekf
 from jaxpush.solvers.solution import ESTIMATORS, Solution
 from jaxpush.solvers.window import WindowEstimator
 
@@ -52,26 +52,17 @@ def estimate(meas: Measurements, shape, params: Params, estimator: str = "window
         raise ValueError(f"estimate: the {estimator} estimator takes {takes}; got {', '.join(unknown)}")
     if estimator == "window":
         pose0 = options.pop("pose0", None)
-        window = WindowEstimator(shape, params, **options)
-        if covariance:
-            poses, health, covariances = window.run_with_covariance(meas, pose0)
-        else:
-            (poses, health), covariances = window.run_with_health(meas, pose0), None
-        return Solution(poses, covariances, health, converged=jnp.all(jnp.isfinite(poses)), estimator="window")
+        return WindowEstimator(shape, params, **options).run(meas, pose0, covariance=covariance)
     if estimator == "batch":
         if not covariance:
             return smooth(meas, shape, params, **options)
         if options.pop("throw", False):
             raise ValueError("estimate: the batch estimator takes throw=True only without covariance=True")
         result, covariances = smooth_with_covariance(meas, shape, params, **options)
-        return Solution(result.poses, covariances, converged=result.converged, reason=result.reason, cost=result.cost,
-                        iterations=result.iterations, masked=result.masked, estimator="batch")
+        return eqx.tree_at(lambda r: r.covariances, result, covariances, is_leaf=lambda x: x is None)
     if estimator == "ekf":
-        poses, covariances = ekf_with_covariance(meas, shape, params, **options)
-        return Solution(poses, covariances if covariance else None, converged=jnp.all(jnp.isfinite(poses)),
-                        estimator="ekf")
+        return ekf(meas, shape, params, covariance=covariance, **options)
     if covariance:
         raise ValueError("estimate: the vision baseline has no covariance; call it with covariance=False")
     check_log_arguments("estimate", meas, params)
-    poses = vision_baseline(meas, options.get("camera_correction"))
-    return Solution(poses, converged=jnp.all(jnp.isfinite(poses)), estimator="vision")
+    return vision_baseline(meas, options.get("camera_correction"))

@@ -9,17 +9,15 @@
 - :class:`SimulatedLogs` caches simulated standard-procedure logs cut to a common length,
   and :func:`over_seeds` runs estimators on them over several seeds;
 - :func:`summarise`, :func:`format_row` and :func:`format_table` give the mean ± std of
-  per-run RMSEs as the paper's tables report them;
-- :func:`study_arguments`, :func:`result_path` and :func:`write_result`: the command line
-  and the output files of the benchmark and experiment scripts.
+  per-run RMSEs as the paper's tables report them.
+
+The scripts' own scaffolding (their command line, result paths, JSON files) is
+``benchmarks/study.py``.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import time
-from pathlib import Path
 from typing import NamedTuple
 
 import equinox as eqx
@@ -122,7 +120,7 @@ def batched_estimators(shape, *, size: int = 200, iterations: int = 2) -> dict:
     and the batch smoother over a :class:`Batch`'s logs, by label (``"window200"``,
     ``"batch"``); ``params`` is an argument, so one compilation serves every parameter set."""
     def window(m, p):
-        return WindowEstimator(shape, p, size=size, iterations=iterations).run(m)
+        return WindowEstimator(shape, p, size=size, iterations=iterations).run(m).poses
 
     return {f"window{size}": jax.jit(jax.vmap(window, in_axes=(0, None))),
             "batch": jax.jit(jax.vmap(lambda m, p: smooth(m, shape, p).poses, in_axes=(0, None)))}
@@ -132,7 +130,7 @@ def batch_errors(runs, stacked: Measurements, estimators: dict, params) -> dict:
     """Per-run RMSE (translation mm, rotation deg) on ``runs``' real ticks of the vision
     baseline and of ``estimators`` (as :func:`batched_estimators` returns) on the stacked,
     padded logs: ``{label: (B, 2) array}``."""
-    poses = {"vision": jax.vmap(vision_baseline)(stacked),
+    poses = {"vision": jax.vmap(lambda m: vision_baseline(m).poses)(stacked),
              **{name: f(stacked, params) for name, f in estimators.items()}}
     out = {}
     for name, est in poses.items():
@@ -215,35 +213,3 @@ def format_table(title: str, rows: dict, key_name: str = "estimator") -> str:
     lines = [title, f"  {key_name:<{width}} {'trans RMSE (mm)':>15} {'rot RMSE (deg)':>16}   runs"]
     lines += [f"  {name:<{width}} {format_row(s)}   {s['runs']}" for name, s in rows.items()]
     return "\n".join(lines)
-
-
-# --------------------------------------------------------------------------- study scripts
-def study_arguments(doc: str, quick_help: str, argv=None, *, seeds: int = 5, quick_seeds: int = 1):
-    """The command line of a study on simulated standard-procedure logs: ``--quick``,
-    ``--seeds`` (default ``seeds``, quick ``quick_seeds``) and ``--ticks`` (the common log
-    length, 4950). Returns the parsed arguments with ``seed_list`` (the seeds to run)."""
-    parser = argparse.ArgumentParser(description=doc.split("\n\n")[0])
-    parser.add_argument("--quick", action="store_true", help=quick_help)
-    parser.add_argument("--seeds", type=int, default=None, help=f"seeds (default {seeds}, quick {quick_seeds})")
-    parser.add_argument("--ticks", type=int, default=4950, help="common log length (default %(default)s)")
-    args = parser.parse_args(argv)
-    args.seed_list = list(range(args.seeds or (quick_seeds if args.quick else seeds)))
-    return args
-
-
-def result_path(folder, stem: str, quick: bool, suffix: str = ".json") -> Path:
-    """``folder/stem.suffix``, or ``stem_quick.suffix`` for a ``--quick`` run (so that it never
-    overwrites the full results); creates the folder."""
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    return folder / f"{stem}{'_quick' if quick else ''}{suffix}"
-
-
-def write_result(folder, stem: str, quick: bool, result: dict, start: float) -> Path:
-    """Write ``result`` with its ``runtime_s`` (since ``start``, ``time.perf_counter()``) as
-    JSON to :func:`result_path`; prints and returns the path."""
-    result["runtime_s"] = time.perf_counter() - start
-    path = result_path(folder, stem, quick)
-    path.write_text(json.dumps(result, indent=1))
-    print(f"\ntotal {result['runtime_s']:.0f} s; wrote {path}")
-    return path

@@ -226,7 +226,7 @@ def test_traced_nan_and_implausible_force_are_masked_like_missing_data(log):
     result = smooth(traced)
     assert result.status == "converged" and int(result.masked) == expected_count
     np.testing.assert_allclose(result.poses, smooth(by_hand).poses, rtol=0, atol=1e-7)
-    ekf = jax.jit(lambda m: jaxpush.ekf(m, run.shape, params, pose0=run.truth[0]))
+    ekf = jax.jit(lambda m: jaxpush.ekf(m, run.shape, params, pose0=run.truth[0]).poses)
     np.testing.assert_allclose(ekf(traced), ekf(by_hand), rtol=0, atol=1e-9)
     baseline = jax.jit(jaxpush.vision_baseline)
     np.testing.assert_array_equal(baseline(traced), baseline(by_hand))

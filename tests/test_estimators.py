@@ -211,7 +211,7 @@ def test_batch_covariances_are_the_dense_gauss_newton_inverse(pushing):
     meas = log.measurements[10:10 + T]
     result, marginals = smooth_with_covariance(meas, shape, params)
     assert bool(result.converged)
-    pose0 = jaxpush.vision_baseline(meas)[0]
+    pose0 = jaxpush.vision_baseline(meas).poses[0]
     chain = build_chain(prepare(meas, params)[0], jnp.ones(T), jnp.arange(T) == 0, result.poses,
                         GraphConstants(params, shape, pose0, params.initial.sqrt_info))
 

@@ -21,7 +21,7 @@ def test_window_run_gradient_matches_finite_differences():
     def f(c):
         est = jaxpush.WindowEstimator(shape, eqx.tree_at(lambda p: p.pressure_constant, params, c),
                                       size=8, iterations=10)
-        return jnp.sum(weights * est.run(meas, pose0))
+        return jnp.sum(weights * est.run(meas, pose0).poses)
 
     # one compiled program gives both the gradient and the values the differences need (jit
     # of f beside grad of jit f compiled the forward pass a second time, ~11 s)

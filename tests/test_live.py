@@ -7,6 +7,7 @@ import threading
 import time
 import warnings
 
+import jax
 import numpy as np
 import pytest
 
@@ -64,7 +65,7 @@ def test_late_frames_at_their_capture_ticks_give_the_offline_answer(log, delay):
     # the offline answer: the last tag frames are cut so both have the same frames at the end
     cut = jaxpush.Measurements(meas.vision_pose, np.asarray(meas.vision_valid) & (np.arange(T) < T - delay),
                                meas.finger_pos, meas.finger_force)
-    offline = jaxpush.WindowEstimator(shape, params, size=size, iterations=iterations).run(cut, pose0)
+    offline = jaxpush.WindowEstimator(shape, params, size=size, iterations=iterations).run(cut, pose0).poses
     final = {}
     for placement in ("capture", "arrival"):
         live = LiveEstimator(shape, params, num_fingers=meas.num_fingers, size=size, iterations=iterations,
@@ -258,3 +259,44 @@ def test_a_flood_is_dropped_and_counted_while_the_loop_keeps_ticking(log):
         counts = dict(server.estimator.counts)
     assert counts["flood_dropped"] > 2000 and counts["finger_samples"] + counts["flood_dropped"] == 3000
     assert counts["ticks"] >= 30  # about 60 at 100 Hz in 0.6 s; it kept ticking
+
+
+def test_the_step_with_its_covariance_is_the_step_and_the_state_s_covariance(log):
+    """The live loop's one call per tick: the same state and pose as ``step``, bit for bit,
+    and the covariance that ``state.newest_covariance`` gives (to rounding)."""
+    shape, params, meas, _ = log
+    window = jaxpush.WindowEstimator(shape, params, size=20)
+    state = window.init(np.asarray(meas.vision_pose[np.argmax(np.asarray(meas.vision_valid))]))
+    for k in range(25):
+        stepped, pose = window.step(state, meas[k])
+        state, pose_c, covariance = window.step_with_covariance(state, meas[k])
+        np.testing.assert_array_equal(pose_c, pose)
+        for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(stepped)):
+            np.testing.assert_array_equal(a, b)
+        np.testing.assert_allclose(covariance, state.newest_covariance, rtol=1e-12, atol=1e-18)
+
+
+def test_insert_tag_rebuilds_the_slot_it_changes_as_the_whole_window_would(log):
+    """The one-slot rebuild equals the slot's terms in a chain of the whole window, for the
+    slot carrying the prior and for one that does not; every other slot is untouched."""
+    from jaxpush.solvers import window as W
+
+    shape, params, meas, _ = log
+    window = jaxpush.WindowEstimator(shape, params, size=20)
+    state = window.init(np.asarray(meas.vision_pose[np.argmax(np.asarray(meas.vision_valid))]))
+    for k in range(30):  # a full window: its prior sits on slot 0
+        state, _ = window.step(state, meas[k])
+    N = 20
+    for age in (N - 1, 3):  # slot 0 (the prior's) and slot 16
+        new, placed = W.insert_tag(params, shape, state, age, np.asarray(meas.vision_pose[0]) + 0.001)
+        assert bool(placed)
+        j = N - 1 - age
+        chain = W._chain(new.poses, new.ticks, new.filled, N - min(int(state.count), N), new.prior_mean,
+                         new.prior_sqrt_info, params, shape)
+        H, g, cost = chain.unary_terms(new.poses[j], W._index(chain.unary_data, j))
+        np.testing.assert_allclose(new.terms.H[j], H, rtol=1e-13, atol=1e-9)
+        np.testing.assert_allclose(new.terms.g[j], g, rtol=1e-13, atol=1e-12)
+        np.testing.assert_allclose(new.terms.cost[j], cost, rtol=1e-13)
+        others = np.arange(N) != j
+        np.testing.assert_array_equal(np.asarray(new.terms.H)[others], np.asarray(state.terms.H)[others])
+        assert not np.array_equal(np.asarray(new.terms.g[j]), np.asarray(state.terms.g[j]))

@@ -69,7 +69,7 @@ def test_window_covariance_is_the_states_newest_covariance(simulated):
     meas = run.measurements
     est = jaxpush.WindowEstimator(run.shape, run.default_params(), size=20)
     poses, _, covariances = est.run_with_covariance(meas)  # compiled by the test above (same shapes)
-    state = est.init(jaxpush.vision_baseline(meas)[0])
+    state = est.init(jaxpush.vision_baseline(meas).poses[0])
     for t in (0, 1, 2):
         state, _ = est.step(state, meas[t])
         np.testing.assert_allclose(np.asarray(covariances[t]), np.asarray(state.newest_covariance), rtol=1e-9,

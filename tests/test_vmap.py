@@ -15,7 +15,7 @@ def test_vmap_equals_loop():
     batch = jax.tree.map(lambda *a: jnp.stack(a), *[log.measurements for log in logs])
     smooth_batched = jax.vmap(lambda m: jaxpush.smooth(m, shape, params).poses)(batch)
     est = jaxpush.WindowEstimator(shape, params, size=10)
-    run_batched = jax.vmap(lambda m: est.run(m, m.vision_pose[0]))(batch)
+    run_batched = jax.vmap(lambda m: est.run(m, m.vision_pose[0]).poses)(batch)
     for i, log in enumerate(logs):
         # batched reductions round differently, and LM's keep-or-reject decisions at round-off
         # level amplify that: agree to 1 µm and 1 µrad (a wrong batching would be off by mm)

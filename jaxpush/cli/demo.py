@@ -75,7 +75,7 @@ def _run(args) -> int:
           f"{np.mean(np.asarray(meas.vision_valid)):.0%} of ticks, a finger touching on {np.mean(contact):.0%}")
 
     est = jaxpush.WindowEstimator(shape, params, size=args.window, iterations=args.iterations)
-    state = est.init(jaxpush.vision_baseline(meas, params.camera_correction)[0])
+    state = est.init(jaxpush.vision_baseline(meas, params.camera_correction).poses[0])
     ticks = [meas[t] for t in range(len(meas))]  # as a hardware loop would hand them over
     start = time.perf_counter()
     state, pose = est.step(state, ticks[0])

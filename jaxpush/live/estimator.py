@@ -294,11 +294,10 @@ class LiveEstimator:
                 self.counts["tag_frames_late_placed" if bool(placed) else "tag_frames_too_old"] += 1
             tick = Measurements.checked_tick(vision_pose, vision_valid, np.stack([h[1] for h in held]),
                                              np.stack([h[2] for h in held]))
-            state, pose = self.window.step(state, tick)
+            state, pose, covariance = self.window.step_with_covariance(state, tick)
             self._state = state
             self._tick_times.append(now)
             self.counts["ticks"] += 1
-            covariance = state.newest_covariance
             health = host_health(state)
             self._started = health.pop("started")
             self._health = health
@@ -427,11 +426,11 @@ def timing_summary(timing) -> dict:
 
 
 def warm_up(estimator: LiveEstimator) -> None:
-    """Compile the step, the late-frame placement and the covariance before the first real
-    tick (on a copy of the state: the estimator is unchanged)."""
+    """Compile the step (with its covariance) and the late-frame placement before the first
+    real tick (on a copy of the state: the estimator is unchanged)."""
     state = estimator.state
     F = estimator.num_fingers
     tick = Measurements(np.zeros(3), False, np.zeros((F, 2)), np.zeros((F, 2)))
-    stepped, _ = estimator.window.step(state, tick)
-    jax.block_until_ready(insert_tag(estimator.window.params, estimator.window.shape, stepped, 0, np.zeros(3)))
-    jax.block_until_ready(stepped.newest_covariance)
+    stepped, _, covariance = estimator.window.step_with_covariance(state, tick)
+    jax.block_until_ready((covariance, insert_tag(estimator.window.params, estimator.window.shape, stepped, 0,
+                                                  np.zeros(3))))

@@ -7,9 +7,17 @@ import numpy as np
 from jaxpush._tracing import is_concrete
 from jaxpush.geometry import compose
 from jaxpush.measurements import Measurements
+from jaxpush.solvers.solution import Solution
 
 
-def vision_baseline(meas: Measurements, camera_correction=None) -> jax.Array:
+def vision_baseline(meas: Measurements, camera_correction=None) -> Solution:
+    """The paper's baseline as a :class:`jaxpush.Solution` (``estimator="vision"``): ``poses``
+    (T, 3) from :func:`held_tag_poses`, ``converged`` whether they are all finite."""
+    poses = held_tag_poses(meas, camera_correction)
+    return Solution(poses, converged=jnp.all(jnp.isfinite(poses)), estimator="vision")
+
+
+def held_tag_poses(meas: Measurements, camera_correction=None) -> jax.Array:
     """Pose estimate (T, 3): the most recent valid tag pose at every tick.
 
     Ticks before the first valid tag take the first valid one (documented degradation).

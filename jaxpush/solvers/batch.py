@@ -11,7 +11,7 @@ from jaxpush._tracing import is_concrete
 from jaxpush.measurements import Measurements
 from jaxpush.params import Params
 from jaxpush.solvers.arguments import as_pose, check_log_arguments
-from jaxpush.solvers.baseline import vision_baseline
+from jaxpush.solvers.baseline import held_tag_poses
 from jaxpush.solvers import blocktri
 from jaxpush.solvers.ekf import _ekf
 from jaxpush.solvers.implicit import solve_implicit
@@ -32,7 +32,7 @@ def initial_trajectory(meas: Measurements, shape, params: Params, init=None):
     that first tag pose."""
     T = meas.vision_pose.shape[-2]
     if init is None:
-        pose0 = vision_baseline(meas, params.camera_correction)[0]
+        pose0 = held_tag_poses(meas, params.camera_correction)[0]
         return _ekf(meas, shape, params, pose0)[0], pose0
     init = jnp.asarray(init, jnp.float64)
     if init.shape == (3,):

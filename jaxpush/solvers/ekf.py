@@ -19,7 +19,8 @@ from jaxpush.measurements import Measurements
 from jaxpush.noise import huber_sqrt_weight
 from jaxpush.params import Params
 from jaxpush.solvers.arguments import as_pose, check_log_arguments
-from jaxpush.solvers.baseline import vision_baseline
+from jaxpush.solvers.baseline import held_tag_poses
+from jaxpush.solvers.solution import Solution
 from jaxpush.solvers.pushing_graph import GraphConstants, prepare, whitened_rows
 
 
@@ -68,17 +69,22 @@ def _ekf(meas, shape, params, pose0):
     return jax.lax.scan(lambda c, t: _ekf_tick(c, t, const, Q), (pose0, cov0, jnp.asarray(0.0)), meas)[1]
 
 
-def ekf(meas: Measurements, shape, params: Params, *, pose0=None) -> jax.Array:
-    """EKF estimates (T, 3). ``pose0`` (3,) defaults to the first valid tag pose.
+def ekf(meas: Measurements, shape, params: Params, *, pose0=None, covariance: bool = False) -> Solution:
+    """EKF estimates as a :class:`jaxpush.Solution` (``estimator="ekf"``): ``poses`` (T, 3),
+    with ``covariance`` each tick's posterior ``covariances`` (T, 3, 3) (as
+    :func:`ekf_with_covariance`), ``converged`` whether every pose is finite. ``pose0`` (3,)
+    defaults to the first valid tag pose.
 
     Sensor faults (tag poses or finger data not finite, forces beyond ``params.max_force``)
     are masked, as in :func:`jaxpush.smooth`, whose result counts them."""
-    return ekf_with_covariance(meas, shape, params, pose0=pose0)[0]
+    poses, covariances = ekf_with_covariance(meas, shape, params, pose0=pose0)
+    return Solution(poses, covariances if covariance else None, converged=jnp.all(jnp.isfinite(poses)),
+                    estimator="ekf")
 
 
 def ekf_with_covariance(meas: Measurements, shape, params: Params, *, pose0=None) -> tuple[jax.Array, jax.Array]:
-    """:func:`ekf` (T, 3), also returning each tick's posterior covariance (T, 3, 3) (after
+    """The EKF's poses (T, 3) and each tick's posterior covariance (T, 3, 3) (after
     the update, before the prediction; m², m·rad, rad²), linearised at the estimate."""
     check_log_arguments("ekf", meas, params)
-    pose0 = vision_baseline(meas, params.camera_correction)[0] if pose0 is None else as_pose(pose0, "pose0", "ekf")
+    pose0 = held_tag_poses(meas, params.camera_correction)[0] if pose0 is None else as_pose(pose0, "pose0", "ekf")
     return _ekf(meas, shape, params, pose0)

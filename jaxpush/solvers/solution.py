@@ -60,6 +60,10 @@ class Solution(eqx.Module):
     def __array__(self, dtype=None, copy=None):
         return np.asarray(self.poses, dtype=dtype)
 
+    def __getitem__(self, index):
+        raise TypeError(f"a jaxpush.Solution ({self.estimator}) is not an array: its poses are solution.poses "
+                        "(T, 3), and np.asarray(solution) gives them too")
+
 
 def _counted(codes: np.ndarray, names) -> str:
     """``names[code]`` for one code, or ``"name: count, ..."`` over many (a single name alone

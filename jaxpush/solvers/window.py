@@ -24,13 +24,14 @@ from jaxpush.geometry import compose, pose_difference
 from jaxpush.measurements import Measurements
 from jaxpush.params import Params
 from jaxpush.solvers import blocktri
-from jaxpush.solvers.baseline import vision_baseline
+from jaxpush.solvers.baseline import held_tag_poses
 from jaxpush.solvers.arguments import as_pose, check_log_arguments
 from jaxpush.solvers.chain import ChainTerms, PoseChain
 from jaxpush.solvers.health import DIVERGED, NON_FINITE, OK, RELOCALISED, RESET, WAITING, Health, Recovery
 from jaxpush.solvers.implicit import solve_implicit
 from jaxpush.solvers.lm import FixedIterations
 from jaxpush.solvers.pushing_graph import GraphConstants, build_chain, prepare
+from jaxpush.solvers.solution import Solution
 
 INITIAL_DAMPING = 1e-4  # also the largest λ carried to the next tick
 
@@ -422,10 +423,12 @@ def insert_tag(params: Params, shape, state: WindowState, age, pose):
     ticks = eqx.tree_at(lambda m: (m.vision_pose, m.vision_valid), ticks,
                         (ticks.vision_pose.at[j].set(jnp.where(placed, corrected, ticks.vision_pose[j])),
                          ticks.vision_valid.at[j].set(ticks.vision_valid[j] | placed)))
-    count = state.count
-    chain = _chain(state.poses, ticks, state.filled, N - jnp.minimum(count, N), state.prior_mean,
-                   state.prior_sqrt_info, params, shape)
-    H, g, cost = chain.unary_terms(state.poses[j], _index(chain.unary_data, j))
+    # only slot j changes: its unary terms are rebuilt from a chain of that one slot (the
+    # pose prior included when j is the slot that carries it)
+    prior_slot = N - jnp.minimum(state.count, N)
+    slot = _chain(state.poses[j][None], jax.tree.map(lambda a: a[j][None], ticks),
+                  state.filled[j][None], prior_slot - j, state.prior_mean, state.prior_sqrt_info, params, shape)
+    H, g, cost = slot.unary_terms(state.poses[j], _index(slot.unary_data, 0))
     old = state.terms
     terms = eqx.tree_at(lambda t: (t.H, t.g, t.cost), old,
                         (old.H.at[j].set(jnp.where(placed, H, old.H[j])), old.g.at[j].set(jnp.where(placed, g, old.g[j])),
@@ -468,15 +471,17 @@ def unpack_leaves(buffer, structure, shapes):
     return jax.tree_util.tree_unflatten(structure, leaves)
 
 
-@partial(jax.jit, static_argnames=("structure", "shapes", "iterations", "recovery"))
+@partial(jax.jit, static_argnames=("structure", "shapes", "iterations", "recovery", "covariance"))
 def window_step_from_leaves(buffer, structure, shapes, state: WindowState, tick: Measurements, iterations: int,
-                            recovery: Recovery = Recovery()):
+                            recovery: Recovery = Recovery(), covariance: bool = False):
     """:func:`window_step` with ``(params, shape)`` given as one buffer of their leaves
     (:func:`pack_leaves`), what :meth:`WindowEstimator.step` calls: one array crossing the
     jit boundary instead of sixteen, and no flattening of the nested parameter modules, on
-    every tick."""
+    every tick. With ``covariance``, also the newest pose's marginal covariance (3, 3) after
+    the step, from the same program (no second call that assembles the terms again)."""
     params, shape = unpack_leaves(buffer, structure, shapes)
-    return window_step(params, shape, state, tick, iterations, recovery)
+    state, pose = window_step(params, shape, state, tick, iterations, recovery)
+    return (state, pose, _newest_covariance(state)) if covariance else (state, pose)
 
 
 def _shifted_terms(chain: PoseChain, poses, previous: ChainTerms, first_robust, newest_robust, newest_link):
@@ -503,7 +508,8 @@ class WindowEstimator:
 
     ``est = WindowEstimator(shape, params, size=200, iterations=2)``;
     ``state = est.init(pose0)``; ``state, pose = est.step(state, meas[t])`` once per tick;
-    ``est.run(meas)`` scans the same step over a log and returns (T, 3). The number of
+    ``est.run(meas)`` scans the same step over a log and returns a :class:`jaxpush.Solution`
+    (``.poses`` (T, 3), ``.health``). The number of
     fingers comes from the first tick (or ``init(..., num_fingers=F)``). Differentiable
     w.r.t. ``params`` and measurements (implicit function theorem at each window solution)
     and ``vmap``-able.
@@ -603,30 +609,45 @@ class WindowEstimator:
     def step(self, state: WindowState, tick: Measurements):
         """Consume one tick; returns ``(state, newest pose (3,))``. Read ``state.health.fresh``
         before acting on the pose (False while waiting and after a rejected tick)."""
+        return self._step(state, tick, covariance=False)
+
+    def step_with_covariance(self, state: WindowState, tick: Measurements):
+        """:meth:`step`, also returning the newest pose's marginal covariance (3, 3) after it
+        (:attr:`WindowState.newest_covariance`), computed in the same compiled call: what a
+        live loop publishes every tick. Returns ``(state, pose (3,), covariance (3, 3))``."""
+        return self._step(state, tick, covariance=True)
+
+    def _step(self, state, tick, covariance: bool):
         self._check_step(state, tick)
         if state.num_fingers != tick.finger_pos.shape[0]:
             state = self._with_fingers(state, tick.finger_pos.shape[0])
         buffer, structure, shapes = self._packed
-        return window_step_from_leaves(buffer, structure, shapes, state, tick, self.iterations, self.recovery)
+        return window_step_from_leaves(buffer, structure, shapes, state, tick, self.iterations, self.recovery,
+                                       covariance)
 
-    def run(self, meas: Measurements, pose0=None) -> jax.Array:
-        """Estimates (T, 3), one per tick of ``meas``, starting from ``pose0`` (3,) (None: the
-        log's first valid tag pose)."""
-        return self.run_with_health(meas, pose0)[0]
+    def run(self, meas: Measurements, pose0=None, *, covariance: bool = False) -> Solution:
+        """The window over a log, as a :class:`jaxpush.Solution` (``estimator="window"``):
+        ``poses`` (T, 3), one per tick of ``meas``, starting from ``pose0`` (3,) (None: the
+        log's first valid tag pose); ``health``, the record after every tick (fields (T,));
+        with ``covariance``, ``covariances`` (T, 3, 3), the marginal of each tick's newest
+        pose (:attr:`WindowState.newest_covariance`; one more block-tridiagonal solve per
+        tick); ``converged``, whether every pose is finite."""
+        poses, health, *covariances = self._run(meas, pose0, covariance=covariance)
+        return Solution(poses, covariances[0] if covariance else None, health,
+                        converged=jnp.all(jnp.isfinite(poses)), estimator="window")
 
     def run_with_health(self, meas: Measurements, pose0=None) -> tuple[jax.Array, Health]:
-        """:meth:`run`, also returning the health record after every tick (fields (T,))."""
+        """``(poses (T, 3), health)``: :meth:`run`'s poses and health record as a pair."""
         return self._run(meas, pose0, covariance=False)
 
     def run_with_covariance(self, meas: Measurements, pose0=None) -> tuple[jax.Array, Health, jax.Array]:
-        """:meth:`run_with_health`, also returning the marginal covariance (T, 3, 3) of each
-        tick's newest pose (:attr:`WindowState.newest_covariance`; one more block-tridiagonal
-        solve per tick)."""
+        """``(poses (T, 3), health, covariances (T, 3, 3))``: :meth:`run` with
+        ``covariance=True`` as a triple."""
         return self._run(meas, pose0, covariance=True)
 
     def _run(self, meas, pose0, covariance):
         check_log_arguments("WindowEstimator.run", meas, self.params)
-        pose0 = vision_baseline(meas, self.params.camera_correction)[0] if pose0 is None else as_pose(pose0, "pose0", "WindowEstimator.run")
+        pose0 = held_tag_poses(meas, self.params.camera_correction)[0] if pose0 is None else as_pose(pose0, "pose0", "WindowEstimator.run")
         return _run(self.params, self.shape, self.init(pose0, num_fingers=meas.num_fingers), meas, self.iterations,
                     self.recovery, covariance)
 
