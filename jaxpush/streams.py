@@ -15,7 +15,8 @@ object's shape, the finger radius). Times are seconds on the recording's clock, 
 float64 keeps sub-microsecond resolution. Poses are (x m, y m, θ rad), forces N, positions m.
 
 **Assembly** (:func:`assemble` for a whole recording, :class:`TickAssembler` message by
-message; both give the same ticks, ``tests/test_streams.py``). Ticks run every ``1 / rate_hz`` s from ``t_start``
+message, and :meth:`TickAssembler.tick_at` live, at the caller's tick times; all give the
+same ticks, ``tests/test_streams.py``). Ticks run every ``1 / rate_hz`` s from ``t_start``
 (default: the latest first sample of any finger or of the truth) to ``t_end`` (default: the
 earliest last sample of any of them); ``Run.t`` is zero at the first tick.
 
@@ -37,6 +38,7 @@ earliest last sample of any of them); ``Run.t`` is zero at the first tick.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
 from typing import Any
@@ -49,8 +51,8 @@ from jaxpush.resample import interpolate_poses, zero_order_hold_index
 from jaxpush.run import Run
 from jaxpush.shapes import Shape
 
-__all__ = ["FingerSamples", "TagSamples", "PoseSamples", "Streams", "Tick", "TickAssembler", "TickSettings", "assemble",
-           "tag_ticks", "tags_on_ticks"]
+__all__ = ["FingerSamples", "TagSamples", "PoseSamples", "Streams", "LiveTick", "Tick", "TickAssembler", "TickSettings",
+           "assemble", "tag_ticks", "tags_on_ticks"]
 
 HOLD_TOLERANCE_S = 1e-9  # a sample this much after a tick counts as at it (float tick grids)
 TAG_PLACEMENTS = ("capture", "arrival")
@@ -371,6 +373,21 @@ class Tick:
     truth: np.ndarray | None
 
 
+@dataclasses.dataclass(frozen=True)
+class LiveTick:
+    """A tick built at the caller's time (:meth:`TickAssembler.tick_at`): ``measurements``
+    (one tick of :class:`jaxpush.Measurements`: the held finger positions and forces, the tag
+    frame captured on this tick if one came in time), ``late``, the frames captured on an
+    earlier tick still in the window as ``(ticks back from the newest earlier tick (0 =
+    the previous tick), pose (3,))`` in arrival order, and ``counts`` of this tick's frames:
+    ``tag_frames_on_time``, ``tag_frames_superseded`` (replaced on their tick by a later
+    capture) and ``tag_frames_too_old`` (captured before the window's oldest tick)."""
+
+    measurements: Measurements
+    late: list
+    counts: dict
+
+
 class _Held:
     """One finger field's samples, oldest first, pruned to what the next ticks can still hold."""
 
@@ -402,17 +419,24 @@ class TickAssembler:
     truth, with ``truth=True``, a sample at or after it) and no tag frame can still arrive
     for it: with ``tags="capture"``, once a message has arrived more than half a tick plus
     ``max_tag_delay_s`` after it; with ``"arrival"``, once one has arrived after it. So
-    capture placement delays the ticks by ``max_tag_delay_s`` (the live loop of a later
-    issue re-optimises past slots instead). Messages of each stream must come in time
-    order (tags by arrival); times are seconds on the recording's clock.
+    capture placement delays the ticks by ``max_tag_delay_s``. Messages of each stream must
+    come in time order (tags by arrival); times are seconds on the recording's clock.
+
+    **Live** (:meth:`tick_at`, what :class:`jaxpush.live.LiveEstimator` runs on): ticks at the
+    caller's times instead of a fixed grid, each built at once from what has come so far,
+    with the same zero-order hold; a frame captured on an earlier tick among the last
+    ``window`` is handed back as late (the window smoother puts it in that tick's slot)
+    rather than waited for.
     """
 
     def __init__(self, num_fingers: int, settings: TickSettings = TickSettings(), *, truth: bool = False,
-                 t_start: float | None = None):
+                 t_start: float | None = None, window: int = 1):
         num_fingers = integer_at_least(num_fingers, 1, "TickAssembler: num_fingers")
         if not isinstance(settings, TickSettings):
             raise TypeError(f"TickAssembler: settings must be a TickSettings; got {type(settings).__name__}")
+        window = integer_at_least(window, 1, "TickAssembler: window")
         self.num_fingers, self.settings, self._t_start = num_fingers, settings, t_start
+        self._live_times = collections.deque(maxlen=window)  # tick_at's ticks in the window, oldest first
         self._fields = {(i, f): _Held() for i in range(num_fingers) for f in ("position", "force")}
         self._truth = _Held() if truth else None
         self._truth_raw = None  # the last raw yaw and the running unwrap correction
@@ -571,6 +595,67 @@ class TickAssembler:
             self.counts["tag_frames_placed"] += 1
         tick = Measurements(np.zeros(3) if placed is None else placed[1], placed is not None, pos, force, contact)
         return Tick(k / s.rate_hz, tick, truth)
+
+    def tick_at(self, now: float) -> LiveTick | None:
+        """Live: the tick at ``now`` (s, after the previous one), or None while some finger
+        field has no sample at or before it. Finger values are held as in :meth:`ready`; each
+        buffered frame captured by half a period after ``now`` goes on the tick nearest its
+        capture time among the last ``window`` ticks and this one (with ``tags="arrival"``,
+        on this tick): this tick's is in the measurements (the latest captured wins), an
+        earlier tick's is returned in ``late``, one before them all is counted too old;
+        frames captured later wait for their tick."""
+        held = [(self._fields[i, "position"].at(now), self._fields[i, "force"].at(now))
+                for i in range(self.num_fingers)]
+        if any(position is None or force is None for position, force in held):
+            return None
+        if self._live_times and not now > self._live_times[-1]:
+            raise ValueError(f"TickAssembler.tick_at: tick time {now!r} is not after the last one "
+                             f"({self._live_times[-1]!r})")
+        counts = {"tag_frames_on_time": 0, "tag_frames_superseded": 0, "tag_frames_too_old": 0}
+        pose, valid, late, pending = np.zeros(3), False, [], []
+        half = 0.5 / self.settings.rate_hz
+        for frame in self._frames:
+            t_capture, _, frame_pose = frame
+            if t_capture > now + half:  # captured after this tick: a later one's
+                pending.append(frame)
+                continue
+            age = self._ticks_back(t_capture, now)
+            if self.settings.tags == "arrival" or age == 0:
+                counts["tag_frames_superseded"] += valid
+                pose, valid = frame_pose, True
+                counts["tag_frames_on_time"] += 1
+            elif age is None:
+                counts["tag_frames_too_old"] += 1
+            else:
+                late.append((age - 1, frame_pose))
+        self._frames = pending
+        self._live_times.append(now)
+        tick = Measurements.checked_tick(pose, valid, np.stack([p for p, _ in held]), np.stack([f for _, f in held]))
+        return LiveTick(tick, late, counts)
+
+    def _ticks_back(self, t_capture: float, now: float) -> int | None:
+        """How many ticks before the one at ``now`` ``t_capture`` was captured: 0 for it, k for
+        the k-th newest of the window's earlier ticks, None if before the oldest of them."""
+        times = list(self._live_times) + [now]
+        nearest = int(np.argmin(np.abs(np.asarray(times) - t_capture)))
+        if nearest == 0 and len(times) > 1 and t_capture < times[0] - 0.5 * (times[1] - times[0]):
+            return None
+        return len(times) - 1 - nearest
+
+    @property
+    def last_tick_time(self) -> float | None:
+        """The time of :meth:`tick_at`'s newest tick (s), or None before the first."""
+        return self._live_times[-1] if self._live_times else None
+
+    @property
+    def frames_pending(self) -> int:
+        """Tag frames buffered, not yet on a tick."""
+        return len(self._frames)
+
+    @property
+    def samples_held(self) -> int:
+        """Finger field samples held for the ticks to come."""
+        return sum(len(held.t) for held in self._fields.values())
 
     def ready(self) -> list[Tick]:
         """The ticks that became final since the last call, in order."""

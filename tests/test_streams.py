@@ -156,6 +156,62 @@ def test_incremental_assembler_equals_the_whole_recording(placement, seed):
     assert len(waited) > 0.5 * len(ticks) and np.median(waited) <= wait + 0.01
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_live_ticks_equal_the_whole_recording_when_frames_come_on_time(seed):
+    """tick_at on the recording's own tick grid, each message pushed by its tick (tag frames
+    by their capture tick), gives the ticks of assemble: one zero-order hold, one placement."""
+    streams = _random_streams(seed, truth=False)
+    settings = TickSettings(tags="capture", max_tag_delay_s=math.inf)
+    whole = assemble(streams, settings)
+    grid = whole.settings["ticks"]["t0"] + np.asarray(whole.t)
+    half = 0.5 / settings.rate_hz
+    s, tags = streams.fingers, streams.tags
+    order = np.argsort(tags.t_capture, kind="stable")
+    frames = [j for j in order if tags.t_capture[j] >= grid[0] - half]  # earlier ones are outside the ticks
+    live = TickAssembler(streams.num_fingers, settings, window=len(grid))
+    i = f = 0
+    ticks = []
+    for now in grid:
+        while i < len(s) and s.t[i] <= now:
+            live.push_finger(s.t[i], int(s.finger[i]), s.position[i] if s.has_position[i] else None,
+                             s.force[i] if s.has_force[i] else None)
+            i += 1
+        while f < len(frames) and tags.t_capture[frames[f]] <= now + half:
+            j = frames[f]
+            live.push_tag(tags.t_capture[j], tags.t_capture[j], tags.pose[j])
+            f += 1
+        tick = live.tick_at(now)
+        assert tick is not None and tick.late == []
+        ticks.append(tick.measurements)
+    m = whole.measurements
+    for name in ("vision_pose", "vision_valid", "finger_pos", "finger_force"):
+        np.testing.assert_array_equal(np.stack([np.asarray(getattr(t, name)) for t in ticks]),
+                                      np.asarray(getattr(m, name)), err_msg=name)
+
+
+def test_live_ticks_hand_back_late_frames_with_their_tick_and_count_the_rest():
+    live = TickAssembler(1, TickSettings(tags="capture", max_tag_delay_s=math.inf), window=3)
+    assert live.tick_at(0.0) is None  # no finger sample yet
+    live.push_finger(0.0, 0, position=[0.0, 0.0], force=[1.0, 0.0])
+    for k in range(5):
+        tick = live.tick_at(0.01 * k)
+        assert not bool(tick.measurements.vision_valid) and tick.late == []
+    with pytest.raises(ValueError, match="not after the last one"):
+        live.tick_at(0.04)
+    live.push_tag(0.030, 0.05, [1.0, 2.0, 3.0])  # captured two ticks before this one (0.05)
+    live.push_tag(0.041, 0.05, [1.5, 2.0, 3.0])  # on the previous tick
+    live.push_tag(0.011, 0.05, [4.0, 5.0, 6.0])  # four ticks before: the window holds ticks 0.02-0.04 only
+    live.push_tag(0.0502, 0.0502, [7.0, 8.0, 9.0])  # this tick's
+    live.push_tag(0.0504, 0.0504, [7.5, 8.0, 9.0])  # this tick's too, captured later: it wins
+    live.push_tag(0.056, 0.056, [0.0, 0.0, 0.0])  # nearer the next tick: waits for it
+    tick = live.tick_at(0.05)
+    np.testing.assert_array_equal(tick.measurements.vision_pose, [7.5, 8.0, 9.0])
+    assert [(back, list(pose)) for back, pose in tick.late] == [(1, [1.0, 2.0, 3.0]), (0, [1.5, 2.0, 3.0])]
+    assert tick.counts == {"tag_frames_on_time": 2, "tag_frames_superseded": 1, "tag_frames_too_old": 1}
+    assert live.frames_pending == 1 and live.last_tick_time == 0.05
+    assert bool(live.tick_at(0.06).measurements.vision_valid)
+
+
 def test_mit_streams_reassemble_to_the_run(mit_file=None):
     files = jaxpush.io.mitpush_files(jaxpush.io.mitpush_dir("abs"), shapes=["hex"])
     run = jaxpush.io.read_mitpush(files[0], vision_seed=3)

@@ -3,7 +3,8 @@
 :class:`LiveEstimator` takes finger samples (:meth:`~LiveEstimator.push_finger`) and tag
 frames (:meth:`~LiveEstimator.push_tag`) from any thread, and turns them into one
 :class:`jaxpush.Measurements` tick per call of :meth:`~LiveEstimator.tick` (or per period
-of its own loop, :meth:`~LiveEstimator.start`): each finger's newest position and force at
+of its own loop, :meth:`~LiveEstimator.start`), built by the library's tick assembler
+(:meth:`jaxpush.streams.TickAssembler.tick_at`): each finger's newest position and force at
 or before the tick's time (zero-order hold), and the tag frames that arrived since the last
 tick. The window smoother (:class:`jaxpush.WindowEstimator`) steps on it, and the
 :class:`Estimate` (time, pose, its covariance, the health record) goes to a callback and a
@@ -29,7 +30,6 @@ what it has. Times are seconds on the caller's clock (``time.monotonic`` for the
 
 from __future__ import annotations
 
-import collections
 import dataclasses
 import math
 import queue
@@ -40,6 +40,7 @@ import jax
 import numpy as np
 
 from jaxpush.measurements import Measurements
+from jaxpush.streams import TickAssembler, TickSettings
 from jaxpush.solvers.window import WindowEstimator, WindowState, host_health, insert_tag
 
 PLACEMENTS = ("capture", "arrival")
@@ -99,19 +100,6 @@ class _Rows:
         return rows if dtype is None else rows.astype(dtype)
 
 
-class _Finger:
-    """One finger's recent samples (time, position (2,), force (2,)), oldest first."""
-
-    def __init__(self):
-        self.samples = collections.deque()
-
-    def at(self, t: float):
-        """The newest sample at or before ``t`` (older ones dropped), or None."""
-        while len(self.samples) > 1 and self.samples[1][0] <= t:
-            self.samples.popleft()
-        return self.samples[0] if self.samples and self.samples[0][0] <= t else None
-
-
 class LiveEstimator:
     """The window smoother fed sample by sample (module docstring).
 
@@ -155,9 +143,11 @@ class LiveEstimator:
         self._state = self.window.init(pose0, num_fingers=num_fingers)
         self._started = pose0 is not None  # the window has its first pose
         self._health = {}  # the window's health record after the last tick
-        self._fingers = [_Finger() for _ in range(num_fingers)]
-        self._frames = []  # arrived, not yet placed: (t_capture, pose (3,))
-        self._tick_times = collections.deque(maxlen=size)  # the window's ticks, oldest first
+        # the ticks: held finger values and tag frames on their capture tick (no frame is too
+        # late to place while its tick is in the window, so no arrival limit)
+        self._ticks = TickAssembler(num_fingers, TickSettings(self.rate_hz, tags, max_tag_delay_s=math.inf),
+                                    window=size)
+        self._last_finger_t = [None] * num_fingers  # each finger's newest kept sample time
         self._last_tag_capture = -math.inf
         self._lock = threading.Lock()
         self._thread = None
@@ -214,15 +204,14 @@ class LiveEstimator:
         t, why = self._time(t)
         if why:
             return why
-        held = self._fingers[finger].samples
-        if held and t <= held[-1][0]:
+        last = self._last_finger_t[finger]
+        if last is not None and t <= last:
             return "out_of_order"
-        last = held[-1] if held else (None, None, None)
-        position = values[0] if values[0] is not None else last[1]
-        force = values[1] if values[1] is not None else last[2]
-        if position is None or force is None:  # the first sample must carry both
+        if last is None and (values[0] is None or values[1] is None):  # the first sample must carry both
             return "bad_values"
-        held.append((t, position, force))
+        self._last_finger_t[finger] = t
+        if values[0] is not None or values[1] is not None:  # (a sample of neither keeps both held)
+            self._ticks.push_finger(t, int(finger), position=values[0], force=values[1])
         return None
 
     def _tag(self, t_capture, pose) -> str | None:
@@ -235,7 +224,7 @@ class LiveEstimator:
         if t <= self._last_tag_capture:
             return "out_of_order"
         self._last_tag_capture = t
-        self._frames.append((t, pose))
+        self._ticks.push_tag(t, t, pose)
         return None
 
     def _time(self, t):
@@ -247,7 +236,8 @@ class LiveEstimator:
             t = math.nan
         if not math.isfinite(t):
             return None, "bad_timestamps"
-        if self._tick_times and t > self._tick_times[-1] + MAX_AHEAD_S:
+        last = self._ticks.last_tick_time
+        if last is not None and t > last + MAX_AHEAD_S:
             return None, "too_far_ahead"
         return t, None
 
@@ -260,43 +250,25 @@ class LiveEstimator:
         with self._lock:
             if self.journal is not None:
                 self.journal.tick(now)
-            held = [f.at(now) for f in self._fingers]
-            if any(h is None for h in held):
-                return None
-            if self._tick_times and not now > self._tick_times[-1]:
+            last = self._ticks.last_tick_time
+            if last is not None and not now > last:
                 self.counts["bad_timestamps"] += 1
                 return None
-            vision_pose, vision_valid = np.zeros(3), False
-            period = 1.0 / self.rate_hz
-            pending, late = [], []
-            for t_capture, pose in self._frames:
-                if t_capture > now + 0.5 * period:  # captured after this tick: the next one's
-                    pending.append((t_capture, pose))
-                    continue
-                age = self._age(t_capture, now)
-                if self.placement == "arrival" or age == 0:
-                    if vision_valid:
-                        self.counts["tag_frames_superseded"] += 1
-                    vision_pose, vision_valid = pose, True
-                    self.counts["tag_frames_on_time"] += 1
-                elif age is None:
-                    self.counts["tag_frames_too_old"] += 1
-                else:
-                    late.append((age - 1, pose))  # slots counted back from the newest in the window
-            self._frames = pending
-            state = self._state
-            if late and not vision_valid and not self._started:
+            built = self._ticks.tick_at(now)
+            if built is None:  # some finger has not reported yet
+                return None
+            for name, n in built.counts.items():
+                self.counts[name] += n
+            tick, late, state = built.measurements, built.late, self._state
+            if late and not bool(tick.vision_valid) and not self._started:
                 # a window waiting for its first pose starts from the newest late frame, on this tick
-                vision_pose, vision_valid = late.pop()[1], True
+                tick = Measurements.checked_tick(late.pop()[1], True, tick.finger_pos, tick.finger_force)
                 self.counts["tag_frames_started"] += 1
             for age, pose in late:
                 state, placed = insert_tag(self.window.params, self.window.shape, state, age, pose)
                 self.counts["tag_frames_late_placed" if bool(placed) else "tag_frames_too_old"] += 1
-            tick = Measurements.checked_tick(vision_pose, vision_valid, np.stack([h[1] for h in held]),
-                                             np.stack([h[2] for h in held]))
             state, pose, covariance = self.window.step_with_covariance(state, tick)
             self._state = state
-            self._tick_times.append(now)
             self.counts["ticks"] += 1
             health = host_health(state)
             self._started = health.pop("started")
@@ -304,15 +276,6 @@ class LiveEstimator:
             estimate = Estimate(float(now), np.asarray(pose), np.asarray(covariance), {**health, **self.counts}, tick)
         self._publish(estimate)
         return estimate
-
-    def _age(self, t_capture: float, now: float):
-        """How many ticks before the current one (at ``now``) ``t_capture`` was captured: 0
-        for this tick, k for the k-th newest tick already in the window, None if older."""
-        times = list(self._tick_times) + [now]
-        nearest = int(np.argmin(np.abs(np.asarray(times) - t_capture)))
-        if nearest == 0 and len(times) > 1 and t_capture < times[0] - 0.5 * (times[1] - times[0]):
-            return None  # before the window's oldest tick
-        return len(times) - 1 - nearest
 
     def _publish(self, estimate: Estimate):
         if self.callback is not None:
@@ -401,8 +364,8 @@ class LiveEstimator:
         everything that queues: ``frames_pending`` (tag frames waiting for their tick),
         ``finger_samples_held`` and ``timing_rows`` (per-tick timings kept)."""
         with self._lock:
-            return {"ticks": self.counts["ticks"], "frames_pending": len(self._frames),
-                    "finger_samples_held": sum(len(f.samples) for f in self._fingers), "timing_rows": len(self.timing)}
+            return {"ticks": self.counts["ticks"], "frames_pending": self._ticks.frames_pending,
+                    "finger_samples_held": self._ticks.samples_held, "timing_rows": len(self.timing)}
 
     @property
     def running(self) -> bool:
