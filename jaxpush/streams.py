@@ -642,6 +642,15 @@ class TickAssembler:
             return None
         return len(times) - 1 - nearest
 
+    def shift_times(self, delta: float) -> None:
+        """Add ``delta`` (s) to every time held (samples, buffered frames, the live ticks): the
+        same moments on a clock ``delta`` ahead, for a sender whose clock jumped."""
+        for held in self._fields.values():
+            held.t = [t + delta for t in held.t]
+        self._frames = [(t_capture + delta, t_arrival + delta, pose) for t_capture, t_arrival, pose in self._frames]
+        self._live_times = collections.deque((t + delta for t in self._live_times), maxlen=self._live_times.maxlen)
+        self._clock += delta
+
     @property
     def last_tick_time(self) -> float | None:
         """The time of :meth:`tick_at`'s newest tick (s), or None before the first."""

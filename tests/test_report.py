@@ -127,8 +127,7 @@ def test_the_committed_page_is_the_generated_one():
 
 def test_the_readme_headline_table_is_the_generated_one():
     table = report.readme_table((ROOT / report.README).read_text())
-    if table is None:
-        pytest.skip("README.md has no headline markers yet")
+    assert table is not None, "README.md has no headline table between the markers"
     assert table == report.headline_table(FILES)
 
 

@@ -11,6 +11,7 @@ LIVE = "live"  # the live estimator's name
 LIVE_ESTIMATE = ESTIMATE_PREFIX + LIVE  # the live estimator's published estimates
 LIVE_TICK = "/live/tick"  # a recording's ticks (when the live loop stepped)
 LIVE_COUNTED = "/live/counted"  # a recording's counted (dropped) messages
+LIVE_CLOCK_JUMP = "/live/clock_jump"  # a recording's sender-clock jumps (the shift applied)
 
 FOXGLOVE = "/foxglove"  # display topics for the Foxglove app live under this prefix
 CAMERA = "/camera"  # camera frames: CAMERA + "/image" and CAMERA + "/calibration"

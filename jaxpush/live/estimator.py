@@ -49,7 +49,7 @@ MAX_AHEAD_S = 1.0  # a sample stamped further than this after the latest tick is
 DEADLINE_S = 0.010  # a tick finished later than this after it was due missed its deadline
 COUNTERS = ("ticks", "finger_samples", "tag_frames", "truth_samples", "tag_frames_on_time", "tag_frames_late_placed", "tag_frames_started",
             "tag_frames_too_old", "tag_frames_superseded", "bad_finger_index", "bad_values", "bad_timestamps",
-            "out_of_order", "too_far_ahead", "estimates_dropped", "ticks_skipped", "deadlines_missed")
+            "out_of_order", "too_far_ahead", "estimates_dropped", "ticks_skipped", "deadlines_missed", "clock_jumps")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -113,11 +113,12 @@ class LiveEstimator:
         callback: called with every :class:`Estimate` (from the ticking thread).
         queue_size: the :attr:`estimates` queue's bound; when full, the oldest is dropped
             (counted in ``estimates_dropped``); 0: no queue (:attr:`estimates` is None).
-        clock: the loop's clock (s).
+        clock: the loop's clock (s); it may return None while the time is not known yet (a
+            server before the sender's first message), and the loop does not tick then.
         journal: None, or an object whose ``finger``, ``tag`` and ``truth`` methods are called
             with each push's arguments and ``dropped`` (None: kept, else the counter it went
-            to), ``counted`` with :meth:`count`'s and ``tick`` with each tick's time, in the
-            order they are handled (under the estimator's lock): what
+            to), ``counted`` with :meth:`count`'s, ``shifted`` with :meth:`shift_clock`'s and
+            ``tick`` with each tick's time, in the order they are handled (under the estimator's lock): what
             :class:`jaxpush.live.recording.Recorder` writes, so that a session can be re-run.
         extra_counters: names of counters the caller increments with :meth:`count` (e.g.
             refused wire messages); they are in every estimate's ``health``.
@@ -184,6 +185,25 @@ class LiveEstimator:
                 self.journal.counted(counter, data, n)
             self.counts[counter] += n
 
+    def shift_clock(self, delta: float, move_clock=None) -> None:
+        """The caller's clock jumped by ``delta`` (s; later ticks and samples are stamped
+        ``delta`` later than before for the same moment): every time held moves with it, so
+        the window goes on without a gap or a freeze. Counted in ``clock_jumps``.
+        ``move_clock``, if given, is called under the same lock, so that the loop's clock
+        (:attr:`clock`) moves with the times: no tick sees one without the other."""
+        delta = float(delta)
+        if not math.isfinite(delta):
+            raise ValueError(f"LiveEstimator.shift_clock: delta must be finite; got {delta!r}")
+        with self._lock:
+            if self.journal is not None:
+                self.journal.shifted(delta)
+            self._ticks.shift_times(delta)
+            self._last_finger_t = [None if t is None else t + delta for t in self._last_finger_t]
+            self._last_tag_capture += delta
+            self.counts["clock_jumps"] += 1
+            if move_clock is not None:
+                move_clock()
+
     def _handled(self, kind, why, kept_counter, *args) -> bool:
         """Count a push (kept, or dropped for ``why``) and tell the journal."""
         if self.journal is not None:
@@ -248,33 +268,39 @@ class LiveEstimator:
         frames, step the window; returns the :class:`Estimate` (also given to the callback
         and the queue), or None before every finger has reported."""
         with self._lock:
-            if self.journal is not None:
-                self.journal.tick(now)
-            last = self._ticks.last_tick_time
-            if last is not None and not now > last:
-                self.counts["bad_timestamps"] += 1
-                return None
-            built = self._ticks.tick_at(now)
-            if built is None:  # some finger has not reported yet
-                return None
-            for name, n in built.counts.items():
-                self.counts[name] += n
-            tick, late, state = built.measurements, built.late, self._state
-            if late and not bool(tick.vision_valid) and not self._started:
-                # a window waiting for its first pose starts from the newest late frame, on this tick
-                tick = Measurements.checked_tick(late.pop()[1], True, tick.finger_pos, tick.finger_force)
-                self.counts["tag_frames_started"] += 1
-            for age, pose in late:
-                state, placed = insert_tag(self.window.params, self.window.shape, state, age, pose)
-                self.counts["tag_frames_late_placed" if bool(placed) else "tag_frames_too_old"] += 1
-            state, pose, covariance = self.window.step_with_covariance(state, tick)
-            self._state = state
-            self.counts["ticks"] += 1
-            health = host_health(state)
-            self._started = health.pop("started")
-            self._health = health
-            estimate = Estimate(float(now), np.asarray(pose), np.asarray(covariance), {**health, **self.counts}, tick)
-        self._publish(estimate)
+            estimate = self._tick(now)
+        if estimate is not None:
+            self._publish(estimate)
+        return estimate
+
+    def _tick(self, now: float) -> Estimate | None:
+        """:meth:`tick`'s work, under the lock; the estimate is published by the caller."""
+        if self.journal is not None:
+            self.journal.tick(now)
+        last = self._ticks.last_tick_time
+        if last is not None and not now > last:
+            self.counts["bad_timestamps"] += 1
+            return None
+        built = self._ticks.tick_at(now)
+        if built is None:  # some finger has not reported yet
+            return None
+        for name, n in built.counts.items():
+            self.counts[name] += n
+        tick, late, state = built.measurements, built.late, self._state
+        if late and not bool(tick.vision_valid) and not self._started:
+            # a window waiting for its first pose starts from the newest late frame, on this tick
+            tick = Measurements.checked_tick(late.pop()[1], True, tick.finger_pos, tick.finger_force)
+            self.counts["tag_frames_started"] += 1
+        for age, pose in late:
+            state, placed = insert_tag(self.window.params, self.window.shape, state, age, pose)
+            self.counts["tag_frames_late_placed" if bool(placed) else "tag_frames_too_old"] += 1
+        state, pose, covariance = self.window.step_with_covariance(state, tick)
+        self._state = state
+        self.counts["ticks"] += 1
+        health = host_health(state)
+        self._started = health.pop("started")
+        self._health = health
+        estimate = Estimate(float(now), np.asarray(pose), np.asarray(covariance), {**health, **self.counts}, tick)
         return estimate
 
     def _publish(self, estimate: Estimate):
@@ -319,7 +345,11 @@ class LiveEstimator:
                 break
             arrival = self._latest_arrival if self._latest_arrival != last_arrival else math.nan
             last_arrival = self._latest_arrival
-            self.tick(self.clock())
+            with self._lock:  # the clock read and the tick together: a clock shift comes before or after both
+                now = self.clock()
+                estimate = None if now is None else self._tick(now)
+            if estimate is not None:
+                self._publish(estimate)
             finished = time.monotonic()
             if finished > due + DEADLINE_S:
                 self.count("deadlines_missed")

@@ -37,6 +37,7 @@ from jaxpush.params import Params
 
 FINGERS, TAG, TRUTH = topics.FINGERS, topics.TAG, topics.TRUTH
 TICK, ESTIMATE, COUNTED = topics.LIVE_TICK, topics.LIVE_ESTIMATE, topics.LIVE_COUNTED
+CLOCK_JUMP = topics.LIVE_CLOCK_JUMP
 _EXTRA_SCHEMAS = {
     "jaxpush.LiveTick": S.object_schema("jaxpush.LiveTick", "A tick of the live estimator at timestamp",
                                   timestamp=S.TIME, t={"type": "number"}),
@@ -44,9 +45,13 @@ _EXTRA_SCHEMAS = {
         "jaxpush.CountedMessage", "A message refused before it reached the estimator: the counter it went to "
         "and its bytes", timestamp=S.TIME, counter={"type": "string"}, n={"type": "integer"},
         data={"type": "string", "contentEncoding": "base64"}),
+    "jaxpush.ClockJump": S.object_schema(
+        "jaxpush.ClockJump", "The sender's clock jumped: every time the estimator held moved by delta (s)",
+        timestamp=S.TIME, delta={"type": "number"}),
 }
 _CHANNELS = {FINGERS: "jaxpush.FingerSample", TAG: "jaxpush.PlanarPose", TRUTH: "jaxpush.PlanarPose",
-             TICK: "jaxpush.LiveTick", ESTIMATE: "jaxpush.PlanarEstimate", COUNTED: "jaxpush.CountedMessage"}
+             TICK: "jaxpush.LiveTick", ESTIMATE: "jaxpush.PlanarEstimate", COUNTED: "jaxpush.CountedMessage",
+             CLOCK_JUMP: "jaxpush.ClockJump"}
 
 
 def _ns(t) -> int:
@@ -145,6 +150,10 @@ class Recorder:
         self._add(COUNTED, {"timestamp": S.time(_ns(self.clock())), "counter": counter, "n": int(n),
                             "data": base64.b64encode(data or b"").decode()})
 
+    def shifted(self, delta: float):
+        """The sender's clock jumped: the estimator moved its times by ``delta`` (s)."""
+        self._add(CLOCK_JUMP, {"timestamp": S.time(_ns(self.clock())), "delta": float(delta)})
+
     def _dropped(self, counter, topic, *args):
         """A push the estimator dropped: written as counted, with what it was."""
         self.counted(counter, repr((topic, *args)).encode(), 1)
@@ -200,6 +209,8 @@ def rerun(path) -> tuple[list[Estimate], list[dict]]:
             estimator.push_truth(m["t"], _pose(m))
         elif topic == COUNTED:
             estimator.count(m["counter"], n=m["n"])
+        elif topic == CLOCK_JUMP:
+            estimator.shift_clock(m["delta"])
         elif topic == TICK:
             e = estimator.tick(m["t"])
             if e is not None:

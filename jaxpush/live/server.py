@@ -6,11 +6,15 @@ A :class:`Server` binds a PULL socket for sensor messages and a PUB socket for e
 messages into a :class:`jaxpush.live.LiveEstimator`; the estimator's own loop ticks at
 ``rate_hz`` and publishes each estimate (and hands it to the recorder and the live view).
 
-**Clocks.** Messages carry the sender's clock. The server maps it onto its own monotonic
-clock by the offset (arrival − timestamp): the median over the last :data:`SYNC_SAMPLES`
-finger messages the estimator kept (so one wild timestamp does not move it, and a refused
-message never does); the ticks' clock never runs backwards. Ticks and estimates are on the
-sender's clock. Estimates go to the PUB socket, the recorder and the view (no queue).
+**Clocks.** Messages carry the sender's clock, whatever its origin (0 at boot, UNIX time,
+hours ahead of or behind the server). The server maps it onto its own monotonic clock by the
+offset (arrival − timestamp): the median over the last :data:`SYNC_SAMPLES` finger messages
+the estimator kept (so one wild timestamp does not move it, and a refused message never
+does). Nothing ticks before the first finger message (the sender's clock is unknown until
+then); the ticks' clock never runs backwards. A sender clock that jumps (by more than
+:data:`JUMP_S`, forward or back) is seen in :data:`JUMP_CONFIRM` finger messages in a row
+and re-synchronised: the estimator's times move with it (``clock_jumps`` in the health
+record) and it goes on. Ticks and estimates are on the sender's clock. Estimates go to the PUB socket, the recorder and the view (no queue).
 
 **Bad messages never stop the loop.** Bytes that are not JSON, an unknown schema version or
 topic, malformed fields: refused and counted (``wire_*`` counters); NaN values, a finger
@@ -37,6 +41,8 @@ from jaxpush.live.estimator import LiveEstimator, warm_up
 from jaxpush.live.recording import Recorder
 
 SYNC_SAMPLES = 64  # finger messages whose delay sets the clock offset (their median)
+JUMP_S = 1.0  # a finger message this far off the clock map (s) may mean the sender's clock jumped
+JUMP_CONFIRM = 3  # consecutive such messages, agreeing with each other within JUMP_S, confirm a jump
 BATCH = 500  # messages handled per pass before the flood counter is flushed
 COUNTERS = (*wire.REASONS, "flood_dropped")
 
@@ -81,7 +87,9 @@ class Server:
         if not (max_messages_per_s > 0):
             raise ValueError(f"Server: max_messages_per_s must be > 0; got {max_messages_per_s!r}")
         self._offset = 0.0  # server monotonic − sender clock (s), 0 before the first finger message
+        self._synced = False  # a finger message has been kept: the offset is known
         self._delays = collections.deque(maxlen=SYNC_SAMPLES)
+        self._jump = []  # delays of the consecutive finger messages off the clock map
         self._last_clock = -float("inf")
         self.recorder = None if record is None else Recorder(
             record, shape=shape, params=params, finger_radius=finger_radius, num_fingers=num_fingers, size=size,
@@ -105,15 +113,47 @@ class Server:
         message."""
         return time.monotonic() - self._offset
 
-    def _tick_clock(self) -> float:
-        """:meth:`sender_clock` for the ticks: increasing even while the offset grows (then
-        ticks are 1 µs apart until the clock catches up, a tick or two)."""
+    def _tick_clock(self) -> float | None:
+        """:meth:`sender_clock` for the ticks, or None before the first finger message (the
+        sender's clock is not known: no tick, nothing published). Increasing even while the
+        offset grows (then ticks are 1 µs apart until the clock catches up, a tick or two)."""
+        if not self._synced:
+            return None
         self._last_clock = max(self.sender_clock(), self._last_clock + 1e-6)
         return self._last_clock
 
     def _resync(self, arrival: float, stamp: float):
         self._delays.append(arrival - stamp)
         self._offset = statistics.median(self._delays)
+        self._synced = True
+
+    def _watch_clock(self, arrival: float, stamp: float):
+        """A finger message's delay against the clock map: :data:`JUMP_CONFIRM` in a row more
+        than :data:`JUMP_S` off it, and agreeing with each other, are a jump of the sender's
+        clock (forward or back): the estimator's times and the map move by it together, and
+        the messages from then on are kept again."""
+        if not self._synced:
+            return
+        delay = arrival - stamp
+        if abs(delay - self._offset) <= JUMP_S:
+            self._jump.clear()
+            return
+        if self._jump and abs(delay - self._jump[-1]) > JUMP_S:
+            self._jump.clear()
+        self._jump.append(delay)
+        if len(self._jump) < JUMP_CONFIRM:
+            return
+        new = statistics.median(self._jump)
+        jump = self._offset - new  # how far the sender's clock moved forward
+
+        def move_clock():
+            self._delays.clear()
+            self._delays.extend(self._jump)
+            self._offset = new
+            self._last_clock += jump
+
+        self.estimator.shift_clock(jump, move_clock)
+        self._jump = []
 
     # -- life -----------------------------------------------------------------------------
 
@@ -218,6 +258,7 @@ class Server:
             self.estimator.count(error.reason, data)
             return
         if m.topic == wire.FINGERS:
+            self._watch_clock(arrival, m.t)
             if self.estimator.push_finger(m.t, m.finger, m.position, m.force):
                 self._resync(arrival, m.t)
         elif m.topic == wire.TAG:
