@@ -222,9 +222,26 @@ def test_a_frozen_force_sensor_is_found_as_in_the_mit_reader(tmp_path):
     assert run.settings["masked_ticks"]["touch_stream_masked"] == [0]
 
 
+def test_a_file_cut_short_gives_what_it_holds_whole_and_says_so(tmp_path, simulated):
+    """A writer killed mid-file leaves no summary and a record cut short: the reader scans the
+    records written whole (the first half of the chunks here), warns, and marks the run."""
+    full = M.read(simulated[2])
+    data = simulated[2].read_bytes()
+    path = tmp_path / "truncated.mcap"
+    path.write_bytes(data[: len(data) // 2])
+    with pytest.warns(M.IncompleteLogWarning, match="ends early"):
+        run = M.read(path)
+    assert 0 < len(run) < len(full) and run.settings["file_complete"] is False and full.settings["file_complete"]
+    n = len(run) // 2  # the ticks well inside what was kept
+    np.testing.assert_array_equal(np.asarray(run.measurements.finger_pos[:n]), np.asarray(full.measurements.finger_pos[:n]))
+    np.testing.assert_array_equal(run.truth[:n], full.truth[:n])
+    records = M.read_records(path)
+    assert not records.complete and len(records.messages) < len(M.read_records(simulated[2]).messages)
+
+
 def test_truncated_and_corrupt_files_are_named(tmp_path, simulated):
     data = simulated[2].read_bytes()
-    for name, body in (("truncated.mcap", data[: len(data) // 2]), ("garbage.mcap", b"\x89MCAP0\r\n" + bytes(1000)),
+    for name, body in (("cut-in-its-header.mcap", data[:40]), ("garbage.mcap", b"\x89MCAP0\r\n" + bytes(1000)),
                        ("empty.mcap", b"")):
         path = tmp_path / name
         path.write_bytes(body)

@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 from mcap.reader import make_reader
+from mcap.records import Channel, Header, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from jaxpush import shapes as _shapes
@@ -35,7 +37,8 @@ from jaxpush.measurements import Measurements
 from jaxpush.run import Run
 from jaxpush.streams import FingerSamples, PoseSamples, Streams, TagSamples, TickSettings, assemble
 
-__all__ = ["CameraFrames", "Estimates", "write", "read", "add_estimates", "FINGERS", "TAG", "TRUTH"]
+__all__ = ["CameraFrames", "Estimates", "IncompleteLogWarning", "Records", "write", "read", "read_records",
+           "add_estimates", "FINGERS", "TAG", "TRUTH"]
 
 FINGERS, TAG, TRUTH = topics.FINGERS, topics.TAG, topics.TRUTH
 DISPLAY_HZ = 20.0  # rate of the Foxglove scene, frames and poses
@@ -244,10 +247,11 @@ def write(path, run_or_streams, estimates: Estimates | list[Estimates] | None = 
     with open(path, "wb") as stream:
         writer = Writer(stream, compression=CompressionType.ZSTD)
         writer.start(profile="", library="jaxpush")
-        log.write(writer)
+        # the metadata first: a copy cut short (a disk filled, a process killed) still says what it is
         writer.add_metadata("jaxpush.recording", recording)
         writer.add_metadata("jaxpush.ticks", ticks)
         writer.add_metadata("jaxpush.masks", masks)
+        log.write(writer)
         writer.finish()
     return path
 
@@ -266,12 +270,12 @@ def add_estimates(source, path, run: Run, estimates: Estimates | list[Estimates]
     path = Path(path)
     if Path(source).resolve() == path.resolve():
         raise ValueError(f"add_estimates: the output {path} is the input; write to another file")
-    with open(source, "rb") as src, open(path, "wb") as stream:
-        reader = make_reader(src)
+    records = read_records(source)
+    with open(path, "wb") as stream:
         writer = Writer(stream, compression=CompressionType.ZSTD)
-        writer.start(profile=reader.get_header().profile, library="jaxpush")
+        writer.start(profile=records.profile, library="jaxpush")
         schemas, channels = {}, {}
-        for schema, channel, message in reader.iter_messages(log_time_order=False):
+        for schema, channel, message in records.messages:
             if channel.id not in channels:
                 if schema is not None and schema.id not in schemas:
                     schemas[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
@@ -281,13 +285,67 @@ def add_estimates(source, path, run: Run, estimates: Estimates | list[Estimates]
             writer.add_message(channels[channel.id], message.log_time, message.data, message.publish_time,
                                message.sequence)
         log.write(writer)
-        for record in reader.iter_metadata():
-            writer.add_metadata(record.name, dict(record.metadata))
+        for name, metadata in records.metadata.items():
+            writer.add_metadata(name, metadata)
         writer.finish()
     return path
 
 
 # -- reading -------------------------------------------------------------------------------
+
+class IncompleteLogWarning(UserWarning):
+    """A log that ends early (its writer stopped before finishing it): read up to its last complete record."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Records:
+    """An MCAP file's content: its header's ``profile``, ``metadata`` ({name: dict}),
+    ``messages`` ([(schema or None, channel, message)] in file order) and ``complete``: False
+    for a file that ends early (a writer killed before it finished: no summary, maybe a
+    record cut short), which is then read record by record up to the last whole one."""
+
+    profile: str
+    metadata: dict
+    messages: list
+    complete: bool
+
+
+def read_records(path) -> Records:
+    """The :class:`Records` of the MCAP file at ``path``. A file without its summary is
+    scanned from the start: every record written whole before the writer stopped is kept
+    (MCAP writes messages in chunks, each complete and self-contained once closed). Raises
+    the reader's error when not even that gives a message (not an MCAP file)."""
+    try:
+        with open(path, "rb") as stream:
+            reader = make_reader(stream)
+            profile = reader.get_header().profile
+            metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+            return Records(profile, metadata, list(reader.iter_messages(log_time_order=False)), True)
+    except (FileNotFoundError, IsADirectoryError, PermissionError):
+        raise
+    except Exception as error:  # no summary, a damaged chunk: scan what is there
+        first = error
+    profile, schemas, channels, metadata, messages = "", {}, {}, {}, []
+    with open(path, "rb") as stream:
+        try:
+            for record in StreamReader(stream).records:
+                if isinstance(record, Header):
+                    profile = record.profile
+                elif isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    channels[record.id] = record
+                elif isinstance(record, Metadata):
+                    metadata[record.name] = dict(record.metadata)
+                elif isinstance(record, Message) and record.channel_id in channels:
+                    channel = channels[record.channel_id]
+                    messages.append((schemas.get(channel.schema_id), channel, record))
+        except Exception:  # the record the writer did not finish: the end of what can be read
+            pass
+    if not messages:
+        raise first
+    return Records(profile, metadata, messages, False)
+
 
 class _Reader:
     """Decodes the data channels of one file, collecting faults with the file and channel named."""
@@ -295,45 +353,40 @@ class _Reader:
     def __init__(self, path: Path):
         self.path = path
         self.faults: list[Fault] = []
+        self.complete = True  # False once load() found the file ending early
 
     def error(self, what) -> ValueError:
         return ValueError(f"{self.path}: {what}")
 
     def load(self):
-        """``(metadata {name: dict}, {topic: (schema name, [(log_ns, message dict)])}, other topics)``."""
+        """``(metadata {name: dict}, {topic: (schema name, [(log_ns, message dict)])}, other topics)``;
+        ``self.complete`` False for a file that ends early (read up to its last whole record)."""
         try:
-            with open(self.path, "rb") as stream:
-                reader = make_reader(stream)
-                metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-                data, other = {}, {}
-                for schema, channel, message in reader.iter_messages(log_time_order=False):
-                    name = schema.name if schema is not None else ""
-                    if channel.topic not in _DATA_SCHEMAS:
-                        other[channel.topic] = other.get(channel.topic, 0) + 1
-                        continue
-                    if name not in _DATA_SCHEMAS[channel.topic]:
-                        raise self.error(f"channel {channel.topic!r} has schema {name!r}; expected one of "
-                                         f"{', '.join(_DATA_SCHEMAS[channel.topic])}")
-                    if channel.message_encoding != "json":
-                        raise self.error(f"channel {channel.topic!r} uses message encoding "
-                                         f"{channel.message_encoding!r}; this reader decodes 'json'")
-                    try:
-                        decoded = json.loads(message.data)
-                    except ValueError as error:
-                        raise self.error(f"channel {channel.topic!r}: message {message.sequence} at log time "
-                                         f"{message.log_time} ns is not valid JSON ({error})") from None
-                    data.setdefault(channel.topic, (name, []))[1].append((message.log_time, message.sequence,
-                                                                          decoded))
+            records = read_records(self.path)
         except (FileNotFoundError, IsADirectoryError, PermissionError):
             raise
-        except ValueError as error:
-            if str(error).startswith(str(self.path)):  # ours, already naming the file and channel
-                raise
-            raise self.error(f"not a readable MCAP file: truncated or corrupt ({type(error).__name__}: {error})") \
-                from None
         except Exception as error:  # McapError, EndOfFile, struct and decompression errors of a damaged file
             raise self.error(f"not a readable MCAP file: truncated or corrupt ({type(error).__name__}: {error})") \
                 from None
+        self.complete, metadata = records.complete, records.metadata
+        data, other = {}, {}
+        for schema, channel, message in records.messages:
+            name = schema.name if schema is not None else ""
+            if channel.topic not in _DATA_SCHEMAS:
+                other[channel.topic] = other.get(channel.topic, 0) + 1
+                continue
+            if name not in _DATA_SCHEMAS[channel.topic]:
+                raise self.error(f"channel {channel.topic!r} has schema {name!r}; expected one of "
+                                 f"{', '.join(_DATA_SCHEMAS[channel.topic])}")
+            if channel.message_encoding != "json":
+                raise self.error(f"channel {channel.topic!r} uses message encoding "
+                                 f"{channel.message_encoding!r}; this reader decodes 'json'")
+            try:
+                decoded = json.loads(message.data)
+            except ValueError as error:
+                raise self.error(f"channel {channel.topic!r}: message {message.sequence} at log time "
+                                 f"{message.log_time} ns is not valid JSON ({error})") from None
+            data.setdefault(channel.topic, (name, []))[1].append((message.log_time, message.sequence, decoded))
         for topic in (FINGERS, TAG):
             if topic not in data:
                 raise self.error(f"missing channel {topic!r} (a jaxpush log needs {FINGERS!r} and {TAG!r}; found "
@@ -582,9 +635,11 @@ def _mask_ticks(run: Run, masks: dict, touch_off, gaps):
     ``[[tick, finger]]``, ``contact`` (T, F) flags or null) and the force faults found while
     reading: the force (N) zeroed and contact False at the ticks of
     :func:`_ticks_without_force`. Unchanged measurements where nothing is masked."""
-    zeroed = json.loads(masks.get("force_zeroed", "[]"))
-    contact = json.loads(masks.get("contact", "null"))
     m = run.measurements
+    T = m.num_ticks  # fewer than the masks cover when the file was cut short
+    zeroed = [(k, i) for k, i in json.loads(masks.get("force_zeroed", "[]")) if k < T]
+    contact = json.loads(masks.get("contact", "null"))
+    contact = None if contact is None else contact[:T]
     ticks_off = _ticks_without_force(run, touch_off, gaps)
     if zeroed or contact is not None or ticks_off.any():
         force = np.asarray(m.finger_force).copy()
@@ -650,6 +705,8 @@ def read(path, on_fault: str = "raise", *, shape=None, finger_radius: float | No
     except ValueError as error:
         raise reader.error(error) from None
     ticks, t_start, t_end = _tick_plan(metadata, ticks)
+    if not reader.complete:
+        t_end = None  # the ticks the samples it holds span, not those it was written for
     try:
         run = assemble(streams, ticks, t_start=t_start, t_end=t_end)
     except ValueError as error:
@@ -660,7 +717,10 @@ def read(path, on_fault: str = "raise", *, shape=None, finger_radius: float | No
     if faults:
         warnings.warn(f"{path}: masked faulty data: " + "; ".join(f.describe() + " -> dropped" for f in reader.faults),
                       SensorFaultWarning, stacklevel=2)
+    if not reader.complete:
+        warnings.warn(f"{path}: the file ends early (its writer stopped before finishing it): read what it holds "
+                      f"whole, {len(run)} ticks ({float(run.t[-1]):.2f} s)", IncompleteLogWarning, stacklevel=2)
     run_settings = {**run.settings, "file": str(path), "format": "mcap", "on_fault": on_fault, "faults": faults,
                     "masked_ticks": {"finger_force": masked, "touch_stream_masked": sorted(touch_off)},
-                    "other_channels": other}
+                    "other_channels": other, "file_complete": reader.complete}
     return dataclasses.replace(run, measurements=m, settings=jsonable(run_settings))

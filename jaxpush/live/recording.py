@@ -23,21 +23,23 @@ from __future__ import annotations
 import base64
 import json
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
-from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
 from jaxpush import params_file, shapes as _shapes
 from jaxpush.io import schemas as S
 from jaxpush.io import topics
+from jaxpush.io.mcap import read_records
 from jaxpush.live.estimator import Estimate, LiveEstimator
 from jaxpush.params import Params
 
 FINGERS, TAG, TRUTH = topics.FINGERS, topics.TAG, topics.TRUTH
 TICK, ESTIMATE, COUNTED = topics.LIVE_TICK, topics.LIVE_ESTIMATE, topics.LIVE_COUNTED
 CLOCK_JUMP = topics.LIVE_CLOCK_JUMP
+FLUSH_S = 1.0  # the most of a session a crash can lose: the open chunk is closed and flushed this often
 _EXTRA_SCHEMAS = {
     "jaxpush.LiveTick": S.object_schema("jaxpush.LiveTick", "A tick of the live estimator at timestamp",
                                   timestamp=S.TIME, t={"type": "number"}),
@@ -80,7 +82,12 @@ class Recorder:
     (the server does both); ``clock`` gives the arrival times (s, the estimator's clock);
     the other arguments are the estimator's, for :func:`rerun` (``extra_counters`` and
     ``queue_size`` too: the counters in the health record must come out the same).
-    :meth:`close` finishes the file; what was written before is readable only then.
+    :meth:`close` finishes the file (its summary and index). Until then the writer closes
+    its chunk and flushes it to the file every :data:`FLUSH_S` seconds, so a session that
+    ends without :meth:`close` (the process killed) leaves every message up to the last
+    flush readable: MCAP keeps messages in self-contained chunks, each written whole once
+    closed, and :func:`jaxpush.io.mcap.read` and :func:`rerun` read the complete ones of a
+    file that ends early.
     """
 
     def __init__(self, path, *, shape, params, finger_radius: float, num_fingers: int, size: int, iterations: int,
@@ -90,6 +97,7 @@ class Recorder:
         self.clock = clock
         self._lock = threading.Lock()
         self._sequence = self._log_ns = 0
+        self._flushed = time.monotonic()
         self._file = open(self.path, "wb")
         self._writer = Writer(self._file, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library="jaxpush")
@@ -123,6 +131,9 @@ class Recorder:
             self._writer.add_message(self._channels[topic], log_time=self._log_ns, publish_time=self._log_ns,
                                      data=json.dumps(message).encode(), sequence=self._sequence)
             self._sequence += 1
+            if time.monotonic() - self._flushed >= FLUSH_S:
+                self._writer.flush()  # the chunk closed and on disk: a crash loses at most FLUSH_S
+                self._flushed = time.monotonic()
 
     # -- the journal (called by the estimator, under its lock, in the order it handles them) --
 
@@ -135,7 +146,9 @@ class Recorder:
     def tag(self, t_capture, pose, dropped=None):
         if dropped:
             return self._dropped(dropped, TAG, t_capture, pose)
-        self._add(TAG, _planar(t_capture, pose))
+        # its arrival on the mapped clock, never before its capture: the map's jitter (a median
+        # of finger delays) must not make a log that says the frame came before it was taken
+        self._add(TAG, _planar(t_capture, pose), log_time=max(float(self.clock()), float(t_capture)))
 
     def truth(self, t, pose, dropped=None):
         if dropped:
@@ -175,18 +188,19 @@ class Recorder:
 
 
 def _messages(path):
-    with open(path, "rb") as stream:
-        reader = make_reader(stream)
-        metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-        messages = [(m.sequence, c.topic, json.loads(m.data)) for _, c, m in reader.iter_messages(log_time_order=False)]
-    messages.sort(key=lambda m: m[0])
-    return metadata, messages
+    """The recording's metadata and its messages ``(sequence, topic, message)`` in sequence order
+    (a recording cut short: those it holds whole, :func:`jaxpush.io.mcap.read_records`)."""
+    records = read_records(path)
+    messages = sorted(((m.sequence, c.topic, json.loads(m.data)) for _, c, m in records.messages), key=lambda m: m[0])
+    return records.metadata, messages
 
 
 def rerun(path) -> tuple[list[Estimate], list[dict]]:
     """Run a recording again: a fresh :class:`LiveEstimator` with the recorded settings gets
     the recorded pushes, counts and ticks in their order. Returns its estimates and the
-    recorded ``/estimate/live`` messages (equal, bit for bit, for a complete recording)."""
+    recorded ``/estimate/live`` messages (equal, bit for bit, for a complete recording; for
+    one cut short, the estimates of what it holds, which equal the recorded ones up to the
+    tick whose estimate came after the last flush)."""
     metadata, messages = _messages(path)
     recording, live = metadata["jaxpush.recording"], metadata["jaxpush.live"]
     name = recording["shape"]

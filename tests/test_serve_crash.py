@@ -1,0 +1,97 @@
+"""`jaxpush serve --record` as its own process, ended by SIGKILL, SIGINT and SIGTERM: a killed
+server's recording keeps everything up to its last flush (at most a second lost), readable by
+`jaxpush.io.mcap.read`, `jaxpush estimate` and `rerun`; a server told to stop finishes it."""
+
+import signal
+import subprocess
+import sys
+import time
+import warnings
+
+import numpy as np
+import pytest
+
+import jaxpush
+from jaxpush.io import mcap as M
+from jaxpush.live import recording
+
+pytestmark = pytest.mark.slow
+
+FEED_S = 5.0  # of a simulated push played in real time before the server is stopped
+
+
+@pytest.fixture(scope="module")
+def log(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("crash")
+    run = jaxpush.sim.random_pushes("rect1", "plywood", seed=3, num_pushes=2)
+    return M.write(folder / "push.mcap", run)
+
+
+def _free_endpoint() -> str:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp://127.0.0.1:{s.getsockname()[1]}"
+
+
+def _serve_and_stop(log, path, stop_signal):
+    """Serve with ``--record path``, replay FEED_S s of ``log`` into it, then send
+    ``stop_signal``; returns the seconds of the push played and the server's exit status."""
+    sensors, estimates = _free_endpoint(), _free_endpoint()
+    server = subprocess.Popen([sys.executable, "-m", "jaxpush.cli", "serve", "--shape", "rect1", "--window", "50",
+                               "--sensors", sensors, "--estimates", estimates, "--record", str(path)],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = server.stdout.readline()
+        assert line.startswith("serving:"), (line, server.stderr.read() if server.poll() is not None else "")
+        start = time.monotonic()
+        replay = subprocess.run([sys.executable, "-m", "jaxpush.cli", "replay", str(log), "--to", sensors,
+                                 "--seconds", str(FEED_S)], capture_output=True, text=True, timeout=120)
+        assert replay.returncode == 0, replay.stderr
+        played = time.monotonic() - start
+        time.sleep(0.3)  # the last messages reach the server and its loop ticks them
+        server.send_signal(stop_signal)
+        server.wait(60)
+    finally:
+        if server.poll() is None:
+            server.kill()
+            server.wait()
+    return played, server.returncode
+
+
+def test_a_killed_server_leaves_a_recording_readable_up_to_its_last_flush(log, tmp_path):
+    path = tmp_path / "killed.mcap"
+    played, code = _serve_and_stop(log, path, signal.SIGKILL)
+    assert code == -signal.SIGKILL
+    records = M.read_records(path)
+    assert not records.complete  # no summary: the writer never finished
+    with pytest.warns(M.IncompleteLogWarning, match="ends early"):
+        run = M.read(path)
+    # every second the open chunk is closed and flushed: at most FLUSH_S (and the 0.3 s after
+    # the feed) is lost
+    assert run.t[-1] >= FEED_S - recording.FLUSH_S - 0.5, (run.t[-1], played)
+    estimates, recorded = recording.rerun(path)
+    assert len(recorded) >= 100 * (FEED_S - recording.FLUSH_S - 0.5)
+    assert recording.same(estimates[:len(recorded)], recorded)  # what it holds re-runs bit for bit
+    out = tmp_path / "estimated.mcap"
+    done = subprocess.run([sys.executable, "-m", "jaxpush.cli", "estimate", str(path), "-o", str(out), "--window",
+                           "50"], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", M.IncompleteLogWarning)
+        assert len(M.read(out)) == len(run)
+
+
+@pytest.mark.parametrize("stop_signal", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_server_told_to_stop_finishes_its_recording(log, tmp_path, stop_signal):
+    path = tmp_path / "stopped.mcap"
+    _, code = _serve_and_stop(log, path, stop_signal)
+    assert code == 0
+    assert M.read_records(path).complete
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", M.IncompleteLogWarning)
+        run = M.read(path)
+    assert run.t[-1] >= FEED_S - 0.5
+    estimates, recorded = recording.rerun(path)
+    assert recording.same(estimates, recorded) and len(recorded) >= 100 * (FEED_S - 0.5)
