@@ -4,6 +4,7 @@ shape and surface choices, and the ``--params`` file."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
 import sys
@@ -172,3 +173,59 @@ def check_input_file(parser, path) -> None:
     """``parser.error`` unless ``path`` is an existing file."""
     if not Path(path).is_file():
         parser.error(f"{path}: no such file")
+
+
+# -- outputs: never an input, replaced whole or not at all -----------------------------------
+#
+# The rule for every file a command writes: an output that is one of the command's inputs
+# (the same path, or the same file through a hard or symbolic link) is refused before any
+# work; an existing output is replaced only when the new one is complete (written to a
+# temporary file beside it, then renamed over it), so a run that fails leaves it whole.
+
+
+def same_file(a, b) -> bool:
+    """Whether the paths ``a`` and ``b`` name one file: the same path, or (both existing) one
+    file by identity, a hard link or a symbolic link included."""
+    a, b = Path(a), Path(b)
+    if a.resolve() == b.resolve():
+        return True
+    try:
+        return a.exists() and b.exists() and os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def check_outputs(parser, outputs: dict, inputs: dict) -> None:
+    """``parser.error`` (one line) when an output (``{flag: path}``; None: not written) is one of
+    the inputs (``{what: path}``) or two outputs are one file."""
+    outputs = {flag: path for flag, path in outputs.items() if path is not None}
+    for flag, path in outputs.items():
+        for what, source in inputs.items():
+            if source is not None and same_file(path, source):
+                parser.error(f"{flag} {path}: the output would overwrite the input ({what} {source})")
+    flags = list(outputs)
+    for i, a in enumerate(flags):
+        for b in flags[i + 1:]:
+            if same_file(outputs[a], outputs[b]):
+                parser.error(f"{b} {outputs[b]}: the same file as {a} {outputs[a]}; give each output its own")
+
+
+@contextlib.contextmanager
+def replacing(path):
+    """A temporary path beside ``path`` (the same suffix, so writers that go by it still do)
+    to write the output to; when the block ends without an error it replaces ``path`` in one
+    rename, with the permissions a new file would get; after an error it is removed and
+    ``path`` is as it was."""
+    path = Path(path)
+    fd, temporary = tempfile.mkstemp(dir=path.parent if str(path.parent) else ".", prefix=f".{path.name}.",
+                                     suffix=path.suffix)
+    os.close(fd)
+    temporary = Path(temporary)
+    try:
+        yield temporary
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(temporary, 0o666 & ~mask)
+        os.replace(temporary, path)
+    finally:
+        temporary.unlink(missing_ok=True)

@@ -8,7 +8,7 @@ import math
 import time
 from pathlib import Path
 
-from jaxpush.cli._common import check_input_file, int_at_least
+from jaxpush.cli._common import check_input_file, check_outputs, int_at_least, replacing
 
 SUFFIXES = (".h5", ".json", ".mcap")
 
@@ -63,6 +63,15 @@ def check(parser, args) -> None:
     out = Path(args.out)
     if out.is_dir() or (not out.parent.exists() and str(out.parent) not in ("", ".")):
         parser.error(f"--out {args.out}: not a file in an existing folder")
+    if len({Path(name).resolve() for name in args.logs}) < len(args.logs):
+        parser.error("a log is given twice; give each log once (held-out files must differ from training ones)")
+    check_outputs(parser, {"--out": args.out, "--figure": _figure(args)},
+                  {f"log {i + 1}": name for i, name in enumerate(args.logs)})
+
+
+def _figure(args) -> Path:
+    """The residual figure: ``--figure``, or ``--out`` with ``.png``."""
+    return Path(args.figure) if args.figure else Path(args.out).with_suffix(".png")
 
 
 def split(paths, every: int):
@@ -122,7 +131,9 @@ def _calibrate(args) -> int:
         _print_refinement(fitted)
         sets["e2e"] = fitted.params
         history = entry["history"]
-    path = fitted.save(args.out)
+    with replacing(args.out) as written:
+        fitted.save(written)
+    path = Path(args.out)
     print(f"parameters written to {path}")
 
     label = f"window {args.window}"
@@ -137,10 +148,11 @@ def _calibrate(args) -> int:
         for row, e in rows.items():
             print(f"{name:<10} {row:<24} {e[:, 0].mean():>9.2f} ± {e[:, 0].std():<5.2f} "
                   f"{e[:, 1].mean():>8.2f} ± {e[:, 1].std():<5.2f}")
-    figure = Path(args.figure) if args.figure else Path(args.out).with_suffix(".png")
+    figure = _figure(args)
     statistics = calibration.residual_statistics(train, fitted.params)
-    plots.plot_residuals(figure, statistics, title=f"whitened residuals at the truth, {len(train)} training logs "
-                                                   f"({args.method} fit)", history=history)
+    with replacing(figure) as written:
+        plots.plot_residuals(written, statistics, title=f"whitened residuals at the truth, {len(train)} training "
+                                                        f"logs ({args.method} fit)", history=history)
     print(f"\nfigure (residuals{', loss curve' if history else ''}): {figure}")
     return 0
 

@@ -8,7 +8,8 @@ import signal
 import threading
 from pathlib import Path
 
-from jaxpush.cli._common import add_shape, check_input_file, int_at_least, load_params, positive
+from jaxpush.cli._common import (add_shape, check_input_file, check_outputs, int_at_least, load_params, positive,
+                                 replacing)
 
 SENSORS, ESTIMATES = "tcp://127.0.0.1:5555", "tcp://127.0.0.1:5556"
 
@@ -59,6 +60,7 @@ def _check_serve(parser, args) -> None:
         path = getattr(args, name)
         if path is not None and not Path(path).resolve().parent.is_dir():
             parser.error(f"--{name} {path}: the folder does not exist")
+    check_outputs(parser, {"--record": args.record, "--stats": args.stats}, {"--params": args.params})
 
 
 def _serve(args) -> int:
@@ -100,7 +102,8 @@ def _serve(args) -> int:
           f"latency p50 {stats['p50_ms']:.2f} ms, p99 {stats['p99_ms']:.2f} ms; {server.received} messages",
           flush=True)
     if args.stats is not None:
-        Path(args.stats).write_text(json.dumps(stats, indent=1))
+        with replacing(args.stats) as written:
+            written.write_text(json.dumps(stats, indent=1))
     if args.record is not None:
         print(f"recorded: {args.record}")
     return 0

@@ -8,10 +8,11 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxpush.cli._common import (add_shape, add_surface, check_input_file, check_output_file, int_at_least,
-                                 load_params, params_for)
+from jaxpush.cli._common import (add_shape, add_surface, check_input_file, check_output_file, check_outputs,
+                                 int_at_least, load_params, params_for, replacing)
 
 ESTIMATORS = ("window", "batch", "ekf")
+FIGURE_SUFFIXES = (".png", ".pdf", ".svg", ".jpg")  # what the errors figure may be written as
 
 
 def add_commands(sub) -> None:
@@ -58,16 +59,26 @@ def _check_output(parser, args) -> None:
 
 
 def _check_input_and_output(parser, args) -> None:
-    """A missing input file, an output that would overwrite it or cannot be written."""
+    """A missing input file, an output that would overwrite it (by identity: a hard link too)
+    or cannot be written."""
     check_input_file(parser, args.file)
-    if Path(args.output).resolve() == Path(args.file).resolve():
-        parser.error(f"-o {args.output}: the output would overwrite the input")
+    check_outputs(parser, {"-o": args.output}, {"input": args.file})
     check_output_file(parser, args.output)
 
 
+def _figure_path(args) -> Path:
+    """``estimate``'s errors figure: ``--figure``, or the output with ``.png``."""
+    return Path(args.figure) if args.figure else Path(args.output).with_suffix(".png")
+
+
 def _check_estimate(parser, args) -> None:
-    """As :func:`_check_input_and_output`, and an unreadable ``--params`` file."""
-    _check_input_and_output(parser, args)
+    """As :func:`_check_input_and_output`, for the figure too, and an unreadable ``--params`` file."""
+    check_input_file(parser, args.file)
+    if _figure_path(args).suffix.lower() not in FIGURE_SUFFIXES:
+        parser.error(f"--figure {args.figure}: give an image file ({', '.join(FIGURE_SUFFIXES)})")
+    inputs = {"input": args.file, "--params": args.params}
+    check_outputs(parser, {"-o": args.output, "--figure": _figure_path(args)}, inputs)
+    check_output_file(parser, args.output)
     args.loaded_params = load_params(parser, args.params)
 
 
@@ -102,7 +113,9 @@ def _simulate(args) -> int:
             run = jaxpush.sim.standard_procedure(args.shape, args.surface, seed=args.seed,
                                                  camera_seed=args.camera_seed)
         else:
-            path = mcap.write(args.output, run)
+            with replacing(args.output) as written:
+                mcap.write(written, run)
+            path = Path(args.output)
     print(f"{_summary(run)}; written to {path} ({path.stat().st_size / 1e6:.2f} MB)")
     return 0
 
@@ -113,7 +126,9 @@ def _convert(args) -> int:
 
     run = jaxpush.io.read_mitpush(args.file, vision_seed=args.vision_seed, on_fault=args.on_fault, tags=args.tags,
                                   camera_seed=args.camera_seed)
-    path = mcap.write(args.output, run)
+    with replacing(args.output) as written:
+        mcap.write(written, run)
+    path = Path(args.output)
     print(f"{run.name}: {_summary(run)}; written to {path} ({path.stat().st_size / 1e6:.2f} MB)")
     return 0
 
@@ -150,7 +165,9 @@ def _estimate(args) -> int:
             bar.write(f"{args.estimator}: {len(run)} ticks in {time.perf_counter() - start:.1f} s (compile included)")
         else:
             estimates = mcap.Estimates(poses, covariances, fresh, name=args.estimator)
-            path = mcap.add_estimates(args.file, args.output, run, estimates)
+            with replacing(args.output) as written:
+                mcap.add_estimates(args.file, written, run, estimates)
+            path = Path(args.output)
     print(f"written to {path}")
     if run.truth is not None:
         vision = jaxpush.estimate(meas, run.shape, params, "vision").poses
@@ -160,8 +177,9 @@ def _estimate(args) -> int:
             err = metrics.rmse(p, run.truth)
             print(f"{name:<14} {err.trans_rmse_mm:>10.2f} ± {err.trans_std_mm:<5.2f} {err.rot_rmse_deg:>8.2f} ± "
                   f"{err.rot_std_deg:<5.2f}")
-        figure = Path(args.figure) if args.figure else Path(args.output).with_suffix(".png")
-        plots.plot_errors(figure, np.asarray(run.t), run.truth, rows, vision_valid=meas.vision_valid,
-                          title=f"{run.name or Path(args.file).name}: {args.estimator}")
+        figure = _figure_path(args)
+        with replacing(figure) as written:
+            plots.plot_errors(written, np.asarray(run.t), run.truth, rows, vision_valid=meas.vision_valid,
+                              title=f"{run.name or Path(args.file).name}: {args.estimator}")
         print(f"errors figure: {figure}")
     return 0

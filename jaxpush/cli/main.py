@@ -9,7 +9,8 @@ from jaxpush.cli import calibrate, demo, live, logs, vision
 from jaxpush.cli._common import Parser, with_one_line_errors
 
 DESCRIPTION = ("Estimate the pose of a pushed object from touch and vision. "
-               "Run 'jaxpush COMMAND --help' for a command's options.")
+               "Run 'jaxpush COMMAND --help' for a command's options. No command writes over one of its "
+               "inputs, and an existing output is replaced only by a complete new one.")
 
 GROUPS = (demo, logs, calibrate, vision, live)
 

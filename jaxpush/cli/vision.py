@@ -12,7 +12,7 @@ import json
 import math
 from pathlib import Path
 
-from jaxpush.cli._common import check_input_file, finite, int_at_least, length
+from jaxpush.cli._common import check_input_file, check_outputs, finite, int_at_least, length, replacing
 
 
 def add_commands(sub) -> None:
@@ -72,12 +72,18 @@ def check(parser, args) -> None:
         if (output.suffix == ".mcap") != bool(args.into):
             parser.error("-o: an .mcap output needs --into LOG.mcap (the log whose tag stream is replaced), and "
                          "--into an .mcap output")
-        if args.into and Path(args.into).resolve() == output.resolve():
-            parser.error(f"-o {output}: the output would overwrite the input")
+
         if args.latency < 0:
             parser.error(f"--latency: must be >= 0; got {args.latency!r}")
     if output.is_dir():
         parser.error(f"{output}: is a folder; give a file name")
+    if args.command == "calibrate-camera":
+        sources = {**{f"image {i + 1}": name for i, name in enumerate(args.images)}, "--table-tag": args.table_tag}
+        check_outputs(parser, {"--out": args.out}, sources)
+    else:
+        sources = {**{f"frame {i + 1}": name for i, name in enumerate(args.frames)}, "--camera": args.camera,
+                   "--into": args.into}
+        check_outputs(parser, {"-o": args.output}, sources)
     if not output.parent.exists() and str(output.parent) not in ("", "."):
         parser.error(f"{output}: the folder {str(output.parent)!r} does not exist")
 
@@ -99,12 +105,13 @@ def _calibrate(args) -> int:
     x, y, z = camera.position
     tilt = math.degrees(math.acos(max(-1.0, min(1.0, -T[2, 2]))))
     print(f"camera at ({x:.3f}, {y:.3f}, {z:.3f}) m, its axis {tilt:.1f} deg from straight down")
-    path = camera.save(args.out, rms_px=result.rms_px, views=[str(args.images[i]) for i in result.used],
-                       per_view_rms_px=list(result.per_view_rms_px), table_tag=str(args.table_tag),
-                       table_tag_size_m=args.tag_size, table_tag_pose=list(args.tag_pose),
-                       board=dict(squares=list(board.squares), square_size_m=board.square_size,
-                                  marker_size_m=board.marker_size, dictionary=board.dictionary))
-    print(f"written to {path}")
+    with replacing(args.out) as written:
+        camera.save(written, rms_px=result.rms_px, views=[str(args.images[i]) for i in result.used],
+                    per_view_rms_px=list(result.per_view_rms_px), table_tag=str(args.table_tag),
+                    table_tag_size_m=args.tag_size, table_tag_pose=list(args.tag_pose),
+                    board=dict(squares=list(board.squares), square_size_m=board.square_size,
+                               marker_size_m=board.marker_size, dictionary=board.dictionary))
+    print(f"written to {args.out}")
     return 0
 
 
@@ -127,7 +134,7 @@ def _detect(args) -> int:
         path = _into_log(args, frames)
     else:
         path = Path(args.output)
-        path.write_text(json.dumps({
+        text = (json.dumps({
             "format": "jaxpush.tag_detections", "camera": str(args.camera),
             "units": {"t_capture": "s", "corners": "px", "pose": "m, m, rad (world; theta: the tag's x axis)",
                       "covariance": "of (x, y, theta): m^2, m rad, rad^2"},
@@ -136,6 +143,8 @@ def _detect(args) -> int:
                         "detections": [{"id": d.id, "corners": d.corners.tolist(), "pose": d.pose.tolist(),
                                         "covariance": d.covariance.tolist(), "residual_m": d.residual}
                                        for d in dets]} for t, name, dets in frames]}, indent=1) + "\n")
+        with replacing(path) as written:
+            written.write_text(text)
     print(f"written to {path}")
     return 0
 
@@ -173,4 +182,6 @@ def _into_log(args, frames) -> Path:
                                                                  kept.finger_force, kept.contact))
     print(f"{args.into}: its tag stream replaced by {len(tags)} frames of tag {tag_id} "
           f"(delivered on {np.mean(np.asarray(again.measurements.vision_valid)):.0%} of its ticks)")
-    return mcap.write(args.output, again)
+    with replacing(args.output) as written:
+        mcap.write(written, again)
+    return Path(args.output)
