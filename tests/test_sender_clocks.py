@@ -98,14 +98,14 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _feed(push, client, stdin=None):
-    """Run the server and the ``client`` command; returns the estimates published (dicts, in
-    order) and the server's statistics."""
+def _feed(push, client, stdin=None, fingers=2):
+    """Run the server (expecting ``fingers``) and the ``client`` command; returns the estimates
+    published (dicts, in order), the server's statistics and what it wrote to stderr."""
     import zmq
 
     sensors, estimates = f"tcp://127.0.0.1:{_free_port()}", f"tcp://127.0.0.1:{_free_port()}"
     stats = push["folder"] / f"stats-{time.monotonic_ns()}.json"
-    server = subprocess.Popen([sys.executable, "-m", "jaxpush.cli", "serve", "--shape", "rect1", "--fingers", "2",
+    server = subprocess.Popen([sys.executable, "-m", "jaxpush.cli", "serve", "--shape", "rect1", "--fingers", str(fingers),
                                "--window", "50", "--sensors", sensors, "--estimates", estimates, "--duration", "120",
                                "--stats", str(stats)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     received, stop, collector = [], threading.Event(), None
@@ -141,8 +141,9 @@ def _feed(push, client, stdin=None):
         except subprocess.TimeoutExpired:
             server.kill()
             server.wait()
-    assert server.returncode == 0, server.stderr.read()
-    return received, json.loads(stats.read_text())
+    errors = server.stderr.read()
+    assert server.returncode == 0, errors
+    return received, json.loads(stats.read_text()), errors
 
 
 def _push_times(stamps, base, jumps):
@@ -199,7 +200,7 @@ CASES = {
 @pytest.mark.parametrize("case", list(CASES))
 def test_a_python_client_on_any_clock(push, case):
     base, jumps = CASES[case]
-    received, stats = _feed(push, _python_client(base, jumps), stdin=push["path"])
+    received, stats, _ = _feed(push, _python_client(base, jumps), stdin=push["path"])
     health = _check(push, received, base, jumps)
     assert stats["counts"]["ticks"] >= len(received) and health["bad_timestamps"] == 0
 
@@ -215,5 +216,12 @@ def test_the_documented_cpp_feed_on_a_clock_from_zero(push, tmp_path):
     built = subprocess.run(["g++", "-O2", "-std=c++17", str(tmp_path / "feed.cpp"), "-lzmq", "-o",
                             str(tmp_path / "feed")], capture_output=True, text=True, timeout=300)
     assert built.returncode == 0, built.stderr
-    received, _ = _feed(push, lambda sensors: [str(tmp_path / "feed"), sensors, "0"], stdin=push["path"])
+    received, _, _ = _feed(push, lambda sensors: [str(tmp_path / "feed"), sensors, "0"], stdin=push["path"])
     _check(push, received, 0.0, [])
+
+
+def test_a_server_expecting_more_fingers_than_it_gets_says_which_are_silent(push, tmp_path):
+    """Three fingers expected, two sending: no tick can be built, and the server says why."""
+    received, stats, errors = _feed(push, _python_client(0.0, []), stdin=push["path"], fingers=3)
+    assert received == [] and stats["counts"]["ticks_waiting_for_fingers"] >= 100
+    assert "warning: finger(s) 2 of 3 have sent no sample" in errors and "--fingers 2" in errors

@@ -110,19 +110,33 @@ def _serve(args) -> int:
 
 
 def _wait(stop: threading.Event, server, duration, every):
-    """Until ``stop`` is set or ``duration`` s have passed, printing a report every ``every`` s."""
+    """Until ``stop`` is set or ``duration`` s have passed, printing a report every ``every`` s
+    and, once, a warning when some fingers stay silent while others report (no tick can be
+    built: the sender has fewer fingers than ``--fingers``)."""
+    import sys
     import time
 
     end = None if duration is None else time.monotonic() + duration
+    next_report = None if every is None else time.monotonic() + every
+    warned = False
     while not stop.is_set():
-        left = None if end is None else end - time.monotonic()
-        if left is not None and left <= 0:
+        now = time.monotonic()
+        if end is not None and now >= end:
             return
-        step = min(x for x in (left, every, 3600.0) if x is not None)
-        if stop.wait(step):
+        step = min(x for x in (None if end is None else end - now, None if next_report is None else next_report - now,
+                               1.0) if x is not None)
+        if stop.wait(max(step, 0.0)):
             return
-        if every is not None:
+        if not warned and server.estimator.counts["ticks_waiting_for_fingers"] >= 100:
+            silent = server.estimator.silent_fingers
+            print(f"jaxpush serve: warning: finger(s) {', '.join(map(str, silent))} of {server.estimator.num_fingers} "
+                  f"have sent no sample with a position and a force, so no tick is built; if the robot has "
+                  f"{server.estimator.num_fingers - len(silent)}, start with --fingers "
+                  f"{server.estimator.num_fingers - len(silent)}", file=sys.stderr, flush=True)
+            warned = True
+        if next_report is not None and time.monotonic() >= next_report:
             print(f"report: {json.dumps(server.report())}", flush=True)
+            next_report += every
 
 
 def _replay(args) -> int:

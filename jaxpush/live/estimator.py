@@ -35,6 +35,7 @@ import math
 import queue
 import threading
 import time
+import warnings
 
 import jax
 import numpy as np
@@ -46,10 +47,12 @@ from jaxpush.solvers.window import WindowEstimator, WindowState, host_health, in
 PLACEMENTS = ("capture", "arrival")
 TIMING_KEPT = 200_000  # the loop's per-tick timings kept (33 min at 100 Hz; 4.8 MB, allocated at once)
 MAX_AHEAD_S = 1.0  # a sample stamped further than this after the latest tick is dropped (clock jump)
+MAX_TICK_GAP_S = 5.0  # a tick further than this after the newest sample is refused (a wild tick time)
 DEADLINE_S = 0.010  # a tick finished later than this after it was due missed its deadline
 COUNTERS = ("ticks", "finger_samples", "tag_frames", "truth_samples", "tag_frames_on_time", "tag_frames_late_placed", "tag_frames_started",
             "tag_frames_too_old", "tag_frames_superseded", "bad_finger_index", "bad_values", "bad_timestamps",
-            "out_of_order", "too_far_ahead", "estimates_dropped", "ticks_skipped", "deadlines_missed", "clock_jumps")
+            "out_of_order", "too_far_ahead", "estimates_dropped", "ticks_skipped", "deadlines_missed", "clock_jumps",
+            "ticks_waiting_for_fingers", "callback_errors")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -150,6 +153,7 @@ class LiveEstimator:
                                     window=size)
         self._last_finger_t = [None] * num_fingers  # each finger's newest kept sample time
         self._last_tag_capture = -math.inf
+        self.last_callback_error = None  # the callback's last exception, in words
         self._lock = threading.Lock()
         self._thread = None
         self._stop = threading.Event()
@@ -278,11 +282,18 @@ class LiveEstimator:
         if self.journal is not None:
             self.journal.tick(now)
         last = self._ticks.last_tick_time
-        if last is not None and not now > last:
+        newest = max((t for t in self._last_finger_t if t is not None), default=None)
+        try:
+            now = float(now)
+        except (TypeError, ValueError):
+            now = math.nan
+        if (not math.isfinite(now) or (last is not None and not now > last)
+                or (newest is not None and now > newest + MAX_TICK_GAP_S)):
             self.counts["bad_timestamps"] += 1
             return None
         built = self._ticks.tick_at(now)
-        if built is None:  # some finger has not reported yet
+        if built is None:  # some finger has not reported yet (silent_fingers says which)
+            self.counts["ticks_waiting_for_fingers"] += newest is not None
             return None
         for name, n in built.counts.items():
             self.counts[name] += n
@@ -305,7 +316,17 @@ class LiveEstimator:
 
     def _publish(self, estimate: Estimate):
         if self.callback is not None:
-            self.callback(estimate)
+            try:
+                self.callback(estimate)
+            except Exception as error:  # the caller's code: counted and kept, the loop goes on
+                with self._lock:
+                    self.counts["callback_errors"] += 1
+                    first = self.last_callback_error is None
+                    self.last_callback_error = f"{type(error).__name__}: {error}"
+                if first:
+                    warnings.warn(f"LiveEstimator: the callback raised {self.last_callback_error}; the loop goes on "
+                                  "(counted in callback_errors, the last in last_callback_error)", RuntimeWarning,
+                                  stacklevel=2)
         if self.estimates is None:
             return
         try:
@@ -382,6 +403,15 @@ class LiveEstimator:
         estimate's ``health``)."""
         with self._lock:
             return {**self._health, **self.counts}
+
+    @property
+    def silent_fingers(self) -> list[int]:
+        """The fingers that have not sent a sample with both a position and a force yet: while
+        any has, no tick can be built (``ticks_waiting_for_fingers`` counts the ticks that
+        waited after another finger had reported, e.g. a ``num_fingers`` larger than the
+        sender's)."""
+        with self._lock:
+            return [i for i, t in enumerate(self._last_finger_t) if t is None]
 
     @property
     def state(self) -> WindowState:
