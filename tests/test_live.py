@@ -192,7 +192,10 @@ def served(log, tmp_path_factory):
            json.dumps({"version": 1, "topic": "/elsewhere"}).encode(),
            json.dumps({"version": 1, "topic": "/fingers", "finger": 0}).encode(),  # no timestamp
            wire.finger(1.0, 7, [0.1, 0.0], [0.0, 0.0]),  # no finger 7
-           wire.pose(wire.TAG, 1.0, [np.nan, 0.0, 0.0])]
+           wire.pose(wire.TAG, 1.0, [np.nan, 0.0, 0.0]),
+           # a number too large for a float (400 digits)
+           b'{"version": 1, "topic": "/tag", "timestamp": {"sec": 1, "nsec": 0}, "frame_id": "world", "x": 1'
+           + b"0" * 400 + b', "y": 0.0, "theta": 0.0}']
     push = context.socket(zmq.PUSH)
     push.connect(server.sensors_endpoint)
     for data in bad:
@@ -224,8 +227,9 @@ def test_the_bridge_publishes_what_it_records_and_closes_everything(served):
     assert np.all(np.isfinite([[m["x"], m["y"], m["theta"]] for m in got]))
     last = got[-1]["health"]
     assert (last["wire_garbage"], last["wire_unknown_version"], last["wire_unknown_topic"],
-            last["wire_bad_fields"], last["bad_finger_index"], last["bad_values"]) == (1, 1, 1, 1, 1, 1)
-    assert last["finger_samples"] == T * 2 and server.received == sent["sent"] + 6
+            last["wire_bad_fields"], last["bad_finger_index"], last["bad_values"]) == (1, 1, 1, 2, 1, 1)
+    assert last["finger_samples"] == T * 2 and server.received == sent["sent"] + 7
+    assert last["receive_errors"] == 0
     assert last["tag_frames_late_placed"] > 0 and last["fresh"]
 
 
@@ -345,3 +349,42 @@ def test_a_callback_that_raises_is_counted_and_the_loop_goes_on(log):
             assert live.tick(t[k]) is not None
     assert len(calls) == 3 and live.health["callback_errors"] == 3
     assert live.last_callback_error == "ValueError: the caller's bug" and live.estimates.qsize() == 3
+
+
+def test_a_message_no_check_foresaw_is_counted_and_the_receiver_goes_on(log, capfd):
+    """Whatever handling a message raises, the receiver thread counts it, says so on stderr
+    and keeps receiving: a dead receiver would leave the loop publishing stale estimates."""
+    import zmq
+    from jaxpush.live import wire
+    from jaxpush.live.server import Server
+
+    shape, params, meas, _ = log
+    server = Server(shape, params, finger_radius=0.004, num_fingers=meas.num_fingers, size=20,
+                    sensors="tcp://127.0.0.1:0", estimates="tcp://127.0.0.1:0")
+    handled, broken = [], b"a message that breaks the handler"
+    plain = server.handle
+
+    def handle(data):
+        if data == broken:
+            raise RuntimeError("unforeseen")
+        handled.append(data)
+        plain(data)
+
+    server.handle = handle
+    server.start()
+    context = zmq.Context()
+    push = context.socket(zmq.PUSH)
+    push.connect(server.sensors_endpoint)
+    try:
+        push.send(broken)
+        for k in range(5):
+            push.send(wire.finger(1.0 + 0.01 * k, 0, [0.1, 0.0], [0.0, 0.0]))
+        deadline = time.monotonic() + 10
+        while len(handled) < 5 and time.monotonic() < deadline:
+            time.sleep(0.01)
+    finally:
+        server.stop()
+        push.close(linger=0)
+        context.term()
+    assert len(handled) == 5 and server.estimator.counts["receive_errors"] == 1
+    assert "RuntimeError: unforeseen" in capfd.readouterr().err

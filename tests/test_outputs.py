@@ -64,7 +64,7 @@ def test_an_output_that_is_an_input_is_refused_before_any_work(folder, capsys, a
     os.link(folder / "a.mcap", folder / "hard-a.mcap")
     (folder / "t.json").write_text('{"format": "jaxpush.params"}')  # a --params file (refused before it is read)
     before = {p.name: p.read_bytes() for p in folder.iterdir() if p.is_file()}
-    if "--params" in argv and argv[0] == "serve":  # serve reads its --params before the outputs; give it a real file
+    if "--params" in argv and argv[0] == "serve":  # a parameter file that could be read
         from jaxpush import Params
         Params.default().save(folder / "t.json")
         before["t.json"] = (folder / "t.json").read_bytes()

@@ -95,3 +95,14 @@ def test_a_server_told_to_stop_finishes_its_recording(log, tmp_path, stop_signal
     assert run.t[-1] >= FEED_S - 0.5
     estimates, recorded = recording.rerun(path)
     assert recording.same(estimates, recorded) and len(recorded) >= 100 * (FEED_S - 0.5)
+
+
+def test_serve_runs_with_a_calibrated_parameter_file(tmp_path):
+    """The one-thread CPU set-up happens before the parameter file is read (a JAX computation)."""
+    params = tmp_path / "params.json"
+    jaxpush.Params.default(jaxpush.shapes.get("rect1")).replace(contact_threshold=0.4).save(params)
+    done = subprocess.run([sys.executable, "-m", "jaxpush.cli", "serve", "--shape", "rect1", "--params", str(params),
+                           "--duration", "0.5", "--sensors", _free_endpoint(), "--estimates", _free_endpoint()],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.startswith("serving:") and "Traceback" not in done.stderr

@@ -53,21 +53,23 @@ def add_commands(sub) -> None:
 
 
 def _check_serve(parser, args) -> None:
-    """One-line usage errors before any work: an unreadable parameter file, a folder to write
-    the recording or the statistics in that does not exist."""
-    args.loaded_params = load_params(parser, args.params)
+    """One-line usage errors before any work: outputs that are inputs, a folder to write the
+    recording or the statistics in that does not exist, an unreadable parameter file. The
+    one-thread CPU set-up comes before the parameters: reading them is a JAX computation,
+    after which it cannot be made."""
     for name in ("record", "stats"):
         path = getattr(args, name)
         if path is not None and not Path(path).resolve().parent.is_dir():
             parser.error(f"--{name} {path}: the folder does not exist")
     check_outputs(parser, {"--record": args.record, "--stats": args.stats}, {"--params": args.params})
-
-
-def _serve(args) -> int:
     if not args.all_cpus:
         from jaxpush.realtime import use_one_cpu_thread
 
         use_one_cpu_thread()
+    args.loaded_params = load_params(parser, args.params)
+
+
+def _serve(args) -> int:
     from jaxpush import Params, shapes
     from jaxpush.live.estimator import timing_summary
     from jaxpush.live.server import Server

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import collections
 import statistics
+import sys
 import threading
 import time
 
@@ -44,7 +45,7 @@ SYNC_SAMPLES = 64  # finger messages whose delay sets the clock offset (their me
 JUMP_S = 1.0  # a finger message this far off the clock map (s) may mean the sender's clock jumped
 JUMP_CONFIRM = 3  # consecutive such messages, agreeing with each other within JUMP_S, confirm a jump
 BATCH = 500  # messages handled per pass before the flood counter is flushed
-COUNTERS = (*wire.REASONS, "flood_dropped")
+COUNTERS = (*wire.REASONS, "flood_dropped", "receive_errors")
 
 
 class _Bucket:
@@ -242,10 +243,15 @@ class Server:
                 except zmq.Again:
                     break
                 self.received += 1
-                if self._bucket.take():
-                    self.handle(data)
-                else:
+                if not self._bucket.take():
                     flood += 1
+                    continue
+                try:
+                    self.handle(data)
+                except Exception as error:  # a message no check foresaw: counted, loudly, and the receiver goes on
+                    self.estimator.count("receive_errors", data)
+                    print(f"jaxpush serve: a message could not be handled ({type(error).__name__}: {error}); "
+                          "it was counted in receive_errors and the receiver goes on", file=sys.stderr, flush=True)
             if flood:
                 self.estimator.count("flood_dropped", n=flood)
 

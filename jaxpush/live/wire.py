@@ -135,3 +135,5 @@ def decode(data: bytes) -> Message:
         return Message(topic, t, pose=np.array([_number(fields, k) for k in ("x", "y", "theta")]))
     except KeyError as missing:
         raise WireError("wire_bad_fields", f"no field {missing}") from None
+    except OverflowError:  # an integer too large for a float (hundreds of digits)
+        raise WireError("wire_bad_fields", "a number too large for a float") from None
