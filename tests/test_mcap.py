@@ -2,6 +2,8 @@
 the mcap library's own reader against each channel's JSON Schema, and bad files."""
 
 import json
+import subprocess
+import sys
 import math
 import re
 import warnings
@@ -294,3 +296,16 @@ def test_replaying_a_log_message_by_message_gives_the_ticks_read_gives(simulated
     for name in ("vision_pose", "vision_valid", "finger_pos", "finger_force"):
         np.testing.assert_array_equal(np.stack([np.asarray(getattr(t.measurements, name)) for t in out]),
                                       np.asarray(getattr(back.measurements, name)), err_msg=name)
+
+
+def test_a_log_of_a_push_the_camera_never_saw_reads_back(tmp_path):
+    """jaxpush writes a log without tag frames (none was seen); it reads back with none, and
+    estimating it says what is missing in one line."""
+    run = jaxpush.sim.random_pushes("rect1", "plywood", seed=0, num_pushes=1)
+    assert not np.asarray(run.measurements.vision_valid).any()
+    back = M.read(M.write(tmp_path / "blind.mcap", run))
+    assert len(back.streams.tags) == 0 and not np.asarray(back.measurements.vision_valid).any()
+    np.testing.assert_array_equal(np.asarray(back.measurements.finger_pos), np.asarray(run.measurements.finger_pos))
+    done = subprocess.run([sys.executable, "-m", "jaxpush.cli", "estimate", str(tmp_path / "blind.mcap"), "-o",
+                           str(tmp_path / "out.mcap")], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2 and done.stderr.count("\n") == 1 and "no valid tag pose" in done.stderr

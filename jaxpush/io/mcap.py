@@ -146,6 +146,7 @@ def _data_messages(log: _Log, streams: Streams, epoch_ns: int):
                                                         "position": S.xy(p) if has_p else None,
                                                         "force": S.xy(force) if has_f else None})
     tags = streams.tags
+    log.topics.setdefault(TAG, "jaxpush.PlanarPose")  # the channel even without a frame: a log of a push unseen
     for capture, arrival, pose in zip(_ns(tags.t_capture, epoch_ns), _ns(tags.t_arrival, epoch_ns), tags.pose):
         log.add(TAG, "jaxpush.PlanarPose", arrival, S.planar_pose(capture, pose))
         if np.all(np.isfinite(pose)):
@@ -300,7 +301,8 @@ class IncompleteLogWarning(UserWarning):
 @dataclasses.dataclass(frozen=True)
 class Records:
     """An MCAP file's content: its header's ``profile``, ``metadata`` ({name: dict}),
-    ``messages`` ([(schema or None, channel, message)] in file order) and ``complete``: False
+    ``messages`` ([(schema or None, channel, message)] in file order), ``topics`` (every
+    channel's topic and schema name, those without a message too) and ``complete``: False
     for a file that ends early (a writer killed before it finished: no summary, maybe a
     record cut short), which is then read record by record up to the last whole one."""
 
@@ -308,6 +310,7 @@ class Records:
     metadata: dict
     messages: list
     complete: bool
+    topics: dict = dataclasses.field(default_factory=dict)  # every channel's topic -> its schema name
 
 
 def read_records(path) -> Records:
@@ -320,7 +323,11 @@ def read_records(path) -> Records:
             reader = make_reader(stream)
             profile = reader.get_header().profile
             metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-            return Records(profile, metadata, list(reader.iter_messages(log_time_order=False)), True)
+            summary = reader.get_summary()
+            topics = {} if summary is None else {
+                c.topic: (summary.schemas[c.schema_id].name if c.schema_id in summary.schemas else "")
+                for c in summary.channels.values()}
+            return Records(profile, metadata, list(reader.iter_messages(log_time_order=False)), True, topics)
     except (FileNotFoundError, IsADirectoryError, PermissionError):
         raise
     except Exception as error:  # no summary, a damaged chunk: scan what is there
@@ -344,7 +351,8 @@ def read_records(path) -> Records:
             pass
     if not messages:
         raise first
-    return Records(profile, metadata, messages, False)
+    topics = {c.topic: (schemas[c.schema_id].name if c.schema_id in schemas else "") for c in channels.values()}
+    return Records(profile, metadata, messages, False, topics)
 
 
 class _Reader:
@@ -387,6 +395,9 @@ class _Reader:
                 raise self.error(f"channel {channel.topic!r}: message {message.sequence} at log time "
                                  f"{message.log_time} ns is not valid JSON ({error})") from None
             data.setdefault(channel.topic, (name, []))[1].append((message.log_time, message.sequence, decoded))
+        for topic in (TAG, TRUTH):  # a channel without a message: a stream with no sample (no tag frame seen)
+            if topic not in data and topic in records.topics and records.topics[topic] in _DATA_SCHEMAS[topic]:
+                data[topic] = (records.topics[topic], [])
         for topic in (FINGERS, TAG):
             if topic not in data:
                 raise self.error(f"missing channel {topic!r} (a jaxpush log needs {FINGERS!r} and {TAG!r}; found "
