@@ -106,3 +106,10 @@ def test_serve_runs_with_a_calibrated_parameter_file(tmp_path):
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     assert done.stdout.startswith("serving:") and "Traceback" not in done.stderr
+
+
+def test_replay_to_no_server_is_a_one_line_error(log):
+    done = subprocess.run([sys.executable, "-m", "jaxpush.cli", "replay", str(log), "--to", _free_endpoint()],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2 and done.stderr.count("\n") == 1, done.stderr
+    assert "replay: no server at tcp://127.0.0.1:" in done.stderr and "sent" not in done.stdout

@@ -395,9 +395,8 @@ class _Reader:
                 raise self.error(f"channel {channel.topic!r}: message {message.sequence} at log time "
                                  f"{message.log_time} ns is not valid JSON ({error})") from None
             data.setdefault(channel.topic, (name, []))[1].append((message.log_time, message.sequence, decoded))
-        for topic in (TAG, TRUTH):  # a channel without a message: a stream with no sample (no tag frame seen)
-            if topic not in data and topic in records.topics and records.topics[topic] in _DATA_SCHEMAS[topic]:
-                data[topic] = (records.topics[topic], [])
+        if TAG not in data and records.topics.get(TAG) in _DATA_SCHEMAS[TAG]:
+            data[TAG] = (records.topics[TAG], [])  # the channel without a message: no tag frame was seen
         for topic in (FINGERS, TAG):
             if topic not in data:
                 raise self.error(f"missing channel {topic!r} (a jaxpush log needs {FINGERS!r} and {TAG!r}; found "

@@ -21,6 +21,7 @@ from jaxpush.live import wire
 from jaxpush.streams import Streams
 
 LEAD_S = 0.2  # the first message goes this long after the call (the connection settles)
+CONNECT_S = 2.0  # how long a server has to accept the connection
 
 
 def messages(streams: Streams) -> list[tuple[float, bytes]]:
@@ -49,7 +50,9 @@ def replay(streams: Streams, to: str = "tcp://127.0.0.1:5555", *, speed: float =
            limit_s: float | None = None) -> dict:
     """Send ``streams`` to the server at ``to`` in real time (÷ ``speed``); returns counts
     (``sent``, ``late_ms_max``: how far behind schedule a send went). ``limit_s`` stops after
-    that many seconds of the log. Blocks until done; the socket flushes before it closes."""
+    that many seconds of the log. Blocks until done; the socket flushes before it closes.
+    ``ConnectionError`` when no server accepts the connection within :data:`CONNECT_S` s, or
+    when it goes away before the last message."""
     if not (speed > 0 and np.isfinite(speed)):
         raise ValueError(f"replay: speed must be a positive number; got {speed!r}")
     plan = messages(streams)
@@ -62,9 +65,12 @@ def replay(streams: Streams, to: str = "tcp://127.0.0.1:5555", *, speed: float =
     socket = context.socket(zmq.PUSH)
     socket.setsockopt(zmq.LINGER, 5000)
     socket.setsockopt(zmq.SNDHWM, 100_000)
-    late = 0.0
+    socket.setsockopt(zmq.IMMEDIATE, 1)  # queue only for a connected server: none is an error, not a silent queue
+    late, sent = 0.0, 0
     try:
         socket.connect(to)
+        if not socket.poll(int(CONNECT_S * 1e3), zmq.POLLOUT):
+            raise ConnectionError(f"replay: no server at {to} (none accepted the connection within {CONNECT_S:g} s)")
         c0 = clock() + LEAD_S
         for t, fields in plan:
             due = c0 + (t - t0) / speed
@@ -73,7 +79,11 @@ def replay(streams: Streams, to: str = "tcp://127.0.0.1:5555", *, speed: float =
                 time.sleep(wait)
             else:
                 late = max(late, -wait)
-            socket.send(_encode(fields, t0, c0, speed))
+            try:
+                socket.send(_encode(fields, t0, c0, speed), zmq.NOBLOCK)
+            except zmq.Again:
+                raise ConnectionError(f"replay: the server at {to} went away after {sent} messages") from None
+            sent += 1
     finally:
         socket.close()
         context.term()
