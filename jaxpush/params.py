@@ -210,14 +210,19 @@ class Params(eqx.Module):
     def load(cls, path, shape=None) -> "Params":
         """Parameters from a file written by :meth:`save` or by a calibration; ``ValueError``
         naming the file and the field when it is not one. A calibration's file holds c per
-        shape: pass ``shape`` (a :class:`jaxpush.Shape`) to get that shape's c (or, for a
-        shape it was not fitted on, its shared multiplier times the polygon's c)."""
+        shape: pass ``shape`` (a :class:`jaxpush.Shape`, or a built-in shape's name) to get
+        that shape's c (or, for a shape it was not fitted on, its shared multiplier times the
+        polygon's c)."""
         return cls.from_dict(params_file.read(path), str(path), shape)
 
     @classmethod
     def from_dict(cls, content: dict, where: str = "parameters", shape=None) -> "Params":
         """Parameters from a parameter file's parsed ``content`` (``jaxpush/params_file.py``),
         for ``shape`` as in :meth:`load`; ``ValueError`` naming ``where`` and the field."""
+        if isinstance(shape, str):
+            from jaxpush import shapes
+
+            shape = shapes.get(shape)
         fields = params_file.fields(content, where, shape)
         try:
             return cls(**fields)

@@ -20,7 +20,8 @@ without the section, c is ``constants.pressure_constant``.
 ``sqrt_info`` and the constants are what is read back; floats are written with Python's
 shortest round-tripping repr, so ``Params.load`` gives back exactly the saved values
 (``inf`` is the string ``"inf"``). ``sigmas`` (the square roots of the covariance's
-diagonal, in the residual's units) are written for people and ignored on reading.
+diagonal, in the residual's units) are written for people; a file whose sigmas disagree
+with its ``sqrt_info`` (a hand edit of one of them) is refused.
 """
 
 from __future__ import annotations
@@ -157,6 +158,7 @@ def fields(content: dict, where: str = "parameters", shape=None) -> dict:
             fields[cost] = NoiseModel(np.asarray(sqrt_info), huber, name=cost)
         except ValueError as e:
             raise ValueError(f"{where}: {e}") from None
+        _check_sigmas(entry.get("sigmas"), fields[cost], f"{where}: noise_models.{cost}")
     for name in CONSTANT_UNITS:
         entry = constants.get(name)
         if not isinstance(entry, dict) or "value" not in entry:
@@ -176,6 +178,19 @@ def fields(content: dict, where: str = "parameters", shape=None) -> dict:
     elif shape is not None and multiplier is not None:
         fields["pressure_constant"] = multiplier * float(shape.pressure_constant)
     return {**fields, "motion_form": content["motion_form"]}
+
+
+def _check_sigmas(sigmas, model: NoiseModel, where: str) -> None:
+    """``ValueError`` when a file's ``sigmas`` (written for people) disagree with its square-root
+    information (what is read): a hand edit of the sigmas would otherwise be ignored."""
+    if sigmas is None:
+        return
+    implied = np.sqrt(np.maximum(np.diag(np.asarray(model.covariance)), 0.0))
+    if (not isinstance(sigmas, list) or len(sigmas) != len(implied)
+            or not np.allclose([_read_number(v, f"{where}.sigmas") for v in sigmas], implied, rtol=1e-9, atol=0.0)):
+        raise ValueError(f"{where}.sigmas {sigmas!r} disagree with its sqrt_info, which implies "
+                         f"{[float(f'{v:.6g}') for v in implied]}: edit sqrt_info (or remove sigmas), "
+                         f"or write the file with Params.save")
 
 
 def dumps(content: dict) -> str:

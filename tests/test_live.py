@@ -195,7 +195,8 @@ def served(log, tmp_path_factory):
            wire.pose(wire.TAG, 1.0, [np.nan, 0.0, 0.0]),
            # a number too large for a float (400 digits)
            b'{"version": 1, "topic": "/tag", "timestamp": {"sec": 1, "nsec": 0}, "frame_id": "world", "x": 1'
-           + b"0" * 400 + b', "y": 0.0, "theta": 0.0}']
+           + b"0" * 400 + b', "y": 0.0, "theta": 0.0}',
+           b"\xfe" * 2_000_000]  # 2 MB of garbage: refused, and recorded as its first bytes and its length
     push = context.socket(zmq.PUSH)
     push.connect(server.sensors_endpoint)
     for data in bad:
@@ -213,6 +214,9 @@ def served(log, tmp_path_factory):
 
 
 def test_the_bridge_publishes_what_it_records_and_closes_everything(served):
+    import base64
+
+    from jaxpush.io import mcap
     from jaxpush.live import recording
 
     server, path, got, sent, threads = served
@@ -227,8 +231,11 @@ def test_the_bridge_publishes_what_it_records_and_closes_everything(served):
     assert np.all(np.isfinite([[m["x"], m["y"], m["theta"]] for m in got]))
     last = got[-1]["health"]
     assert (last["wire_garbage"], last["wire_unknown_version"], last["wire_unknown_topic"],
-            last["wire_bad_fields"], last["bad_finger_index"], last["bad_values"]) == (1, 1, 1, 2, 1, 1)
-    assert last["finger_samples"] == T * 2 and server.received == sent["sent"] + 7
+            last["wire_bad_fields"], last["bad_finger_index"], last["bad_values"]) == (2, 1, 1, 2, 1, 1)
+    assert last["finger_samples"] == T * 2 and server.received == sent["sent"] + 8
+    counted = [json.loads(m.data) for _, c, m in mcap.read_records(path).messages if c.topic == "/live/counted"]
+    assert max(len(base64.b64decode(m["data"])) for m in counted) == recording.KEPT_BYTES
+    assert sorted(m["length"] for m in counted)[-1] == 2_000_000 and path.stat().st_size < 1_000_000
     assert last["receive_errors"] == 0
     assert last["tag_frames_late_placed"] > 0 and last["fresh"]
 

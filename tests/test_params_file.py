@@ -81,3 +81,21 @@ def test_not_json_or_missing(tmp_path):
         jaxpush.Params.load(tmp_path / "p.json")
     with pytest.raises(FileNotFoundError, match="q.json: no such parameter file"):
         jaxpush.Params.load(tmp_path / "q.json")
+
+
+def test_hand_edited_sigmas_that_disagree_with_the_information_are_refused(tmp_path):
+    path = jaxpush.Params.default().save(tmp_path / "p.json")
+    content = json.loads(path.read_text())
+    content["noise_models"]["vision"]["sigmas"][0] *= 2  # "a looser tag", edited where a person reads
+    path.write_text(json.dumps(content))
+    with pytest.raises(ValueError, match=r"p.json: noise_models.vision.sigmas .* disagree with its sqrt_info"):
+        jaxpush.Params.load(path)
+    del content["noise_models"]["vision"]["sigmas"]  # without them, sqrt_info alone is the model
+    path.write_text(json.dumps(content))
+    assert jaxpush.Params.load(path).vision == jaxpush.Params.default().vision
+
+
+def test_a_shape_may_be_named_when_loading(tmp_path):
+    path = jaxpush.Params.default().save(tmp_path / "p.json")
+    by_name = jaxpush.Params.load(path, "hex")
+    assert by_name == jaxpush.Params.load(path, jaxpush.shapes.get("hex"))

@@ -61,9 +61,13 @@ def _serve_and_stop(log, path, stop_signal):
 
 
 def test_a_killed_server_leaves_a_recording_readable_up_to_its_last_flush(log, tmp_path):
-    path = tmp_path / "killed.mcap"
-    played, code = _serve_and_stop(log, path, signal.SIGKILL)
-    assert code == -signal.SIGKILL
+    """The session goes to ``<path>.<random>.partial`` until it is finished: killed, the server
+    leaves the old file at ``path`` whole and the session readable in the partial file."""
+    target = tmp_path / "killed.mcap"
+    target.write_bytes(b"an earlier session")
+    played, code = _serve_and_stop(log, target, signal.SIGKILL)
+    assert code == -signal.SIGKILL and target.read_bytes() == b"an earlier session"
+    (path,) = tmp_path.glob("killed.mcap.*.partial")
     records = M.read_records(path)
     assert not records.complete  # no summary: the writer never finished
     with pytest.warns(M.IncompleteLogWarning, match="ends early"):
@@ -86,8 +90,9 @@ def test_a_killed_server_leaves_a_recording_readable_up_to_its_last_flush(log, t
 @pytest.mark.parametrize("stop_signal", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_a_server_told_to_stop_finishes_its_recording(log, tmp_path, stop_signal):
     path = tmp_path / "stopped.mcap"
+    path.write_bytes(b"an earlier session, replaced once the new one is complete")
     _, code = _serve_and_stop(log, path, stop_signal)
-    assert code == 0
+    assert code == 0 and not list(tmp_path.glob("*.partial"))
     assert M.read_records(path).complete
     with warnings.catch_warnings():
         warnings.simplefilter("error", M.IncompleteLogWarning)

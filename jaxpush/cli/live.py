@@ -94,7 +94,9 @@ def _serve(args) -> int:
     compile_count()  # count compilations from here on
     server.start()
     print(f"serving: sensors on {server.sensors_endpoint}, estimates on {server.estimates_endpoint}"
-          + (f", view on ws://127.0.0.1:{view.port}" if view is not None else ""), flush=True)
+          + (f", view on ws://127.0.0.1:{view.port}" if view is not None else "")
+          + ("" if server.recorder is None else
+             f", recording to {server.recorder.partial} (renamed {args.record} when the server stops)"), flush=True)
     try:
         _wait(stop, server, args.duration, args.report_every)
     finally:

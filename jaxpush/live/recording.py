@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import base64
 import json
+import os
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -40,13 +42,14 @@ FINGERS, TAG, TRUTH = topics.FINGERS, topics.TAG, topics.TRUTH
 TICK, ESTIMATE, COUNTED = topics.LIVE_TICK, topics.LIVE_ESTIMATE, topics.LIVE_COUNTED
 CLOCK_JUMP = topics.LIVE_CLOCK_JUMP
 FLUSH_S = 1.0  # the most of a session a crash can lose: the open chunk is closed and flushed this often
+KEPT_BYTES = 1024  # of a refused message, this much is recorded (with its length)
 _EXTRA_SCHEMAS = {
     "jaxpush.LiveTick": S.object_schema("jaxpush.LiveTick", "A tick of the live estimator at timestamp",
                                   timestamp=S.TIME, t={"type": "number"}),
     "jaxpush.CountedMessage": S.object_schema(
         "jaxpush.CountedMessage", "A message refused before it reached the estimator: the counter it went to "
-        "and its bytes", timestamp=S.TIME, counter={"type": "string"}, n={"type": "integer"},
-        data={"type": "string", "contentEncoding": "base64"}),
+        "and its first bytes", timestamp=S.TIME, counter={"type": "string"}, n={"type": "integer"},
+        data={"type": "string", "contentEncoding": "base64"}, length={"type": "integer"}),
     "jaxpush.ClockJump": S.object_schema(
         "jaxpush.ClockJump", "The sender's clock jumped: every time the estimator held moved by delta (s)",
         timestamp=S.TIME, delta={"type": "number"}),
@@ -82,10 +85,12 @@ class Recorder:
     (the server does both); ``clock`` gives the arrival times (s, the estimator's clock);
     the other arguments are the estimator's, for :func:`rerun` (``extra_counters`` and
     ``queue_size`` too: the counters in the health record must come out the same).
-    :meth:`close` finishes the file (its summary and index). Until then the writer closes
-    its chunk and flushes it to the file every :data:`FLUSH_S` seconds, so a session that
-    ends without :meth:`close` (the process killed) leaves every message up to the last
-    flush readable: MCAP keeps messages in self-contained chunks, each written whole once
+    The session is written to :attr:`partial` (``<path>.<random>.partial`` beside ``path``)
+    and :meth:`close` finishes it (its summary and index) and renames it to ``path``, so an
+    existing file there stays whole until the new one is complete. Until then the writer
+    closes its chunk and flushes it every :data:`FLUSH_S` seconds, so a session that ends
+    without :meth:`close` (the process killed) leaves every message up to the last flush
+    readable in :attr:`partial`: MCAP keeps messages in self-contained chunks, each written whole once
     closed, and :func:`jaxpush.io.mcap.read` and :func:`rerun` read the complete ones of a
     file that ends early.
     """
@@ -98,7 +103,11 @@ class Recorder:
         self._lock = threading.Lock()
         self._sequence = self._log_ns = 0
         self._flushed = time.monotonic()
-        self._file = open(self.path, "wb")
+        # written beside the path until it is finished, then renamed over it: an existing file
+        # there stays whole until then, and a session killed leaves its data in this one
+        fd, partial = tempfile.mkstemp(dir=self.path.parent, prefix=f"{self.path.name}.", suffix=".partial")
+        self.partial = Path(partial)
+        self._file = os.fdopen(fd, "wb")
         self._writer = Writer(self._file, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library="jaxpush")
         self._channels = {}
@@ -159,9 +168,11 @@ class Recorder:
         self._add(TICK, {"timestamp": S.time(_ns(now)), "t": float(now)}, log_time=now)
 
     def counted(self, counter: str, data: bytes | None, n: int = 1):
-        """``n`` messages refused (``counter``: why), with the bytes of one."""
+        """``n`` messages refused (``counter``: why), with the first :data:`KEPT_BYTES` bytes of
+        one and its length (a flood of huge messages must not fill the disk)."""
+        data = data or b""
         self._add(COUNTED, {"timestamp": S.time(_ns(self.clock())), "counter": counter, "n": int(n),
-                            "data": base64.b64encode(data or b"").decode()})
+                            "data": base64.b64encode(data[:KEPT_BYTES]).decode(), "length": len(data)})
 
     def shifted(self, delta: float):
         """The sender's clock jumped: the estimator moved its times by ``delta`` (s)."""
@@ -178,13 +189,17 @@ class Recorder:
         self._add(ESTIMATE, estimate_message(estimate), log_time=estimate.t)
 
     def close(self):
-        """Finish the file (idempotent)."""
+        """Finish the file and rename it to :attr:`path` (idempotent)."""
         with self._lock:
             if self.closed:
                 return
             self.closed = True
             self._writer.finish()
             self._file.close()
+            mask = os.umask(0)
+            os.umask(mask)
+            os.chmod(self.partial, 0o666 & ~mask)
+            os.replace(self.partial, self.path)
 
 
 def _messages(path):
