@@ -309,3 +309,21 @@ def test_a_log_of_a_push_the_camera_never_saw_reads_back(tmp_path):
     done = subprocess.run([sys.executable, "-m", "jaxpush.cli", "estimate", str(tmp_path / "blind.mcap"), "-o",
                            str(tmp_path / "out.mcap")], capture_output=True, text=True, timeout=300)
     assert done.returncode == 2 and done.stderr.count("\n") == 1 and "no valid tag pose" in done.stderr
+
+
+def test_a_tick_span_beyond_the_samples_is_refused_before_it_is_allocated(tmp_path):
+    path = tmp_path / "long.mcap"
+    with open(path, "wb") as stream:
+        writer = Writer(stream)
+        writer.start()
+        for topic, (schema, messages) in {"/fingers": _GOOD_FINGERS, "/tag": _GOOD_TAGS}.items():
+            cid = writer.register_channel(topic=topic, message_encoding="json", schema_id=writer.register_schema(
+                name=schema, encoding="jsonschema", data=S.schema_bytes(schema)))
+            for log_ns, message in messages:
+                writer.add_message(cid, log_time=log_ns, data=S.encode(message), publish_time=log_ns)
+        writer.add_metadata("jaxpush.recording", {"shape": "rect1", "finger_radius": "0.005", "num_fingers": "1"})
+        writer.add_metadata("jaxpush.ticks", {"rate_hz": "100.0", "tags": "capture", "max_tag_delay_s": "0.5",
+                                              "contact_threshold": "null", "t_start": "0.0", "t_end": "1e7"})
+        writer.finish()
+    with pytest.raises(ValueError, match=r"long.mcap: metadata 'jaxpush.ticks': t_end = 10000000.0 s lies outside"):
+        M.read(path)

@@ -639,6 +639,21 @@ def _tick_plan(metadata: dict, ticks: TickSettings | None):
                          json.loads(saved["contact_threshold"])), float(saved["t_start"]), float(saved["t_end"]))
 
 
+def _check_tick_span(reader, streams: Streams, ticks: TickSettings, t_start, t_end) -> None:
+    """``ValueError`` when the saved tick span reaches more than a tick past the samples (a
+    damaged or hand-edited ``jaxpush.ticks``: ticks that would hold made-up values, or so many
+    that memory runs out)."""
+    times = [streams.fingers.t, streams.tags.t_capture] + ([] if streams.truth is None else [streams.truth.t])
+    times = [t for t in times if len(t)]
+    first, last = min(float(t[0]) for t in times), max(float(t[-1]) for t in times)
+    slack = 1.0 / ticks.rate_hz + 1e-6
+    for name, value, outside in (("t_start", t_start, t_start is not None and t_start < first - slack),
+                                 ("t_end", t_end, t_end is not None and t_end > last + slack)):
+        if outside or (value is not None and not np.isfinite(value)):
+            raise reader.error(f"metadata 'jaxpush.ticks': {name} = {value!r} s lies outside the samples' span "
+                               f"({first:.6g} to {last:.6g} s); the log's tick span is damaged")
+
+
 def _mask_ticks(run: Run, masks: dict, touch_off, gaps):
     """``(measurements, number of (tick, finger) forces masked)``: ``run``'s measurements (T
     ticks, F fingers) with the log's masks applied again (``jaxpush.masks``: ``force_zeroed``
@@ -717,6 +732,7 @@ def read(path, on_fault: str = "raise", *, shape=None, finger_radius: float | No
     ticks, t_start, t_end = _tick_plan(metadata, ticks)
     if not reader.complete:
         t_end = None  # the ticks the samples it holds span, not those it was written for
+    _check_tick_span(reader, streams, ticks, t_start, t_end)
     try:
         run = assemble(streams, ticks, t_start=t_start, t_end=t_end)
     except ValueError as error:
