@@ -99,3 +99,12 @@ def check_json_schema(value, schema, where):
     if isinstance(value, list):
         for i, item in enumerate(value):
             check_json_schema(item, schema["items"], f"{where}[{i}]")
+
+
+def free_endpoint() -> str:
+    """A ZeroMQ TCP endpoint on 127.0.0.1 at a port free a moment ago (for a server started as a process)."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp://127.0.0.1:{s.getsockname()[1]}"

@@ -121,8 +121,12 @@ def test_estimates_are_read_back_from_the_log(simulated):
 
 # -- bad files -----------------------------------------------------------------------------
 
-def _log(path, channels):
-    """A hand-made log: ``channels`` {topic: (schema name, [(log ns, message dict or raw bytes)])}."""
+RECORDING = {"shape": "rect1", "finger_radius": "0.005", "num_fingers": "1"}
+
+
+def _log(path, channels, metadata=None):
+    """A hand-made log: ``channels`` {topic: (schema name, [(log ns, message dict or raw bytes)])},
+    ``metadata`` {name: record} (default: a ``jaxpush.recording`` record)."""
     with open(path, "wb") as stream:
         writer = Writer(stream)
         writer.start()
@@ -133,7 +137,8 @@ def _log(path, channels):
             for log_ns, message in messages:
                 body = message if isinstance(message, bytes) else S.encode(message)
                 writer.add_message(cid, log_time=log_ns, data=body, publish_time=log_ns)
-        writer.add_metadata("jaxpush.recording", {"shape": "rect1", "finger_radius": "0.005", "num_fingers": "1"})
+        for name, record in ({"jaxpush.recording": RECORDING} if metadata is None else metadata).items():
+            writer.add_metadata(name, record)
         writer.finish()
     return path
 
@@ -254,16 +259,7 @@ def test_truncated_and_corrupt_files_are_named(tmp_path, simulated):
 
 
 def test_a_log_without_metadata_asks_for_the_shape(tmp_path):
-    path = tmp_path / "foreign.mcap"
-    with open(path, "wb") as stream:
-        writer = Writer(stream)
-        writer.start()
-        for topic, (schema, messages) in {"/fingers": _GOOD_FINGERS, "/tag": _GOOD_TAGS}.items():
-            cid = writer.register_channel(topic=topic, message_encoding="json", schema_id=writer.register_schema(
-                name=schema, encoding="jsonschema", data=S.schema_bytes(schema)))
-            for log_ns, message in messages:
-                writer.add_message(cid, log_time=log_ns, data=S.encode(message), publish_time=log_ns)
-        writer.finish()
+    path = _log(tmp_path / "foreign.mcap", {"/fingers": _GOOD_FINGERS, "/tag": _GOOD_TAGS}, metadata={})
     with pytest.raises(ValueError, match="no object shape.*pass shape="):
         M.read(path)
     with pytest.raises(ValueError, match="no finger radius.*pass finger_radius="):
@@ -312,18 +308,9 @@ def test_a_log_of_a_push_the_camera_never_saw_reads_back(tmp_path):
 
 
 def test_a_tick_span_beyond_the_samples_is_refused_before_it_is_allocated(tmp_path):
-    path = tmp_path / "long.mcap"
-    with open(path, "wb") as stream:
-        writer = Writer(stream)
-        writer.start()
-        for topic, (schema, messages) in {"/fingers": _GOOD_FINGERS, "/tag": _GOOD_TAGS}.items():
-            cid = writer.register_channel(topic=topic, message_encoding="json", schema_id=writer.register_schema(
-                name=schema, encoding="jsonschema", data=S.schema_bytes(schema)))
-            for log_ns, message in messages:
-                writer.add_message(cid, log_time=log_ns, data=S.encode(message), publish_time=log_ns)
-        writer.add_metadata("jaxpush.recording", {"shape": "rect1", "finger_radius": "0.005", "num_fingers": "1"})
-        writer.add_metadata("jaxpush.ticks", {"rate_hz": "100.0", "tags": "capture", "max_tag_delay_s": "0.5",
-                                              "contact_threshold": "null", "t_start": "0.0", "t_end": "1e7"})
-        writer.finish()
+    ticks = {"rate_hz": "100.0", "tags": "capture", "max_tag_delay_s": "0.5", "contact_threshold": "null",
+             "t_start": "0.0", "t_end": "1e7"}
+    path = _log(tmp_path / "long.mcap", {"/fingers": _GOOD_FINGERS, "/tag": _GOOD_TAGS},
+                {"jaxpush.recording": RECORDING, "jaxpush.ticks": ticks})
     with pytest.raises(ValueError, match=r"long.mcap: metadata 'jaxpush.ticks': t_end = 10000000.0 s lies outside"):
         M.read(path)

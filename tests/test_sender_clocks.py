@@ -15,7 +15,6 @@ import os
 import re
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -26,6 +25,7 @@ import numpy as np
 import pytest
 
 import jaxpush
+from helpers import free_endpoint
 
 pytestmark = pytest.mark.slow
 
@@ -92,18 +92,12 @@ def push(tmp_path_factory):
     return {"path": path, "truth": s.truth, "frames": len(captures), "captures": captures, "folder": folder}
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _feed(push, client, stdin=None, fingers=2):
     """Run the server (expecting ``fingers``) and the ``client`` command; returns the estimates
     published (dicts, in order), the server's statistics and what it wrote to stderr."""
     import zmq
 
-    sensors, estimates = f"tcp://127.0.0.1:{_free_port()}", f"tcp://127.0.0.1:{_free_port()}"
+    sensors, estimates = free_endpoint(), free_endpoint()
     stats = push["folder"] / f"stats-{time.monotonic_ns()}.json"
     server = subprocess.Popen([sys.executable, "-m", "jaxpush.cli", "serve", "--shape", "rect1", "--fingers", str(fingers),
                                "--window", "50", "--sensors", sensors, "--estimates", estimates, "--duration", "120",

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 import jaxpush
+from helpers import free_endpoint
 from jaxpush.io import mcap as M
 from jaxpush.live import recording
 
@@ -27,18 +28,10 @@ def log(tmp_path_factory):
     return M.write(folder / "push.mcap", run)
 
 
-def _free_endpoint() -> str:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp://127.0.0.1:{s.getsockname()[1]}"
-
-
 def _serve_and_stop(log, path, stop_signal):
     """Serve with ``--record path``, replay FEED_S s of ``log`` into it, then send
     ``stop_signal``; returns the seconds of the push played and the server's exit status."""
-    sensors, estimates = _free_endpoint(), _free_endpoint()
+    sensors, estimates = free_endpoint(), free_endpoint()
     server = subprocess.Popen([sys.executable, "-m", "jaxpush.cli", "serve", "--shape", "rect1", "--window", "50",
                                "--sensors", sensors, "--estimates", estimates, "--record", str(path)],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -107,14 +100,14 @@ def test_serve_runs_with_a_calibrated_parameter_file(tmp_path):
     params = tmp_path / "params.json"
     jaxpush.Params.default(jaxpush.shapes.get("rect1")).replace(contact_threshold=0.4).save(params)
     done = subprocess.run([sys.executable, "-m", "jaxpush.cli", "serve", "--shape", "rect1", "--params", str(params),
-                           "--duration", "0.5", "--sensors", _free_endpoint(), "--estimates", _free_endpoint()],
+                           "--duration", "0.5", "--sensors", free_endpoint(), "--estimates", free_endpoint()],
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     assert done.stdout.startswith("serving:") and "Traceback" not in done.stderr
 
 
 def test_replay_to_no_server_is_a_one_line_error(log):
-    done = subprocess.run([sys.executable, "-m", "jaxpush.cli", "replay", str(log), "--to", _free_endpoint()],
+    done = subprocess.run([sys.executable, "-m", "jaxpush.cli", "replay", str(log), "--to", free_endpoint()],
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 2 and done.stderr.count("\n") == 1, done.stderr
     assert "replay: no server at tcp://127.0.0.1:" in done.stderr and "sent" not in done.stdout
