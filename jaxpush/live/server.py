@@ -88,8 +88,7 @@ class Server:
         if not (max_messages_per_s > 0):
             raise ValueError(f"Server: max_messages_per_s must be > 0; got {max_messages_per_s!r}")
         self._offset = 0.0  # server monotonic − sender clock (s), 0 before the first finger message
-        self._synced = False  # a finger message has been kept: the offset is known
-        self._delays = collections.deque(maxlen=SYNC_SAMPLES)
+        self._delays = collections.deque(maxlen=SYNC_SAMPLES)  # empty until a finger message is kept
         self._jump = []  # delays of the consecutive finger messages off the clock map
         self._last_clock = -float("inf")
         self.recorder = None if record is None else Recorder(
@@ -118,7 +117,7 @@ class Server:
         """:meth:`sender_clock` for the ticks, or None before the first finger message (the
         sender's clock is not known: no tick, nothing published). Increasing even while the
         offset grows (then ticks are 1 µs apart until the clock catches up, a tick or two)."""
-        if not self._synced:
+        if not self._delays:
             return None
         self._last_clock = max(self.sender_clock(), self._last_clock + 1e-6)
         return self._last_clock
@@ -126,14 +125,13 @@ class Server:
     def _resync(self, arrival: float, stamp: float):
         self._delays.append(arrival - stamp)
         self._offset = statistics.median(self._delays)
-        self._synced = True
 
     def _watch_clock(self, arrival: float, stamp: float):
         """A finger message's delay against the clock map: :data:`JUMP_CONFIRM` in a row more
         than :data:`JUMP_S` off it, and agreeing with each other, are a jump of the sender's
         clock (forward or back): the estimator's times and the map move by it together, and
         the messages from then on are kept again."""
-        if not self._synced:
+        if not self._delays:  # nothing to be off yet
             return
         delay = arrival - stamp
         if abs(delay - self._offset) <= JUMP_S:
