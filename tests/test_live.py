@@ -300,8 +300,8 @@ def test_insert_tag_rebuilds_the_slot_it_changes_as_the_whole_window_would(log):
         state, _ = window.step(state, meas[k])
     N = 20
     for age in (N - 1, 3):  # slot 0 (the prior's) and slot 16
-        new, placed = W.insert_tag(params, shape, state, age, np.asarray(meas.vision_pose[0]) + 0.001)
-        assert bool(placed)
+        new, outcome = W.insert_tag(params, shape, state, age, np.asarray(state.poses[N - 1 - age]) + 0.001)
+        assert int(outcome) == W.TAG_PLACED
         j = N - 1 - age
         chain = W._chain(new.poses, new.ticks, new.filled, N - min(int(state.count), N), new.prior_mean,
                          new.prior_sqrt_info, params, shape)

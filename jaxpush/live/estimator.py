@@ -16,6 +16,10 @@ belongs to the current tick is that tick's; one that belongs to an earlier tick 
 the window is placed in that tick's slot (:func:`jaxpush.solvers.window.insert_tag`), and
 the tick's solve re-optimises the whole window with it, so the present pose is corrected as
 if the frame had come on time (to the solver's convergence), which a filter cannot do. A
+late frame passes the same 8σ outlier gate as one on time, judged against the estimate at
+its capture tick (gated frames are counted in ``tag_frames_late_gated``); the one that
+confirms a relocalisation (an object moved by hand, seen only through late frames) goes on
+the current tick, which relocalises to it (``tag_frames_late_relocalising``). A
 frame captured before the window's oldest tick is dropped and counted. A window still
 waiting for its first pose (``pose0=None``) starts from the newest late frame, put on the
 current tick (counted in ``tag_frames_started``). ``tags="arrival"``
@@ -42,15 +46,18 @@ import numpy as np
 
 from jaxpush.measurements import Measurements
 from jaxpush.streams import TickAssembler, TickSettings
-from jaxpush.solvers.window import WindowEstimator, WindowState, host_health, insert_tag
+from jaxpush.solvers.window import (TAG_GATED, TAG_PLACED, TAG_RELOCALISES, TAG_TOO_OLD, WindowEstimator, WindowState,
+                                    host_health, insert_tag)
 
 PLACEMENTS = ("capture", "arrival")
 TIMING_KEPT = 200_000  # the loop's per-tick timings kept (33 min at 100 Hz; 4.8 MB, allocated at once)
 MAX_AHEAD_S = 1.0  # a sample stamped further than this after the latest tick is dropped (clock jump)
 MAX_TICK_GAP_S = 5.0  # a tick further than this after the newest sample is refused (a wild tick time)
+_LATE_COUNTERS = {TAG_PLACED: "tag_frames_late_placed", TAG_TOO_OLD: "tag_frames_too_old",
+                  TAG_GATED: "tag_frames_late_gated", TAG_RELOCALISES: "tag_frames_late_relocalising"}
 DEADLINE_S = 0.010  # a tick finished later than this after it was due missed its deadline
 COUNTERS = ("ticks", "finger_samples", "tag_frames", "truth_samples", "tag_frames_on_time", "tag_frames_late_placed", "tag_frames_started",
-            "tag_frames_too_old", "tag_frames_superseded", "bad_finger_index", "bad_values", "bad_timestamps",
+            "tag_frames_too_old", "tag_frames_late_gated", "tag_frames_late_relocalising", "tag_frames_superseded", "bad_finger_index", "bad_values", "bad_timestamps",
             "out_of_order", "too_far_ahead", "estimates_dropped", "ticks_skipped", "deadlines_missed", "clock_jumps",
             "ticks_waiting_for_fingers", "callback_errors")
 
@@ -303,8 +310,12 @@ class LiveEstimator:
             tick = Measurements.checked_tick(late.pop()[1], True, tick.finger_pos, tick.finger_force)
             self.counts["tag_frames_started"] += 1
         for age, pose in late:
-            state, placed = insert_tag(self.window.params, self.window.shape, state, age, pose)
-            self.counts["tag_frames_late_placed" if bool(placed) else "tag_frames_too_old"] += 1
+            state, outcome = insert_tag(self.window.params, self.window.shape, state, age, pose, self.window.recovery)
+            outcome = int(outcome)
+            if outcome == TAG_RELOCALISES and not bool(tick.vision_valid):
+                # the frame that confirms a relocalisation goes on this tick, whose step relocalises to it
+                tick = Measurements.checked_tick(pose, True, tick.finger_pos, tick.finger_force)
+            self.counts[_LATE_COUNTERS[outcome]] += 1
         state, pose, covariance = self.window.step_with_covariance(state, tick)
         self._state = state
         self.counts["ticks"] += 1
@@ -456,4 +467,4 @@ def warm_up(estimator: LiveEstimator) -> None:
     tick = Measurements(np.zeros(3), False, np.zeros((F, 2)), np.zeros((F, 2)))
     stepped, _, covariance = estimator.window.step_with_covariance(state, tick)
     jax.block_until_ready((covariance, insert_tag(estimator.window.params, estimator.window.shape, stepped, 0,
-                                                  np.zeros(3))))
+                                                  np.zeros(3), estimator.window.recovery)))

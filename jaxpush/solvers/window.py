@@ -333,21 +333,21 @@ def _advance(params: Params, shape, state: WindowState, tick: Measurements, iter
     return slots, core, finite, diverged, taken
 
 
-def _relocalisation(state: WindowState, scalars: dict, tick: Measurements, params: Params, recovery: Recovery):
-    """Whether this tick's tag frame disagrees with the estimate, the updated memory of
-    disagreeing frames ``(count (), newest (3,))``, and whether it now calls for a
-    relocalisation (see :class:`Recovery`). ``scalars``: ``state._scalars()``."""
-    d = scalars
+def _disagreement(reference, frame, valid, started, d: dict, params: Params, recovery: Recovery):
+    """Whether tag frame ``frame`` (3,) (``valid`` ()) disagrees with the estimate
+    ``reference`` (3,) of its tick, the updated memory of disagreeing frames ``(count (),
+    newest (3,))``, and whether it now calls for a relocalisation (see :class:`Recovery`).
+    ``d``: the state's scalars (``state._scalars()``); ``started``: the window has a pose."""
     # both whitened norms in one product: the frame against the estimate, and against the
     # newest disagreeing frame (divided by √2: both are noisy)
-    differences = jnp.stack([pose_difference(tick.vision_pose, state.newest_pose),
-                             pose_difference(tick.vision_pose, d["outlier_pose"]) / jnp.sqrt(2.0)])
+    differences = jnp.stack([pose_difference(frame, reference),
+                             pose_difference(frame, d["outlier_pose"]) / jnp.sqrt(2.0)])
     off, gap = jnp.sqrt(jnp.sum((differences @ params.vision.sqrt_info.T) ** 2, axis=-1))
-    disagrees = tick.vision_valid & state.started & (off > recovery.relocalise_sigma)
+    disagrees = valid & started & (off > recovery.relocalise_sigma)
     follows = (d["outlying"] > 0) & (gap <= recovery.consistency_sigma)
     count = jnp.where(disagrees, jnp.where(follows, d["outlying"] + 1, 1.0),
-                      jnp.where(tick.vision_valid, 0.0, d["outlying"]))
-    newest = jnp.where(disagrees, tick.vision_pose, d["outlier_pose"])
+                      jnp.where(valid, 0.0, d["outlying"]))
+    newest = jnp.where(disagrees, frame, d["outlier_pose"])
     return disagrees, count, newest, count >= recovery.relocalise_frames
 
 
@@ -367,7 +367,8 @@ def window_step(params: Params, shape, state: WindowState, tick: Measurements, i
     """
     tick, masked = prepare(tick, params)
     d = state._scalars()
-    disagrees, outlying, outlier_pose, relocalise = _relocalisation(state, d, tick, params, recovery)
+    disagrees, outlying, outlier_pose, relocalise = _disagreement(state.newest_pose, tick.vision_pose, tick.vision_valid,
+                                                                  state.started, d, params, recovery)
     reset = d["in_a_row"] >= recovery.reset_after
     restart = relocalise | reset
     # a disagreeing frame is held out of the vision cost until it is confirmed (relocalise)
@@ -399,26 +400,44 @@ def window_step(params: Params, shape, state: WindowState, tick: Measurements, i
     return new, slots[-1, :3]
 
 
-@jax.jit
-def insert_tag(params: Params, shape, state: WindowState, age, pose):
+# what :func:`insert_tag` did with a late tag frame
+TAG_PLACED, TAG_TOO_OLD, TAG_GATED, TAG_RELOCALISES = range(4)
+
+
+@partial(jax.jit, static_argnames=("recovery",))
+def insert_tag(params: Params, shape, state: WindowState, age, pose, recovery: Recovery = Recovery()):
     """``state`` with a late tag frame ``pose`` (3,) placed in the slot of the tick it was
     captured at, ``age`` () ticks before the newest tick in the window (0: the newest);
-    returns ``(state, placed () bool)``. The next :meth:`WindowEstimator.step` re-optimises
-    the whole window with it, so a frame that arrives late corrects the present pose as if
-    it had come on time (to the solver's convergence).
+    returns ``(state, outcome ())``, one of :data:`TAG_PLACED`, :data:`TAG_TOO_OLD`,
+    :data:`TAG_GATED` and :data:`TAG_RELOCALISES`. The next :meth:`WindowEstimator.step`
+    re-optimises the whole window with a placed frame, so a frame that arrives late corrects
+    the present pose as if it had come on time (to the solver's convergence).
 
     The frame is corrected by ``params.camera_correction`` as :func:`prepare` corrects the
     ticks, replaces a frame already in that slot, and the slot's normal-equation terms are
-    rebuilt at its pose. It is not placed (``placed`` False, the state unchanged) when the
-    slot is outside the window or empty, or the pose is not finite. The tag-relocalisation
-    gate of :func:`window_step` sees frames as they arrive on their own tick only, so a late
-    frame is not checked against it."""
+    rebuilt at its pose. It is too old (the state unchanged) when the slot is outside the
+    window or empty. A late frame passes the same outlier gate as one on its own tick
+    (:func:`window_step`), judged against the estimate at its capture tick: a frame that
+    is not finite, or disagrees by more than ``recovery.relocalise_sigma``, is gated (held
+    out, counted in ``health.gated``); a disagreeing one joins the relocalisation detector's memory; when
+    it is the ``recovery.relocalise_frames``-th consecutive one, the outcome is
+    :data:`TAG_RELOCALISES`: the caller puts it on the next tick, whose step relocalises
+    the window to it."""
     N = state.slots.shape[0]
     age = jnp.asarray(age)
     j = jnp.clip(N - 1 - age, 0, N - 1)
     pose = jnp.asarray(pose, jnp.float64)
-    placed = (age >= 0) & (age < N) & state.filled[j] & jnp.all(jnp.isfinite(pose))
-    corrected = jnp.where(placed, compose(params.camera_correction, jnp.where(placed, pose, 0.0)), 0.0)
+    in_window = (age >= 0) & (age < N) & state.filled[j]
+    finite = jnp.all(jnp.isfinite(pose))
+    corrected = compose(params.camera_correction, jnp.where(finite, pose, 0.0))
+    d = state._scalars()
+    disagrees, outlying, outlier_pose, relocalise = _disagreement(
+        state.poses[j], corrected, in_window & finite, state.started, d, params, recovery)
+    placed = in_window & finite & ~disagrees
+    gated = (disagrees & ~relocalise) | (in_window & ~finite)
+    # a confirming frame is left for the next tick's step to count again (its memory one short)
+    outlying = jnp.where(relocalise, d["outlying"], outlying)
+    outlier_pose = jnp.where(relocalise, d["outlier_pose"], outlier_pose)
     ticks = state.ticks
     ticks = eqx.tree_at(lambda m: (m.vision_pose, m.vision_valid), ticks,
                         (ticks.vision_pose.at[j].set(jnp.where(placed, corrected, ticks.vision_pose[j])),
@@ -434,7 +453,13 @@ def insert_tag(params: Params, shape, state: WindowState, age, pose):
                         (old.H.at[j].set(jnp.where(placed, H, old.H[j])), old.g.at[j].set(jnp.where(placed, g, old.g[j])),
                          old.cost.at[j].set(jnp.where(placed, cost, old.cost[j]))))
     slots = _slot_buffer(state.poses, ticks, state.filled, terms)
-    return WindowState(slots, state.scalars, state.num_fingers), placed
+    health = dict(_unpack(_HEALTH_FIELDS, state.scalars[None, _CORE_WIDTH:]))
+    health["gated"] = health["gated"] + gated
+    health["outlying"], health["outlier_pose"] = outlying[None], outlier_pose[None]
+    scalars = jnp.concatenate([state.scalars[:_CORE_WIDTH], _pack(_HEALTH_FIELDS, health, 1)[0]])
+    outcome = jnp.where(placed, TAG_PLACED, jnp.where(~in_window, TAG_TOO_OLD,
+                                                      jnp.where(relocalise, TAG_RELOCALISES, TAG_GATED)))
+    return WindowState(slots, scalars, state.num_fingers), outcome
 
 
 def host_health(state: WindowState) -> dict:
