@@ -651,6 +651,30 @@ class TickAssembler:
         self._live_times = collections.deque((t + delta for t in self._live_times), maxlen=self._live_times.maxlen)
         self._clock += delta
 
+    def drop_after(self, t: float) -> int:
+        """Live: drop every finger sample and buffered tag frame stamped after ``t`` (s), e.g.
+        ones stamped on a wild clock before the first tick; returns how many samples (a
+        finger's position and force at one time count as one) and frames were dropped."""
+        samples = set()
+        for (finger, _), held in self._fields.items():
+            keep = sum(ts <= t for ts in held.t)
+            samples.update((finger, ts) for ts in held.t[keep:])
+            del held.t[keep:], held.values[keep:]
+        frames = [frame for frame in self._frames if frame[0] <= t]
+        dropped = len(samples) + len(self._frames) - len(frames)
+        self._frames = frames
+        return dropped
+
+    def newest_finger_time(self, finger: int) -> float | None:
+        """The newest sample time (s) held for ``finger`` (either field), or None."""
+        times = [held.t[-1] for (i, _), held in self._fields.items() if i == finger and held.t]
+        return max(times, default=None)
+
+    @property
+    def newest_frame_capture(self) -> float | None:
+        """The newest capture time (s) of the tag frames buffered, or None."""
+        return max((frame[0] for frame in self._frames), default=None)
+
     @property
     def last_tick_time(self) -> float | None:
         """The time of :meth:`tick_at`'s newest tick (s), or None before the first."""

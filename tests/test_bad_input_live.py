@@ -73,3 +73,76 @@ def test_an_object_moved_by_hand_and_seen_only_through_late_frames_is_relocalise
     assert relocalised == fifth + DELAY  # on the tick the fifth frame arrives
     shifted = truth[-1] + [0.08, 0.0, 0.0]
     assert np.linalg.norm(out[-1].pose[:2] - shifted[:2]) < 0.02
+
+
+def test_ticks_that_stop_restart_the_window_and_never_pass_off_a_stale_pose(log):
+    """The caller stops ticking for 0.65 s while the samples go on, and the object is moved
+    8 cm meanwhile (its samples pause 0.5 s): the tick after the stall is not fresh, the
+    window restarts from the next tag frame and is then at the object, not 8 cm behind."""
+    shape, params, meas, truth, pose0 = log
+    live = LiveEstimator(shape, params, num_fingers=meas.num_fingers, size=SIZE, pose0=pose0)
+    valid = np.asarray(meas.vision_valid)
+    t = 0.01 * np.arange(T) + 0.5 * (np.arange(T) >= 45)
+    moved = np.asarray(meas.vision_pose) + [0.08, 0.0, 0.0] * (np.arange(T) >= 45)[:, None]
+    out = {}
+    for k in range(T):
+        for f in range(meas.num_fingers):
+            live.push_finger(t[k], f, np.asarray(meas.finger_pos[k, f]), np.asarray(meas.finger_force[k, f]))
+        if valid[k]:
+            live.push_tag(t[k], moved[k])
+        if not 45 <= k < 60:  # no ticks from 0.44 s to 1.10 s
+            out[k] = live.tick(t[k])
+    assert out[60].health["tick_stalls"] == 1 and out[60].health["resets"] == 1
+    first_frame = 60 + int(np.argmax(valid[60:]))
+    assert not any(out[k].health["fresh"] for k in range(60, first_frame))
+    assert all(out[k].health["fresh"] for k in range(first_frame, T))
+    # (within 3 cm, not 8: the fingers' samples, not moved, pull against the moved frames)
+    assert np.linalg.norm(out[T - 1].pose[:2] - (truth[-1, :2] + [0.08, 0.0])) < 0.03
+
+
+def test_samples_during_a_long_stall_are_dropped_and_counted_and_the_window_restarts(log):
+    """No tick for 5 s while finger samples go on at 100 Hz: those more than a second after
+    the last tick are dropped (counted in too_far_ahead, so the buffers stay bounded); the
+    next tick restarts the window and waits for a tag frame."""
+    shape, params, meas, _, pose0 = log
+    live = LiveEstimator(shape, params, num_fingers=meas.num_fingers, size=SIZE, pose0=pose0)
+    position, force = np.asarray(meas.finger_pos[0]), np.asarray(meas.finger_force[0])
+    for k in range(10):
+        for f in range(meas.num_fingers):
+            live.push_finger(0.01 * k, f, position[f], force[f])
+        last = live.tick(0.01 * k)
+    assert last.health["fresh"]
+    stamps = 0.09 + 0.01 * np.arange(1, 501)
+    for ts in stamps:
+        for f in range(meas.num_fingers):
+            live.push_finger(ts, f, position[f], force[f])
+    ahead = int(np.sum(stamps > 0.09 + 1.0)) * meas.num_fingers
+    assert live.counts["too_far_ahead"] == ahead
+    resumed = live.tick(stamps[100])  # within a second of the last tick: its samples were kept
+    assert resumed.health["tick_stalls"] == 1 and not resumed.health["fresh"]
+    assert live.counts["bad_timestamps"] == 0
+
+
+@pytest.mark.parametrize("wild", [1e12, 1e9, 500.0])
+def test_a_wild_first_stamp_is_dropped_at_the_first_tick_and_the_stream_goes_on(log, wild):
+    """The first sample of finger 0, and the first tag frame, stamped far ahead of the
+    clock everything else uses: the first tick drops them (too_far_ahead) and the streams
+    go on from their next samples, instead of refusing every later one as out of order."""
+    shape, params, meas, _, pose0 = log
+    live = LiveEstimator(shape, params, num_fingers=meas.num_fingers, size=SIZE, pose0=pose0)
+    live.push_finger(wild, 0, np.asarray(meas.finger_pos[0, 0]), np.asarray(meas.finger_force[0, 0]))
+    live.push_tag(wild, np.asarray(meas.vision_pose[0]))
+    t = 0.01 * np.arange(T)
+    out = []
+    for k in range(T):
+        for f in range(meas.num_fingers):
+            live.push_finger(t[k], f, np.asarray(meas.finger_pos[k, f]), np.asarray(meas.finger_force[k, f]))
+        if bool(meas.vision_valid[k]):
+            live.push_tag(t[k], np.asarray(meas.vision_pose[k]))
+        out.append(live.tick(t[k]))
+    assert live.counts["too_far_ahead"] == 2
+    assert out[0] is None and all(e is not None and e.health["fresh"] for e in out[1:])
+    # from the second tick on, every sample is kept: the ones refused are those before it
+    assert live.counts["out_of_order"] == 1 + int(bool(meas.vision_valid[0]))
+    offline = jaxpush.WindowEstimator(shape, params, size=SIZE).run(meas[1:], pose0).poses
+    np.testing.assert_allclose(out[-1].pose, offline[-1], atol=0.01)

@@ -30,6 +30,12 @@ are not finite or of the wrong shape, or a timestamp that is not finite, goes ba
 its stream or lies far ahead of the last tick, is dropped and counted in
 :attr:`LiveEstimator.counts` (also in every estimate's ``health``); the tick goes on with
 what it has. Times are seconds on the caller's clock (``time.monotonic`` for the loop).
+
+**Ticks that stop.** A tick more than :data:`STALL_S` after the previous one (the caller
+stopped ticking while the object may have moved further than one tick's motion model can
+bridge) restarts the window from the next tag frame, this tick's or a late one: the
+estimates are stale (``fresh`` false) until then; counted in ``tick_stalls`` and the health
+record's ``resets``.
 """
 
 from __future__ import annotations
@@ -53,13 +59,14 @@ PLACEMENTS = ("capture", "arrival")
 TIMING_KEPT = 200_000  # the loop's per-tick timings kept (33 min at 100 Hz; 4.8 MB, allocated at once)
 MAX_AHEAD_S = 1.0  # a sample stamped further than this after the latest tick is dropped (clock jump)
 MAX_TICK_GAP_S = 5.0  # a tick further than this after the newest sample is refused (a wild tick time)
+STALL_S = 0.25  # a tick further than this after the previous one restarts the window (ticks stopped)
 _LATE_COUNTERS = {TAG_PLACED: "tag_frames_late_placed", TAG_TOO_OLD: "tag_frames_too_old",
                   TAG_GATED: "tag_frames_late_gated", TAG_RELOCALISES: "tag_frames_late_relocalising"}
 DEADLINE_S = 0.010  # a tick finished later than this after it was due missed its deadline
 COUNTERS = ("ticks", "finger_samples", "tag_frames", "truth_samples", "tag_frames_on_time", "tag_frames_late_placed", "tag_frames_started",
             "tag_frames_too_old", "tag_frames_late_gated", "tag_frames_late_relocalising", "tag_frames_superseded", "bad_finger_index", "bad_values", "bad_timestamps",
             "out_of_order", "too_far_ahead", "estimates_dropped", "ticks_skipped", "deadlines_missed", "clock_jumps",
-            "ticks_waiting_for_fingers", "callback_errors")
+            "ticks_waiting_for_fingers", "callback_errors", "tick_stalls")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -298,7 +305,13 @@ class LiveEstimator:
                 or (newest is not None and now > newest + MAX_TICK_GAP_S)):
             self.counts["bad_timestamps"] += 1
             return None
+        if newest is not None and newest > now + MAX_AHEAD_S or self._last_tag_capture > now + MAX_AHEAD_S:
+            self._drop_ahead_of(now + MAX_AHEAD_S)
         built = self._ticks.tick_at(now)
+        if built is not None and last is not None and now - last > STALL_S and self._started:
+            # the object moved unseen by the motion model: start again from the next tag frame
+            self._state, self._started = self.window.restart(self._state), False
+            self.counts["tick_stalls"] += 1
         if built is None:  # some finger has not reported yet (silent_fingers says which)
             self.counts["ticks_waiting_for_fingers"] += newest is not None
             return None
@@ -324,6 +337,18 @@ class LiveEstimator:
         self._health = health
         estimate = Estimate(float(now), np.asarray(pose), np.asarray(covariance), {**health, **self.counts}, tick)
         return estimate
+
+    def _drop_ahead_of(self, limit: float) -> None:
+        """Drop, as :meth:`_time` would have with this tick in place, the samples kept before
+        it that lie after ``limit`` (s): a stream's first samples stamped on a wild clock
+        (before the first tick nothing is too far ahead) would otherwise hold every later
+        sample of it out of order."""
+        self.counts["too_far_ahead"] += self._ticks.drop_after(limit)
+        self._last_finger_t = [self._ticks.newest_finger_time(f) if t is not None and t > limit else t
+                               for f, t in enumerate(self._last_finger_t)]
+        if self._last_tag_capture > limit:
+            newest = self._ticks.newest_frame_capture
+            self._last_tag_capture = -math.inf if newest is None else newest
 
     def _publish(self, estimate: Estimate):
         if self.callback is not None:

@@ -605,6 +605,17 @@ class WindowEstimator:
         return empty_state(self.size, 0 if num_fingers is None else int(num_fingers), pose0,
                            self.params.initial.sqrt_info, waiting, fingers_open=num_fingers is None)
 
+    def restart(self, state: WindowState) -> WindowState:
+        """``state``'s window emptied, waiting for the next valid tag pose, with its health
+        record kept (status ``reset``, counted in ``resets``, the pose not fresh): for a caller
+        whose ticks stopped for longer than the motion model can bridge."""
+        if not isinstance(state, WindowState):
+            raise TypeError(f"WindowEstimator.restart: state must be a WindowState; got {type(state).__name__}")
+        health = {name: value[0] for name, value in _unpack(_HEALTH_FIELDS, state.scalars[None, _CORE_WIDTH:]).items()}
+        health.update(status=RESET, fresh=0.0, last_fault=RESET, resets=health["resets"] + 1, outlying=0.0)
+        return empty_state(self.size, state.num_fingers or 0, jnp.zeros(3), self.params.initial.sqrt_info,
+                           waiting=True, fingers_open=state.num_fingers is None, health=health)
+
     def _with_fingers(self, state: WindowState, fingers: int) -> WindowState:
         """``state`` with its finger count fixed to ``fingers`` if still open; raises on a mismatch."""
         if state.num_fingers is not None:
