@@ -49,3 +49,28 @@ def above(value, low, name: str, *, unit: str | None = None, finite: bool = Fals
     if not (value > low and (not finite or math.isfinite(value))):
         raise ValueError(f"{name} must be > {low}{_unit(unit)}; got {value!r}")
     return value
+
+
+def real_number(value, name: str, unit: str | None = None) -> float:
+    """``value`` as a Python ``float`` when it is a real number (``int``, ``float`` or a NumPy
+    integer or float; not a ``bool``, not a string: ``"0.04"`` is refused, not read).
+
+    ``ValueError("{name} must be a number[ (unit)]; got {value!r} (its type)")`` otherwise.
+    """
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name} must be a number{_unit(unit)}; got {value!r} ({type(value).__name__})")
+    return float(value)
+
+
+def plausible_length(value, name: str, most: float, *, signed: bool = False) -> float:
+    """``value`` (m) as a ``float`` when it is a finite number > 0 (with ``signed``: of any
+    sign) whose size is at most ``most`` (m): the bound catches a length given in mm, as
+    :class:`jaxpush.Params` does for its lengths.
+
+    ``ValueError("{name} must be a length ... (m; a length in mm?); got {value!r}")`` otherwise.
+    """
+    v = real_number(value, name, "m")
+    if not (math.isfinite(v) and (signed or v > 0) and abs(v) <= most):
+        rule = f"of size <= {most}" if signed else f"> 0 and <= {most}"
+        raise ValueError(f"{name} must be a finite length {rule} (m; a length in mm?); got {value!r}")
+    return v

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 
 import numpy as np
@@ -27,3 +28,12 @@ def jsonable(x):
     if isinstance(x, (np.floating, float)):
         return float(x) if math.isfinite(x) else str(float(x))
     return x
+
+
+def loads(text: str, where: str):
+    """The JSON value of ``text`` (``json.loads``); ``ValueError`` naming ``where`` (a file)
+    when it is nested too deeply for the parser (which would raise ``RecursionError``)."""
+    try:
+        return json.loads(text)
+    except RecursionError:
+        raise ValueError(f"{where}: not a readable JSON file (nested too deeply for Python's JSON parser)") from None

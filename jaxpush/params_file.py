@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxpush._json import jsonable
+from jaxpush._json import jsonable, loads
 from jaxpush.noise import NOISE_FIELDS, RESIDUAL_DIM, NoiseModel
 
 FORMAT, VERSION = "jaxpush.params", 1
@@ -63,6 +63,9 @@ def _read_number(text_or_number, where: str) -> float:
         return float(text_or_number)
     except ValueError:
         raise ValueError(f"{where} must be a number (or 'inf'); got {text_or_number!r}") from None
+    except OverflowError:
+        raise ValueError(f"{where} must be a number within the float range; got an integer of "
+                         f"{len(str(abs(text_or_number)))} digits") from None
 
 
 def _units(cost: str, motion_form: str):
@@ -118,6 +121,10 @@ def shape_section(content: dict, where: str = "parameters") -> tuple[dict, float
         raise ValueError(f"{where}: 'shapes' must hold 'pressure_constants' {{shape name: c}}")
     constants = {str(k): _read_number(v, f"{where}: shapes.pressure_constants.{k}")
                  for k, v in section.get("pressure_constants", {}).items()}
+    for name, c in constants.items():
+        if not 0 < c <= 1:
+            raise ValueError(f"{where}: shapes.pressure_constants.{name} must be > 0 and <= 1 (m; a length given in "
+                             f"mm?); got {c}")
     multiplier = section.get("pressure_multiplier")
     if multiplier is not None:
         multiplier = _read_number(multiplier, f"{where}: shapes.pressure_multiplier")
@@ -139,6 +146,10 @@ def fields(content: dict, where: str = "parameters", shape=None) -> dict:
     for key in ("noise_models", "constants", "motion_form"):
         if key not in content:
             raise ValueError(f"{where}: missing {key!r}")
+    for key in ("noise_models", "constants"):
+        if not isinstance(content[key], dict):
+            raise ValueError(f"{where}: {key!r} must be a JSON object {{name: entry}}; got "
+                             f"{type(content[key]).__name__} {str(content[key])[:60]}")
     models, constants = content["noise_models"], content["constants"]
     unknown = (set(models) - set(NOISE_FIELDS)) | (set(constants) - set(CONSTANT_UNITS))
     if unknown:
@@ -210,9 +221,11 @@ def read(path) -> dict:
     """The parsed file at ``path``; ``ValueError`` naming the file if it is not JSON."""
     path = Path(path)
     try:
-        return json.loads(path.read_text())
+        return loads(path.read_text(), str(path))
     except FileNotFoundError:
         raise FileNotFoundError(f"{path}: no such parameter file") from None
+    except IsADirectoryError:
+        raise ValueError(f"{path}: is a folder, not a parameter file") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ValueError(f"{path}: not a JSON parameter file ({e})") from None
 

@@ -56,6 +56,16 @@ def length(text) -> float:
     return _number(text, "a length > 0 in metres", lambda v: v > 0)
 
 
+def length_at_most(most: float):
+    """An argparse type: a finite length > 0 and <= ``most`` (m): a larger one is in mm."""
+
+    def convert(text):
+        return _number(text, f"a length > 0 and <= {most} in metres (a length in mm?)", lambda v: 0 < v <= most)
+
+    convert.__name__ = "length"
+    return convert
+
+
 def finite(text) -> float:
     """An argparse type: a finite number."""
     return _number(text, "a finite number", lambda v: True)
@@ -171,6 +181,8 @@ def check_output_file(parser, path, flag: str = "-o") -> None:
 
 def check_input_file(parser, path) -> None:
     """``parser.error`` unless ``path`` is an existing file."""
+    if Path(path).is_dir():
+        parser.error(f"{path}: is a folder; give the files in it")
     if not Path(path).is_file():
         parser.error(f"{path}: no such file")
 

@@ -12,7 +12,9 @@ import json
 import math
 from pathlib import Path
 
-from jaxpush.cli._common import check_input_file, check_outputs, finite, int_at_least, length, replacing
+from jaxpush.cli._common import check_input_file, check_outputs, finite, int_at_least, length, length_at_most, replacing
+
+SMALL_LENGTH = length_at_most(1.0)  # a tag, a board square, a tag plane's height: beyond 1 m it is in mm
 
 
 def add_commands(sub) -> None:
@@ -22,14 +24,14 @@ def add_commands(sub) -> None:
     cal.add_argument("images", nargs="+", help="views of the ChArUco board (at least 4, from several directions)")
     cal.add_argument("--table-tag", required=True, help="an image, from the camera in place, of a 36h11 tag lying "
                                                         "flat on the table")
-    cal.add_argument("--tag-size", type=length, required=True, help="that tag's black square side (m)")
+    cal.add_argument("--tag-size", type=SMALL_LENGTH, required=True, help="that tag's black square side (m)")
     cal.add_argument("--tag-pose", type=finite, nargs=3, default=(0.0, 0.0, 0.0), metavar=("X", "Y", "THETA"),
                      help="that tag's planar pose in the world (m, m, rad; default: the origin)")
     cal.add_argument("--tag-id", type=int_at_least(0), default=None, help="that tag's id (when several are seen)")
     cal.add_argument("--board-squares", type=int_at_least(3), nargs=2, default=(7, 5), metavar=("COLUMNS", "ROWS"),
                      help="the board's squares (default: 7 5)")
-    cal.add_argument("--square-size", type=length, default=0.030, help="the board's square side (m; default 0.030)")
-    cal.add_argument("--marker-size", type=length, default=0.022, help="the board's marker side (m; default 0.022)")
+    cal.add_argument("--square-size", type=SMALL_LENGTH, default=0.030, help="the board's square side (m; default 0.030)")
+    cal.add_argument("--marker-size", type=SMALL_LENGTH, default=0.022, help="the board's marker side (m; default 0.022)")
     cal.add_argument("--board-dictionary", default="DICT_5X5_100", help="the board's ArUco dictionary "
                                                                         "(default: %(default)s)")
     cal.add_argument("--out", required=True, help="the camera file to write (JSON)")
@@ -40,12 +42,13 @@ def add_commands(sub) -> None:
     det.add_argument("frames", nargs="+", help="the frames, in capture order: image files, or video files "
                                                "(.avi, .mp4, ...: each gives its frames in order)")
     det.add_argument("--camera", required=True, help="the camera file (jaxpush calibrate-camera)")
-    det.add_argument("--tag-size", type=length, required=True, help="the tag's black square side (m)")
-    det.add_argument("--tag-height", type=length, required=True, help="the tag plane's height above the table (m)")
+    det.add_argument("--tag-size", type=SMALL_LENGTH, required=True, help="the tag's black square side (m)")
+    det.add_argument("--tag-height", type=SMALL_LENGTH, required=True,
+                     help="the tag plane's height above the table (m)")
     det.add_argument("--tag-id", type=int_at_least(0), default=None, help="the object's tag id (default: every tag; "
                                                                           "with --into, the one tag seen)")
-    det.add_argument("--rate-hz", type=length, default=30.0, help="frame rate: frame i is captured at T0 + i / "
-                                                                    "RATE (default: %(default)s)")
+    det.add_argument("--rate-hz", type=length, default=30.0, help="frame rate of image files: image i is captured "
+                    "at T0 + i / RATE; a video's frames keep its container's timestamps (default: %(default)s)")
     det.add_argument("--t0", type=finite, default=0.0, help="capture time of the first frame (s, on the log's "
                                                              "clock; default 0)")
     det.add_argument("--latency", type=finite, default=0.0, help="delay from capture to arrival (s; default 0)")
@@ -117,21 +120,29 @@ def _calibrate(args) -> int:
 
 def _detect(args) -> int:
     from jaxpush.vision import Camera, detect
-    from jaxpush.vision._image import frame_sources
+    from jaxpush.vision._image import capture_times, frame_sources
 
     camera = Camera.load(args.camera)
-    frames = []
-    for i, (name, frame) in enumerate(frame_sources(args.frames)):
-        t = args.t0 + i / args.rate_hz
+    run = _log_for(args) if args.into else None
+    detected, videos = [], []
+    for frame in frame_sources(args.frames, videos):
         try:
-            found = detect(frame, camera, tag_size=args.tag_size, tag_height=args.tag_height, tag_id=args.tag_id)
+            found = detect(frame.image, camera, tag_size=args.tag_size, tag_height=args.tag_height, tag_id=args.tag_id)
         except ValueError as error:
-            raise ValueError(str(error) if str(error).startswith(name) else f"{name}: {error}") from None
-        frames.append((t, name, found))
+            raise ValueError(str(error) if str(error).startswith(frame.name) else f"{frame.name}: {error}") from None
+        detected.append((frame, found))
+    times, untimed = capture_times([f for f, _ in detected], args.t0, args.rate_hz, {v.path: v.fps for v in videos})
+    frames = [(float(t), frame.name, found) for t, (frame, found) in zip(times, detected)]
+    for video in videos:
+        if video.listed > video.decoded:
+            print(f"{video.path}: {video.decoded} of the {video.listed} frames its container lists were decoded; "
+                  f"the frames keep the container's timestamps")
+    for video in untimed:
+        print(f"{video}: its container's timestamps do not increase; its frames are stamped by their index instead")
     seen = sum(bool(d) for _, _, d in frames)
     print(f"{len(frames)} frames, a tag in {seen}")
     if args.into:
-        path = _into_log(args, frames)
+        path = _into_log(args, frames, run)
     else:
         path = Path(args.output)
         text = (json.dumps({
@@ -149,8 +160,41 @@ def _detect(args) -> int:
     return 0
 
 
-def _into_log(args, frames) -> Path:
-    """Write the log ``args.into`` with its tag stream replaced by the detections to ``args.output``."""
+def _log_for(args):
+    """The log ``args.into`` as a :class:`jaxpush.Run`; ``ValueError`` naming ``--t0`` or
+    ``--latency`` when the first frame's capture or arrival is a time the log cannot hold."""
+    from jaxpush.io import mcap
+
+    run = mcap.read(args.into)
+    epoch = float(run.streams.epoch) if run.streams is not None else 0.0
+    for flag, t in (("--t0", args.t0), ("--latency", args.t0 + args.latency)):
+        _check_log_time(flag, t, epoch, args.into)
+    return run
+
+
+def _check_log_time(flag: str, t: float, epoch: float, log) -> None:
+    """``ValueError`` naming ``flag`` unless ``t`` (s on the log's clock) is a time the log
+    ``log`` (clock at ``epoch`` s at t = 0) can hold: integer nanoseconds from 0 to 2^63."""
+    if not 0 <= (epoch + t) * 1e9 < 2.0 ** 63:
+        raise ValueError(f"{flag}: that puts the first frame at {t!r} s on the log's clock, {epoch + t!r} s after the "
+                         f"clock's zero; {log} holds times from 0 to {2.0 ** 63 / 1e9:.4g} s (its epoch is "
+                         f"{epoch!r} s)")
+
+
+def _check_overlap(frames, run) -> None:
+    """``ValueError`` naming ``--t0`` when no frame's capture time (s, the log's clock) lies
+    within the log's ticks: the tag stream would deliver nothing."""
+    t_start = float(run.settings["ticks"]["t0"])
+    t_end = t_start + float(run.t[-1])
+    times = [t for t, _, _ in frames]
+    if times and (max(times) < t_start or min(times) > t_end):
+        raise ValueError(f"--t0: the frames are captured at {min(times):.6g}-{max(times):.6g} s on the log's "
+                         f"clock, outside its ticks ({t_start:.6g}-{t_end:.6g} s): none would reach the log")
+
+
+def _into_log(args, frames, run) -> Path:
+    """Write the log ``args.into`` (read as ``run``) with its tag stream replaced by the
+    detections to ``args.output``."""
     import dataclasses
 
     import numpy as np
@@ -166,8 +210,8 @@ def _into_log(args, frames) -> Path:
         if len(ids) > 1:
             raise ValueError(f"the frames show several tags ({', '.join(map(str, ids))}); pass --tag-id")
         tag_id = ids[0] if ids else 0
+    _check_overlap(frames, run)
     tags = to_tag_samples([(t, dets) for t, _, dets in frames], tag_id, args.latency)
-    run = mcap.read(args.into)
     ticks = run.settings["ticks"]
     settings = TickSettings(ticks["rate_hz"], ticks["tags"], ticks["max_tag_delay_s"], ticks["contact_threshold"])
     source = {"by": "jaxpush detect", "camera": str(args.camera), "tag_id": int(tag_id), "frames": len(frames),

@@ -7,7 +7,11 @@ import dataclasses
 
 import cv2
 
+from jaxpush._checks import plausible_length
+
 __all__ = ["CharucoBoard"]
+
+MAX_SQUARE_SIZE = 1.0  # m: a board square larger than this is a length in mm
 
 
 @dataclasses.dataclass(frozen=True)
@@ -27,6 +31,8 @@ class CharucoBoard:
         cols, rows = self.squares
         if min(cols, rows) < 3:
             raise ValueError(f"CharucoBoard.squares must be at least 3 x 3; got {self.squares}")
+        for name in ("square_size", "marker_size"):
+            plausible_length(getattr(self, name), f"CharucoBoard.{name}", MAX_SQUARE_SIZE)
         if not (self.square_size > 0 and 0 < self.marker_size < self.square_size):
             raise ValueError(f"CharucoBoard: need square_size > marker_size > 0 (m); got {self.square_size!r}, "
                              f"{self.marker_size!r}")

@@ -28,7 +28,8 @@ import numpy as np
 
 from jaxpush.vision._image import grey_image
 from jaxpush.vision.board import CharucoBoard
-from jaxpush.vision.tags import _detector, _model_corners, apriltag_offset, fully_visible
+from jaxpush._checks import plausible_length
+from jaxpush.vision.tags import MAX_TAG_SIZE, _detector, _model_corners, apriltag_offset, fully_visible
 
 __all__ = ["IntrinsicsResult", "calibrate_intrinsics", "extrinsics_from_table_tag", "MIN_CORNERS", "MIN_VIEWS"]
 
@@ -136,7 +137,9 @@ def extrinsics_from_table_tag(image, K, distortion, tag_size: float, tag_pose_wo
     One tag fixes the camera well near it; the error grows with the distance from it (a
     rotation error of δ rad moves a point at distance d from the tag by about d·δ), so lay
     the tag where the objects will be, and as large as the view allows. ``ValueError`` when
-    the image holds no whole tag (or, without ``tag_id``, several)."""
+    the image holds no whole tag (or, without ``tag_id``, several), and naming ``tag_size``
+    when it is not a length in metres (> 1 m: in mm)."""
+    tag_size = plausible_length(tag_size, "extrinsics_from_table_tag: tag_size", MAX_TAG_SIZE)
     grey = grey_image(image)
     # APRILTAG refinement: slow, but its corners are unbiased, where CONTOUR's sit ~0.7 px
     # inside the edge; that does not move a planar fit, but shrinks the tag for solvePnP (the

@@ -17,11 +17,13 @@ import cv2
 import numpy as np
 
 from jaxpush._checks import above, integer_at_least
+from jaxpush._json import loads
 
 __all__ = ["Camera"]
 
 FORMAT = "jaxpush.camera"
 FORMAT_VERSION = 1
+MAX_DISTANCE = 10.0  # m: a camera over a table farther than this from the world origin is a translation in mm
 RIGID_TOLERANCE = 1e-6  # |R^T R - I| and |det R - 1| allowed in T_world_camera
 _UNDISTORT_CRITERIA = (3, 100, 1e-12)  # cv2.TERM_CRITERIA_COUNT | EPS; the default (5 steps) leaves pixel errors
 
@@ -46,6 +48,15 @@ def _points(where, value, width) -> np.ndarray:
     return a
 
 
+def _check_principal_point(K: np.ndarray, width: int, height: int) -> None:
+    """``ValueError`` when the principal point (K[0, 2], K[1, 2]) px lies farther outside the
+    image than its own size (intrinsics of another image size, or a typing slip)."""
+    cx, cy = float(K[0, 2]), float(K[1, 2])
+    if not (-width <= cx <= 2 * width and -height <= cy <= 2 * height):
+        raise ValueError(f"Camera.K: the principal point ({cx!r}, {cy!r}) px lies far outside the {width} x {height} "
+                         f"px image (more than its size beyond an edge)")
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Camera:
     """A camera: ``K`` (3, 3) intrinsics in pixels (``[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]``,
@@ -53,7 +64,9 @@ class Camera:
     k3)`` (dimensionless), ``T_world_camera`` (4, 4) the camera's pose in the world (a rigid
     transform taking camera-frame points, m, to world points, m), and the image ``width`` and
     ``height`` in pixels. Arrays are float64 and read-only. Invalid values raise
-    ``ValueError`` naming the field."""
+    ``ValueError`` naming the field, also for a camera farther than
+    :data:`MAX_DISTANCE` (10 m) from the world origin (a translation in mm) or a principal
+    point farther outside the image than its size."""
 
     K: np.ndarray
     distortion: np.ndarray
@@ -76,8 +89,13 @@ class Camera:
                 or abs(np.linalg.det(R) - 1) > RIGID_TOLERANCE):
             raise ValueError("Camera.T_world_camera must be a rigid transform (a rotation with det +1 and a "
                              f"translation, last row 0 0 0 1); got {T.tolist()}")
+        distance = float(np.linalg.norm(T[:3, 3]))
+        if distance > MAX_DISTANCE:
+            raise ValueError(f"Camera.T_world_camera: the camera is {distance:.4g} m from the world origin, more than "
+                             f"{MAX_DISTANCE} m (m; a translation in mm?); got translation {T[:3, 3].tolist()}")
         for name in ("width", "height"):
             object.__setattr__(self, name, integer_at_least(getattr(self, name), 1, f"Camera.{name}", "pixels"))
+        _check_principal_point(K, self.width, self.height)
         object.__setattr__(self, "K", K)
         object.__setattr__(self, "distortion", distortion)
         object.__setattr__(self, "T_world_camera", T)
@@ -182,7 +200,7 @@ class Camera:
         """The camera saved at ``path``; ``ValueError`` naming the file when it is not one."""
         path = Path(path)
         try:
-            data = json.loads(path.read_text())
+            data = loads(path.read_text(), str(path))
         except FileNotFoundError:
             raise ValueError(f"{path}: no such camera file") from None
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:

@@ -70,6 +70,7 @@ from typing import Iterable, NamedTuple
 import cv2
 import numpy as np
 
+from jaxpush._checks import above, at_least, integer_at_least, plausible_length, real_number
 from jaxpush.vision._image import grey_image
 from jaxpush.vision.camera import Camera
 
@@ -247,6 +248,31 @@ def planar_pose(camera: Camera, corners, tag_size: float, tag_height: float,
     return PlanarFit(poses[0], corner_sigma_px ** 2 * (J @ J.T), float(residuals[0]), float(scales[0]))
 
 
+MAX_TAG_SIZE = 1.0  # m: a tag's side, or its plane's height over the table, beyond this is a length in mm
+
+
+def _detect_settings(camera, tag_size, tag_height, tag_id, corner_sigma_px, max_residual, max_scale_error,
+                     quiet_cells) -> tuple[float, ...]:
+    """:func:`detect`'s settings checked, as floats ``(tag_size, tag_height, corner_sigma_px,
+    max_residual, max_scale_error, quiet_cells)``; ``ValueError`` naming the argument."""
+    if not isinstance(camera, Camera):
+        raise ValueError(f"detect: camera must be a jaxpush.vision.Camera; got {type(camera).__name__}")
+    tag_size = plausible_length(tag_size, "detect: tag_size", MAX_TAG_SIZE)
+    tag_height = plausible_length(tag_height, "detect: tag_height", MAX_TAG_SIZE, signed=True)
+    if tag_height >= camera.position[2]:
+        raise ValueError(f"detect: tag_height {tag_height!r} m is at or above the camera ({camera.position[2]:.3f} m "
+                         f"over the table): no viewing ray meets that plane")
+    if tag_id is not None:
+        integer_at_least(tag_id, 0, "detect: tag_id", "a 36h11 id, or None for every tag")
+    checked = [real_number(value, f"detect: {name}") for name, value in (
+        ("corner_sigma_px", corner_sigma_px), ("max_residual", max_residual), ("max_scale_error", max_scale_error),
+        ("quiet_cells", quiet_cells))]
+    for name, value in zip(("corner_sigma_px", "max_residual", "max_scale_error"), checked):
+        above(value, 0, f"detect: {name}", finite=True)
+    at_least(checked[3], 0, "detect: quiet_cells", unit="tag cells; 0 skips the visibility check", finite=True)
+    return (tag_size, tag_height, *checked)
+
+
 def detect(image, camera: Camera, *, tag_size: float, tag_height: float, tag_id: int | None = None,
            corner_sigma_px: float = CORNER_SIGMA_PX, max_residual: float = MAX_RESIDUAL,
            max_scale_error: float = MAX_SCALE_ERROR, quiet_cells: float = 1.0,
@@ -262,18 +288,18 @@ def detect(image, camera: Camera, *, tag_size: float, tag_height: float, tag_id:
     ``quiet_cells=0`` (a tag printed without a white margin) skips that check;
     ``refinement`` the ArUco corner refinement
     (one of :data:`REFINEMENTS`). ``ValueError`` for a file that is not a readable image
-    (naming it), an image whose size is not the camera's, or bad sizes."""
+    (naming it), an image whose size is not the camera's, and naming the argument for a
+    setting that is not a number (``"0.04"`` is refused), a ``tag_size`` or ``tag_height``
+    beyond :data:`MAX_TAG_SIZE` (1 m: a length in mm), a ``tag_height`` at or above the
+    camera, a ``tag_id`` that is not an integer >= 0, a ``camera`` that is not a
+    :class:`Camera`."""
+    tag_size, tag_height, corner_sigma_px, max_residual, max_scale_error, quiet_cells = _detect_settings(
+        camera, tag_size, tag_height, tag_id, corner_sigma_px, max_residual, max_scale_error, quiet_cells)
     grey = grey_image(image)
     if grey.shape != (camera.height, camera.width):
         where = f"{image}: " if isinstance(image, (str, bytes)) or hasattr(image, "__fspath__") else ""
         raise ValueError(f"{where}the image is {grey.shape[1]} x {grey.shape[0]} px but the camera was calibrated at "
                          f"{camera.width} x {camera.height} px")
-    for name, value, low in (("tag_size", tag_size, 0.0), ("tag_height", tag_height, -math.inf)):
-        if not (math.isfinite(value) and value > low):
-            raise ValueError(f"detect: {name} must be a finite length{' > 0' if low == 0 else ''} (m); got {value!r}")
-    if not (corner_sigma_px > 0 and max_residual > 0 and max_scale_error > 0):
-        raise ValueError(f"detect: corner_sigma_px, max_residual and max_scale_error must be > 0; got "
-                         f"{corner_sigma_px!r}, {max_residual!r}, {max_scale_error!r}")
     found, ids, _ = _detector(refinement).detectMarkers(grey)
     if ids is None:
         return []
