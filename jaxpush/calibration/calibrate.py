@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxpush import params_file
+from jaxpush._checks import integer_at_least
 from jaxpush.calibration.end_to_end import MAX_STEPS, refine
 from jaxpush.calibration.likelihood import fit_motion, fit_noise_model, fit_vision, tag_pairs
 from jaxpush.calibration.residuals import BUCKET, check_labelled, group_by_shape, residuals_by_cost
@@ -95,14 +96,28 @@ def fit(runs, method: str = "mle", base: Params | None = None, *, costs=MLE_COST
     the truth of ``runs``, by BFGS through the smoother's implicit gradients, at most
     ``max_steps`` steps; ``held_out`` runs are scored at every step (the loss curve in
     ``report["e2e"]["history"]``), not fitted; ``callback(entry)`` gets each step's entry.
+
+    ``ValueError`` naming the argument for runs that are not labelled :class:`jaxpush.Run` s
+    (one run not in a list, no runs, no or non-finite truth), truth whose positions cannot be
+    metres (beyond 10 m, or the touching fingers far from it: given in mm), runs of one shape
+    with different finger counts, ``costs`` given as one string, ``held_out`` runs without
+    ``method="e2e"``, and a ``bucket`` < 1 or ``max_steps`` < 0 (or not integers).
     """
     if method not in METHODS:
         raise ValueError(f"fit: method must be one of {METHODS}; got {method!r}")
+    if isinstance(costs, str):
+        raise ValueError(f"fit: costs must be a sequence of cost names; got the string {costs!r} (pass ({costs!r},))")
     costs = tuple(costs)
     unknown = [c for c in costs if c not in MLE_COSTS]
     if unknown or not costs:
         raise ValueError(f"fit: costs must be a non-empty subset of {MLE_COSTS}; got {costs}")
+    integer_at_least(bucket, 1, "fit: bucket", "ticks")
+    integer_at_least(max_steps, 0, "fit: max_steps", "BFGS steps")
+    held_out = held_out if hasattr(held_out, "measurements") else list(held_out)  # one Run: refused below
+    if len(held_out) and method != "e2e":
+        raise ValueError(f"fit: held_out runs are scored only by method='e2e'; got held_out with method={method!r}")
     runs = check_labelled(runs, "fit")
+    held_out = check_labelled(held_out, "fit: held_out") if len(held_out) else []
     base = default_base(runs) if base is None else base
     if not isinstance(base, Params):
         raise ValueError(f"fit: base must be a jaxpush.Params; got {type(base).__name__}")

@@ -21,9 +21,17 @@ from jaxpush.solvers.pushing_graph import prepare
 BUCKET = 1000  # ticks: runs of one shape are padded to a multiple of this
 
 
+MAX_TRUTH_DISTANCE = 10.0  # m: a true position farther than this from the origin is in mm (no table is that big)
+TOUCH_REACH = 10.0  # fingers in contact farther than this many object radii from the true position: truth in mm
+
+
 def check_labelled(runs, where: str) -> list:
-    """``runs`` as a list, each a :class:`jaxpush.Run` with ground truth; ``ValueError``
+    """``runs`` as a list, each a :class:`jaxpush.Run` with ground truth in metres and, among
+    the runs of one shape, the same number of fingers (they are stacked); ``ValueError``
     naming ``where`` and the run otherwise."""
+    if hasattr(runs, "measurements") or isinstance(runs, (str, bytes)):
+        raise ValueError(f"{where}: runs must be a list of jaxpush.Run s; got one {type(runs).__name__} "
+                         f"(pass [run])")
     runs = list(runs)
     if not runs:
         raise ValueError(f"{where}: no runs given")
@@ -34,7 +42,45 @@ def check_labelled(runs, where: str) -> list:
             raise ValueError(f"{where}: run {run.name or i!r} has no ground truth (calibration needs labelled logs)")
         if not np.all(np.isfinite(run.truth)):
             raise ValueError(f"{where}: run {run.name or i!r} has non-finite ground-truth poses")
+        problem = truth_unit_problem(run)
+        if problem:
+            raise ValueError(f"{where}: runs[{i}] ({run.name or 'unnamed'!r}).truth: {problem}; the truth must be "
+                             f"(x m, y m, theta rad): positions in mm?")
+    _check_finger_counts(runs, where)
     return runs
+
+
+def truth_unit_problem(run) -> str | None:
+    """Why ``run``'s ground-truth positions cannot be metres, or None: they reach farther than
+    :data:`MAX_TRUTH_DISTANCE` from the origin, or the fingers in contact (force at least the
+    run's default contact threshold) are a median of more than :data:`TOUCH_REACH` object
+    radii (plus the finger's) from the true position."""
+    xy = np.asarray(run.truth, np.float64)[:, :2]
+    reach = float(np.abs(xy).max()) if len(xy) else 0.0
+    if reach > MAX_TRUTH_DISTANCE:
+        return f"its positions reach {reach:.4g} m from the origin, more than {MAX_TRUTH_DISTANCE} m"
+    m = run.measurements
+    touching = np.linalg.norm(np.asarray(m.finger_force), axis=-1) >= float(run.default_params().contact_threshold)
+    if not touching.any():
+        return None
+    gap = float(np.median(np.linalg.norm(np.asarray(m.finger_pos) - xy[:, None, :], axis=-1)[touching]))
+    radius = float(np.linalg.norm(np.asarray(run.shape.vertices), axis=-1).max()) + float(run.finger_radius)
+    if gap > TOUCH_REACH * radius:
+        return (f"the fingers touch the object a median {gap:.4g} m from its true position, but the object reaches "
+                f"only {radius:.3g} m from its centre")
+    return None
+
+
+def _check_finger_counts(runs, where: str) -> None:
+    """``ValueError`` naming the runs when runs of one shape differ in their number of fingers."""
+    by_shape = {}
+    for i, run in enumerate(runs):
+        by_shape.setdefault(run.shape.name, []).append((run.name or f"runs[{i}]", run.measurements.num_fingers))
+    for shape, named in by_shape.items():
+        if len({f for _, f in named}) > 1:
+            listed = ", ".join(f"{name!r} {f}" for name, f in named)
+            raise ValueError(f"{where}: the {shape} runs differ in finger count ({listed}); runs of one shape are "
+                             f"stacked, so they need the same fingers: calibrate them apart")
 
 
 class ShapeGroup(NamedTuple):

@@ -71,13 +71,14 @@ class VideoSummary(NamedTuple):
     fps: float
 
 
-def frame_sources(paths, summaries: list | None = None, open_video=cv2.VideoCapture):
+def frame_sources(paths, summaries: list | None = None, open_video=None):
     """The frames of ``paths`` in order, as :class:`Frame` s: an image file gives itself (its
     path, read later by :func:`grey_image`), a video file (see :func:`is_video`) each frame
     it decodes, with the container's timestamp (a frame the decoder drops leaves a gap in the
     timestamps, not a shift of the later frames). A generator: a video is decoded as its
     frames are used; each video's :class:`VideoSummary` is appended to ``summaries`` when
-    it ends. ``open_video(path)`` opens a video (``cv2.VideoCapture``'s interface).
+    it ends. ``open_video(path)`` opens a video (default ``cv2.VideoCapture``; another must
+    have its ``isOpened``, ``read``, ``get`` and ``release``).
     ``ValueError`` naming a video that OpenCV cannot open or that holds no frame."""
     for path in paths:
         if not is_video(path):
@@ -85,7 +86,7 @@ def frame_sources(paths, summaries: list | None = None, open_video=cv2.VideoCapt
             continue
         if not Path(path).is_file():
             raise ValueError(f"{path}: no such video file")
-        capture = open_video(str(path))
+        capture = (open_video or cv2.VideoCapture)(str(path))
         try:
             if not capture.isOpened():
                 raise ValueError(f"{path}: not a readable video (corrupt, or a codec OpenCV lacks)")
