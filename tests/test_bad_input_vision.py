@@ -299,7 +299,8 @@ def test_detect_command_stamps_video_frames_by_the_container(tmp_path, files, im
     assert main(["detect", str(video), "--camera", str(camera_file), "--tag-size", str(TAG), "--tag-height",
                  str(HEIGHT), "--t0", "1.0", "-o", str(out)]) == 0
     printed = capsys.readouterr().out
-    assert "3 frames, a tag in 3" in printed and f"{video}: 3 of the 4 frames its container lists were decoded" in printed
+    assert "3 frames, a tag in 3" in printed
+    assert f"{video}: 3 of the 4 frames its container lists were decoded" in printed
     assert [f["t_capture"] for f in json.loads(out.read_text())["frames"]] == pytest.approx(
         [1.0, 1.0 + 1 / 30, 1.0 + 3 / 30])
 

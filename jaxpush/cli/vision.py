@@ -30,8 +30,10 @@ def add_commands(sub) -> None:
     cal.add_argument("--tag-id", type=int_at_least(0), default=None, help="that tag's id (when several are seen)")
     cal.add_argument("--board-squares", type=int_at_least(3), nargs=2, default=(7, 5), metavar=("COLUMNS", "ROWS"),
                      help="the board's squares (default: 7 5)")
-    cal.add_argument("--square-size", type=SMALL_LENGTH, default=0.030, help="the board's square side (m; default 0.030)")
-    cal.add_argument("--marker-size", type=SMALL_LENGTH, default=0.022, help="the board's marker side (m; default 0.022)")
+    cal.add_argument("--square-size", type=SMALL_LENGTH, default=0.030,
+                     help="the board's square side (m; default 0.030)")
+    cal.add_argument("--marker-size", type=SMALL_LENGTH, default=0.022,
+                     help="the board's marker side (m; default 0.022)")
     cal.add_argument("--board-dictionary", default="DICT_5X5_100", help="the board's ArUco dictionary "
                                                                         "(default: %(default)s)")
     cal.add_argument("--out", required=True, help="the camera file to write (JSON)")
