@@ -2,7 +2,10 @@
 server's recording keeps everything up to its last flush (at most a second lost), readable by
 `jaxpush.io.mcap.read`, `jaxpush estimate` and `rerun`; a server told to stop finishes it."""
 
+import json
+import os
 import signal
+import stat
 import subprocess
 import sys
 import time
@@ -111,3 +114,68 @@ def test_replay_to_no_server_is_a_one_line_error(log):
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 2 and done.stderr.count("\n") == 1, done.stderr
     assert "replay: no server at tcp://127.0.0.1:" in done.stderr and "sent" not in done.stdout
+
+
+# the server with files limited to 64 KiB: then writes fail (EFBIG; Python ignores SIGXFSZ),
+# as on a full disk
+LIMITED = ("import resource, runpy, sys; resource.setrlimit(resource.RLIMIT_FSIZE, (65536, 65536)); "
+           "sys.argv = ['jaxpush', *sys.argv[1:]]; runpy.run_module('jaxpush.cli', run_name='__main__')")
+
+
+def test_a_recording_that_cannot_be_written_is_reported_at_once_and_the_estimates_go_on(log, tmp_path):
+    """Writes fail after 64 KiB (as on a full disk): the server says so on stderr while it
+    runs, marks it in the health record of the estimates it goes on publishing, keeps what
+    was flushed readable in the partial file and exits 1 naming the failure."""
+    import zmq
+
+    sensors, estimates = free_endpoint(), free_endpoint()
+    path = tmp_path / "full.mcap"
+    server = subprocess.Popen([sys.executable, "-c", LIMITED, "serve", "--shape", "rect1", "--window", "50",
+                               "--sensors", sensors, "--estimates", estimates, "--record", str(path)],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    context = zmq.Context()
+    sub = context.socket(zmq.SUB)
+    try:
+        assert server.stdout.readline().startswith("serving:")
+        sub.setsockopt(zmq.SUBSCRIBE, b"")
+        sub.setsockopt(zmq.RCVTIMEO, 5000)
+        sub.connect(estimates)
+        replay = subprocess.run([sys.executable, "-m", "jaxpush.cli", "replay", str(log), "--to", sensors,
+                                 "--seconds", str(FEED_S)], capture_output=True, text=True, timeout=120)
+        assert replay.returncode == 0, replay.stderr
+        time.sleep(0.5)
+        sub.setsockopt(zmq.RCVTIMEO, 300)
+        newest = None
+        for _ in range(5000):  # the queue drained (bounded): the newest estimate published
+            try:
+                newest = sub.recv()
+            except zmq.Again:
+                break
+        assert json.loads(newest.decode())["health"]["recording_failed"] == 1
+        server.send_signal(signal.SIGINT)
+        out, err = server.communicate(timeout=60)
+    finally:
+        sub.close(linger=0)
+        context.term()
+        if server.poll() is None:
+            server.kill()
+            server.wait()
+    assert server.returncode == 1
+    assert "recording stopped" in err and "File too large" in err and "not recorded to" in err
+    assert not path.exists()
+    (partial,) = tmp_path.glob("full.mcap.*.partial")
+    assert 0 < partial.stat().st_size <= 64 * 1024
+    assert not M.read_records(partial).complete
+    with pytest.warns(M.IncompleteLogWarning, match="ends early"):
+        assert M.read(partial).t[-1] > 0.5
+
+
+def test_serve_refuses_to_record_to_a_pipe(tmp_path):
+    """A device or a pipe is refused (the recording replaces its path by a rename: run as
+    root, ``--record /dev/full`` would put a file in the device's place)."""
+    pipe = tmp_path / "pipe"
+    os.mkfifo(pipe)
+    done = subprocess.run([sys.executable, "-m", "jaxpush.cli", "serve", "--shape", "rect1", "--record", str(pipe),
+                           "--duration", "0.1"], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and f"--record {pipe}: is not a regular file" in done.stderr
+    assert stat.S_ISFIFO(os.stat(pipe).st_mode)

@@ -162,11 +162,12 @@ def output_folder_problem(out: Path, flag: str = "--out") -> str | None:
 
 
 def check_output_file(parser, path, flag: str = "-o") -> None:
-    """``parser.error`` unless ``path`` names a file that can be written in an existing folder
-    (nothing is left behind when it did not exist)."""
+    """``parser.error`` unless ``path`` names a regular file that can be written in an existing
+    folder (nothing is left behind when it did not exist)."""
     output = Path(path)
     if output.is_dir():
         parser.error(f"{flag} {path}: is a folder; give a file name")
+    refuse_special_file(parser, flag, path)
     if not output.parent.exists() and str(output.parent) not in ("", "."):
         parser.error(f"{flag} {path}: the folder {str(output.parent)!r} does not exist")
     try:
@@ -207,11 +208,20 @@ def same_file(a, b) -> bool:
         return False
 
 
+def refuse_special_file(parser, flag: str, path) -> None:
+    """``parser.error`` when ``path`` exists and is not a regular file (a device, a pipe): an
+    output is replaced by a rename (:func:`replacing`), which would put a file in its place."""
+    if Path(path).exists() and not Path(path).is_dir() and not Path(path).is_file():
+        parser.error(f"{flag} {path}: is not a regular file (a device or a pipe); give a file name")
+
+
 def check_outputs(parser, outputs: dict, inputs: dict) -> None:
-    """``parser.error`` (one line) when an output (``{flag: path}``; None: not written) is one of
-    the inputs (``{what: path}``) or two outputs are one file."""
+    """``parser.error`` (one line) when an output (``{flag: path}``; None: not written) is a
+    device or a pipe (:func:`refuse_special_file`), is one of the inputs (``{what: path}``) or
+    two outputs are one file."""
     outputs = {flag: path for flag, path in outputs.items() if path is not None}
     for flag, path in outputs.items():
+        refuse_special_file(parser, flag, path)
         for what, source in inputs.items():
             if source is not None and same_file(path, source):
                 parser.error(f"{flag} {path}: the output would overwrite the input ({what} {source})")

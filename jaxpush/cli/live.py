@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import signal
+import sys
 import threading
 from pathlib import Path
 
@@ -108,6 +109,9 @@ def _serve(args) -> int:
     if args.stats is not None:
         with replacing(args.stats) as written:
             written.write_text(json.dumps(stats, indent=1))
+    if server.recorder is not None and server.recorder.error is not None:
+        print(f"jaxpush serve: not recorded to {args.record}: {server.recorder.error}", file=sys.stderr)
+        return 1
     if args.record is not None:
         print(f"recorded: {args.record}")
     return 0

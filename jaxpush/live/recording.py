@@ -23,6 +23,7 @@ from __future__ import annotations
 import base64
 import json
 import os
+import sys
 import tempfile
 import threading
 import time
@@ -129,20 +130,32 @@ class Recorder:
             "queue_size": str(int(queue_size)),
             "pose0": json.dumps(None if pose0 is None else [float(v) for v in np.asarray(pose0).reshape(-1)])})
         self.closed = False
+        self.error: str | None = None  # why writing failed (a full disk), in words, or None
 
     def _add(self, topic, message: dict, log_time: float | None = None):
         with self._lock:
-            if self.closed:
+            if self.closed or self.error is not None:
                 return
             t = self.clock() if log_time is None else log_time
             # arrival order is the sequence order: log times never go back (the clock map moves)
             self._log_ns = max(_ns(t), self._log_ns)
-            self._writer.add_message(self._channels[topic], log_time=self._log_ns, publish_time=self._log_ns,
-                                     data=json.dumps(message).encode(), sequence=self._sequence)
-            self._sequence += 1
-            if time.monotonic() - self._flushed >= FLUSH_S:
-                self._writer.flush()  # the chunk closed and on disk: a crash loses at most FLUSH_S
-                self._flushed = time.monotonic()
+            try:
+                self._writer.add_message(self._channels[topic], log_time=self._log_ns, publish_time=self._log_ns,
+                                         data=json.dumps(message).encode(), sequence=self._sequence)
+                self._sequence += 1
+                if time.monotonic() - self._flushed >= FLUSH_S:
+                    self._writer.flush()  # the chunk closed and on disk: a crash loses at most FLUSH_S
+                    self._flushed = time.monotonic()
+            except OSError as error:
+                self._failed(error)
+
+    def _failed(self, error: OSError):
+        """Writing failed (a full disk, a file size limit): said at once on stderr and kept in
+        :attr:`error`; nothing more is written, and the estimator goes on."""
+        self.error = f"writing {self.partial} failed: {error.strerror or error}"
+        sys.stderr.write(f"jaxpush: recording stopped, {self.error}; the estimates go on, unrecorded from now "
+                         f"(the file holds what was flushed before)\n")
+        sys.stderr.flush()
 
     # -- the journal (called by the estimator, under its lock, in the order it handles them) --
 
@@ -189,13 +202,24 @@ class Recorder:
         self._add(ESTIMATE, estimate_message(estimate), log_time=estimate.t)
 
     def close(self):
-        """Finish the file and rename it to :attr:`path` (idempotent)."""
+        """Finish the file and rename it to :attr:`path` (idempotent); after a write failure
+        (:attr:`error`) the session stays in :attr:`partial`, readable up to its last flush."""
         with self._lock:
             if self.closed:
                 return
             self.closed = True
-            self._writer.finish()
-            self._file.close()
+            if self.error is not None:  # the partial file stays, readable up to its last flush
+                try:
+                    self._file.close()
+                except OSError:
+                    pass
+                return
+            try:
+                self._writer.finish()
+                self._file.close()
+            except OSError as error:
+                self._failed(error)
+                return
             mask = os.umask(0)
             os.umask(mask)
             os.chmod(self.partial, 0o666 & ~mask)

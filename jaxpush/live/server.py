@@ -45,7 +45,7 @@ SYNC_SAMPLES = 64  # finger messages whose delay sets the clock offset (their me
 JUMP_S = 1.0  # a finger message this far off the clock map (s) may mean the sender's clock jumped
 JUMP_CONFIRM = 3  # consecutive such messages, agreeing with each other within JUMP_S, confirm a jump
 BATCH = 500  # messages handled per pass before the flood counter is flushed
-COUNTERS = (*wire.REASONS, "flood_dropped", "receive_errors")
+COUNTERS = (*wire.REASONS, "flood_dropped", "receive_errors", "recording_failed")
 
 
 class _Bucket:
@@ -277,5 +277,7 @@ class Server:
                                      estimate.health.get("fresh", True), estimate.health))
         if self.recorder is not None:
             self.recorder.published(estimate)
+            if self.recorder.error is not None and not estimate.health["recording_failed"]:
+                self.estimator.count("recording_failed")  # in every later estimate's health record
         if self.view is not None:
             self.view.show(estimate)
