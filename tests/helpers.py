@@ -108,3 +108,56 @@ def free_endpoint() -> str:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return f"tcp://127.0.0.1:{s.getsockname()[1]}"
+
+
+# -- hand-made MCAP logs (tests/test_mcap.py, tests/test_bad_input_mcap.py) ------------------
+
+MS = 1_000_000  # ns
+RECORDING = {"shape": "rect1", "finger_radius": "0.005", "num_fingers": "1"}
+
+
+def mcap_log(path, channels, metadata=None, *, encoding="json", **writer_options):
+    """A hand-made log: ``channels`` {topic: (schema name, [(log ns, message dict or raw bytes)])},
+    ``metadata`` {name: record, or a list of records written in turn} (default: a
+    ``jaxpush.recording`` record); ``writer_options`` go to the ``mcap`` library's ``Writer``
+    (e.g. ``compression``, ``index_types``)."""
+    from mcap.writer import Writer
+
+    from jaxpush.io import schemas as S
+
+    with open(path, "wb") as stream:
+        writer = Writer(stream, **writer_options)
+        writer.start()
+        for topic, (schema, messages) in channels.items():
+            data = S.schema_bytes(schema) if schema in S.SCHEMAS else b"{}"
+            cid = writer.register_channel(topic=topic, message_encoding=encoding, schema_id=writer.register_schema(
+                name=schema, encoding="jsonschema", data=data))
+            for log_ns, message in messages:
+                body = message if isinstance(message, bytes) else S.encode(message)
+                writer.add_message(cid, log_time=log_ns, data=body, publish_time=log_ns)
+        for name, records in ({"jaxpush.recording": RECORDING} if metadata is None else metadata).items():
+            for record in records if isinstance(records, list) else [records]:
+                writer.add_metadata(name, record)
+        writer.finish()
+    return path
+
+
+def finger_message(t_ns, x=0.0, force=None, finger=0):
+    """A ``/fingers`` sample (``t_ns`` ns) with a force that varies like a live sensor's (no two alike)."""
+    from jaxpush.io import schemas as S
+
+    k = t_ns / 4e6
+    force = (0.5 + 0.1 * np.sin(1.3 * k), 0.1 * np.cos(0.7 * k)) if force is None else force
+    return {"timestamp": S.time(t_ns), "finger": finger, "position": {"x": x + 1e-4 * k, "y": 0.0},
+            "force": S.xy(force)}  # a non-finite value is written as null
+
+
+def tag_message(t_ns, frame_id="world"):
+    """A ``/tag`` frame (``jaxpush.PlanarPose``) captured at ``t_ns`` ns, at the origin."""
+    from jaxpush.io import schemas as S
+
+    return {"timestamp": S.time(t_ns), "frame_id": frame_id, "x": 0.0, "y": 0.0, "theta": 0.0}
+
+
+GOOD_FINGERS = ("jaxpush.FingerSample", [(k * 4 * MS, finger_message(k * 4 * MS)) for k in range(100)])
+GOOD_TAGS = ("jaxpush.PlanarPose", [(k * 33 * MS + 50 * MS, tag_message(k * 33 * MS)) for k in range(12)])

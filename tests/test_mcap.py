@@ -11,14 +11,14 @@ import warnings
 import numpy as np
 import pytest
 from mcap.reader import make_reader
-from mcap.writer import Writer
 
 import jaxpush
 from jaxpush.io import mcap as M
 from jaxpush.io import schemas as S
 from jaxpush.streams import TickAssembler, TickSettings, assemble
 
-from helpers import check_json_schema
+from helpers import GOOD_FINGERS as _GOOD_FINGERS, GOOD_TAGS as _GOOD_TAGS, MS as _MS, RECORDING
+from helpers import check_json_schema, finger_message as _finger, mcap_log as _log
 
 
 def _same_run(a, b, truth_atol=0.0):
@@ -120,45 +120,6 @@ def test_estimates_are_read_back_from_the_log(simulated):
 
 
 # -- bad files -----------------------------------------------------------------------------
-
-RECORDING = {"shape": "rect1", "finger_radius": "0.005", "num_fingers": "1"}
-
-
-def _log(path, channels, metadata=None):
-    """A hand-made log: ``channels`` {topic: (schema name, [(log ns, message dict or raw bytes)])},
-    ``metadata`` {name: record} (default: a ``jaxpush.recording`` record)."""
-    with open(path, "wb") as stream:
-        writer = Writer(stream)
-        writer.start()
-        for topic, (schema, messages) in channels.items():
-            data = S.schema_bytes(schema) if schema in S.SCHEMAS else b"{}"
-            cid = writer.register_channel(topic=topic, message_encoding="json", schema_id=writer.register_schema(
-                name=schema, encoding="jsonschema", data=data))
-            for log_ns, message in messages:
-                body = message if isinstance(message, bytes) else S.encode(message)
-                writer.add_message(cid, log_time=log_ns, data=body, publish_time=log_ns)
-        for name, record in ({"jaxpush.recording": RECORDING} if metadata is None else metadata).items():
-            writer.add_metadata(name, record)
-        writer.finish()
-    return path
-
-
-def _finger(t_ns, x=0.0, force=None):
-    """A sample of finger 0 with a force that varies like a live sensor's (no two alike)."""
-    k = t_ns / 4e6
-    force = (0.5 + 0.1 * np.sin(1.3 * k), 0.1 * np.cos(0.7 * k)) if force is None else force
-    return {"timestamp": S.time(t_ns), "finger": 0, "position": {"x": x + 1e-4 * k, "y": 0.0},
-            "force": S.xy(force)}  # a non-finite value is written as null
-
-
-def _tag(t_ns):
-    return {"timestamp": S.time(t_ns), "frame_id": "world", "x": 0.0, "y": 0.0, "theta": 0.0}
-
-
-_MS = 1_000_000
-_GOOD_FINGERS = ("jaxpush.FingerSample", [(k * 4 * _MS, _finger(k * 4 * _MS)) for k in range(100)])
-_GOOD_TAGS = ("jaxpush.PlanarPose", [(k * 33 * _MS + 50 * _MS, _tag(k * 33 * _MS)) for k in range(12)])
-
 
 def test_a_hand_made_log_reads_with_default_ticks(tmp_path):
     run = M.read(_log(tmp_path / "ok.mcap", {"/fingers": _GOOD_FINGERS, "/tag": _GOOD_TAGS}))
