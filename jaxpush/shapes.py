@@ -30,7 +30,7 @@ import numpy as np
 from jaxpush._tracing import is_concrete
 from jaxpush.geometry import safe_norm
 
-__all__ = ["Shape", "get", "names", "ellipse", "rectangle", "polygon"]
+__all__ = ["Shape", "get", "names", "ellipse", "rectangle", "polygon", "crossing_edges"]
 
 # ellip2 in the paper is 105 x 130.9 mm; get("ellip2") builds it analytically instead.
 ELLIP2_SEMI_AXES = (0.0525, 0.06545)
@@ -254,6 +254,29 @@ def _queries(v, p):
         "signed_distance": sign * dist,
         "normal": jnp.where(far[..., None], radial, edge_n),
     }
+
+
+# ---------------------------------------------------------------------- simplicity
+def _orientation(a, b, c) -> np.ndarray:
+    """Twice the signed area (m^2) of the triangles ``(a, b, c)``, each ``(..., 2)``: > 0 when
+    ``c`` lies left of ``a -> b``."""
+    return (b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1]) - (b[..., 1] - a[..., 1]) * (c[..., 0] - a[..., 0])
+
+
+def crossing_edges(vertices) -> tuple[int, int] | None:
+    """The first pair ``(i, j)``, ``i < j``, of non-adjacent edges of the closed polygon
+    ``vertices`` (V, 2) (m; edge ``i`` runs from vertex ``i`` to ``i + 1``) that cross or
+    touch, or None for a simple polygon. Concrete input only (NumPy, float64)."""
+    v = np.asarray(vertices, np.float64)
+    V = len(v)
+    i, j = np.triu_indices(V, k=2)
+    keep = ~((i == 0) & (j == V - 1))  # the last edge meets the first at vertex 0
+    i, j = i[keep], j[keep]
+    a, b, c, d = v[i], v[(i + 1) % V], v[j], v[(j + 1) % V]
+    straddle = (_orientation(a, b, c) * _orientation(a, b, d) <= 0) & (_orientation(c, d, a) * _orientation(c, d, b) <= 0)
+    boxes = np.all((np.minimum(a, b) <= np.maximum(c, d)) & (np.minimum(c, d) <= np.maximum(a, b)), axis=-1)
+    hits = np.flatnonzero(straddle & boxes)
+    return None if hits.size == 0 else (int(i[hits[0]]), int(j[hits[0]]))
 
 
 # ---------------------------------------------------------------------- builders

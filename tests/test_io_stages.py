@@ -311,10 +311,10 @@ def test_truth_samples_none_without_the_channel_and_non_finite_dropped():
 def test_tick_plan_prefers_the_caller_then_the_log():
     saved = {"jaxpush.ticks": {"rate_hz": "50.0", "tags": "arrival", "max_tag_delay_s": "0.25",
                                "contact_threshold": "0.5", "t_start": "1.5", "t_end": "3.0"}}
-    assert M._tick_plan(saved, None) == (TickSettings(50.0, "arrival", 0.25, 0.5), 1.5, 3.0)
+    assert M._tick_plan(_reader(), saved, None) == (TickSettings(50.0, "arrival", 0.25, 0.5), 1.5, 3.0)
     mine = TickSettings(rate_hz=10.0)
-    assert M._tick_plan(saved, mine) == (mine, None, None)
-    assert M._tick_plan({}, None) == (TickSettings(), None, None)
+    assert M._tick_plan(_reader(), saved, mine) == (mine, None, None)
+    assert M._tick_plan(_reader(), {}, None) == (TickSettings(), None, None)
 
 
 def _two_finger_run():
@@ -326,16 +326,30 @@ def _two_finger_run():
     return assemble(streams, TickSettings(rate_hz=10.0, contact_threshold=0.5), t_start=1.0, t_end=1.5)
 
 
+def _masks(masks, T=6, F=2):
+    return M._saved_masks(_reader(), masks, T, F)
+
+
+def test_saved_masks_parse_the_log_masks_or_name_the_field():
+    assert _masks({}) == ([], None)
+    assert _masks({"force_zeroed": "[[0, 1], [9, 0]]"})[0] == [(0, 1)]  # tick 9: beyond a file cut short
+    np.testing.assert_array_equal(_masks({"contact": json.dumps([[1, 0]] * 6)})[1], np.array([[1, 0]] * 6, bool))
+    for field, text in (("force_zeroed", "[[0, 2]]"), ("force_zeroed", "[[-1, 0]]"), ("force_zeroed", "[[0.5, 0]]"),
+                        ("contact", "[[1, 0]]"), ("contact", json.dumps([[2, 0]] * 6)), ("contact", "[")):
+        with pytest.raises(ValueError, match=re.escape(f"log.mcap: metadata 'jaxpush.masks': field {field!r}")):
+            _masks({field: text})
+
+
 def test_mask_ticks_reapplies_the_log_masks_and_the_force_faults():
     run = _two_finger_run()
     assert np.asarray(run.measurements.contact).all()
-    m, masked = M._mask_ticks(run, {}, set(), {})
+    m, masked = M._mask_ticks(run, *_masks({}), set(), {})
     assert m is run.measurements and masked == 0
-    m, masked = M._mask_ticks(run, {"force_zeroed": "[[0, 1], [4, 0]]"}, set(), {})
+    m, masked = M._mask_ticks(run, *_masks({"force_zeroed": "[[0, 1], [4, 0]]"}), set(), {})
     zero = np.all(np.asarray(m.finger_force) == 0.0, axis=-1)
     assert np.argwhere(zero).tolist() == [[0, 1], [4, 0]] and masked == 2 and np.asarray(m.contact).all()
     # the log zeroed finger 1 at tick 0; finger 0's force has a gap from 1.15 to 1.35 s; finger 1 is spoilt
-    m, masked = M._mask_ticks(run, {"force_zeroed": "[[0, 1]]"}, {1}, {0: [(1.15, 1.35)]})
+    m, masked = M._mask_ticks(run, *_masks({"force_zeroed": "[[0, 1]]"}), {1}, {0: [(1.15, 1.35)]})
     off = np.zeros((6, 2), bool)
     off[[2, 3], 0] = True
     off[:, 1] = True
@@ -344,6 +358,6 @@ def test_mask_ticks_reapplies_the_log_masks_and_the_force_faults():
     assert masked == 1 + 8
     # explicit contact flags from the log replace the assembled ones
     flags = [[1, 0]] * 6
-    m, _ = M._mask_ticks(run, {"contact": json.dumps(flags)}, set(), {})
+    m, _ = M._mask_ticks(run, *_masks({"contact": json.dumps(flags)}), set(), {})
     np.testing.assert_array_equal(np.asarray(m.contact), np.array(flags, bool))
     assert np.asarray(m.finger_force).all()

@@ -16,13 +16,14 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
+import re
 import warnings
 from pathlib import Path
 
 import numpy as np
-from mcap.reader import make_reader
 from mcap.records import Channel, Header, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from mcap.stream_reader import CRCValidationError, StreamReader
 from mcap.writer import CompressionType, Writer
 
 from jaxpush import shapes as _shapes
@@ -41,6 +42,7 @@ __all__ = ["CameraFrames", "Estimates", "IncompleteLogWarning", "Records", "writ
            "add_estimates", "FINGERS", "TAG", "TRUTH"]
 
 FINGERS, TAG, TRUTH = topics.FINGERS, topics.TAG, topics.TRUTH
+_INT64_NS_S = 2**63 / 1e9  # s: the times int64 nanoseconds hold
 DISPLAY_HZ = 20.0  # rate of the Foxglove scene, frames and poses
 ON_FAULT = ("raise", "mask")
 _DATA_SCHEMAS = {FINGERS: ("jaxpush.FingerSample",), TAG: ("jaxpush.PlanarPose", "foxglove.PoseInFrame"),
@@ -205,6 +207,18 @@ def _estimate_messages(log: _Log, run: Run, epoch_ns: int, t0: float, e: Estimat
                 S.planar_estimate(t_ns, poses[k], None if cov is None else cov[k], fresh[k]))
 
 
+def _check_writable(streams: Streams) -> None:
+    """``ValueError`` for what a log cannot hold, or :func:`read` would refuse: an epoch that
+    is not finite or beyond int64 ns, a shape that is not a simple polygon."""
+    if not (math.isfinite(streams.epoch) and abs(streams.epoch) < _INT64_NS_S):
+        raise ValueError(f"write: streams.epoch must be finite and within ±{_INT64_NS_S:.3g} s (int64 ns); got "
+                         f"{streams.epoch!r}")
+    crossing = _shapes.crossing_edges(np.asarray(streams.shape.vertices))
+    if crossing is not None:
+        raise ValueError(f"write: shape {streams.shape.name!r} is not a simple polygon (edges {crossing[0]} and "
+                         f"{crossing[1]} cross)")
+
+
 def write(path, run_or_streams, estimates: Estimates | list[Estimates] | None = None, *,
           camera_frames: CameraFrames | list[CameraFrames] | None = None) -> Path:
     """Write a log to ``path`` (``.mcap``): the sensor streams of ``run_or_streams`` (a
@@ -213,9 +227,11 @@ def write(path, run_or_streams, estimates: Estimates | list[Estimates] | None = 
     run back, ``estimates`` on the run's ticks, the Foxglove display topics and, given
     ``camera_frames``, each camera's frames and calibration for Foxglove's image panel
     (:mod:`jaxpush.io.camera_messages`; needs OpenCV). Returns the path. Raises ``ValueError``
-    for estimates of the wrong shape or bad frames, ``OSError`` when the file cannot be
+    for estimates of the wrong shape or bad frames, a shape that is not a simple polygon, an
+    epoch that is not finite, ``OSError`` when the file cannot be
     written."""
     streams, settings, t_start, t_end, run = _plan(run_or_streams)
+    _check_writable(streams)
     estimates = [] if estimates is None else [estimates] if isinstance(estimates, Estimates) else list(estimates)
     assembled = assemble(streams, settings, t_start=t_start, t_end=t_end)
     if run is not None and len(assembled) != len(run):
@@ -246,7 +262,7 @@ def write(path, run_or_streams, estimates: Estimates | list[Estimates] | None = 
     masks = {key: json.dumps(value) for key, value in _masks(run, assembled).items()}
     path = Path(path)
     with open(path, "wb") as stream:
-        writer = Writer(stream, compression=CompressionType.ZSTD)
+        writer = Writer(stream, compression=CompressionType.ZSTD, enable_data_crcs=True)
         writer.start(profile="", library="jaxpush")
         # the metadata first: a copy cut short (a disk filled, a process killed) still says what it is
         writer.add_metadata("jaxpush.recording", recording)
@@ -273,7 +289,7 @@ def add_estimates(source, path, run: Run, estimates: Estimates | list[Estimates]
         raise ValueError(f"add_estimates: the output {path} is the input; write to another file")
     records = read_records(source)
     with open(path, "wb") as stream:
-        writer = Writer(stream, compression=CompressionType.ZSTD)
+        writer = Writer(stream, compression=CompressionType.ZSTD, enable_data_crcs=True)
         writer.start(profile=records.profile, library="jaxpush")
         schemas, channels = {}, {}
         for schema, channel, message in records.messages:
@@ -302,7 +318,8 @@ class IncompleteLogWarning(UserWarning):
 class Records:
     """An MCAP file's content: its header's ``profile``, ``metadata`` ({name: dict}),
     ``messages`` ([(schema or None, channel, message)] in file order), ``topics`` (every
-    channel's topic and schema name, those without a message too) and ``complete``: False
+    channel's topic and schema name, those without a message too), ``channels`` (every
+    channel record by id) and ``complete``: False
     for a file that ends early (a writer killed before it finished: no summary, maybe a
     record cut short), which is then read record by record up to the last whole one."""
 
@@ -311,48 +328,92 @@ class Records:
     messages: list
     complete: bool
     topics: dict = dataclasses.field(default_factory=dict)  # every channel's topic -> its schema name
+    channels: dict = dataclasses.field(default_factory=dict)  # every channel record by its id
+
+
+_MAGIC = b"\x89MCAP0\r\n"  # an MCAP file's first and last 8 bytes
+
+
+class _Corrupt(ValueError):
+    """A file whose bytes changed after they were written (the message names the file)."""
+
+
+class _Scan:
+    """The records of one MCAP file as they are read, checked as they come: an id's schema or
+    channel defined once (the summary's copies equal), each metadata name once, each message
+    on a channel defined before it."""
+
+    def __init__(self, path):
+        self.path, self.profile = path, ""
+        self.schemas, self.channels, self.metadata, self.messages = {}, {}, {}, []
+
+    def corrupt(self, what) -> _Corrupt:
+        return _Corrupt(f"{self.path}: corrupt MCAP file: {what}")
+
+    def add(self, record):
+        if isinstance(record, Header):
+            self.profile = record.profile
+        elif isinstance(record, (Schema, Channel)):
+            self._define(self.schemas if isinstance(record, Schema) else self.channels, record)
+        elif isinstance(record, Metadata):
+            if record.name in self.metadata:
+                raise _Corrupt(f"{self.path}: two metadata records named {record.name!r} (which one holds?); a "
+                               f"jaxpush log has one of each")
+            self.metadata[record.name] = dict(record.metadata)
+        elif isinstance(record, Message):
+            channel = self.channels.get(record.channel_id)
+            if channel is None:
+                raise self.corrupt(f"a message at log time {record.log_time} ns on channel id {record.channel_id}, "
+                                   f"which no channel record defines")
+            self.messages.append((self.schemas.get(channel.schema_id), channel, record))
+
+    def _define(self, known: dict, record):
+        kind = type(record).__name__.lower()
+        if known.setdefault(record.id, record) != record:
+            raise self.corrupt(f"{kind} id {record.id} defined twice, differently ({known[record.id]!r} and "
+                               f"{record!r})")
+
+    def records(self, complete: bool) -> Records:
+        topics = {c.topic: (self.schemas[c.schema_id].name if c.schema_id in self.schemas else "")
+                  for c in self.channels.values()}
+        return Records(self.profile, self.metadata, self.messages, complete, topics, dict(self.channels))
+
+
+def _finished(path) -> bool:
+    """Whether the file ends with the MCAP magic: its writer finished it (a file cut short does not)."""
+    with open(path, "rb") as stream:
+        stream.seek(0, 2)
+        if stream.tell() < 2 * len(_MAGIC):
+            return False
+        stream.seek(-len(_MAGIC), 2)
+        return stream.read() == _MAGIC
 
 
 def read_records(path) -> Records:
-    """The :class:`Records` of the MCAP file at ``path``. A file without its summary is
-    scanned from the start: every record written whole before the writer stopped is kept
-    (MCAP writes messages in chunks, each complete and self-contained once closed). Raises
-    the reader's error when not even that gives a message (not an MCAP file)."""
-    try:
-        with open(path, "rb") as stream:
-            reader = make_reader(stream)
-            profile = reader.get_header().profile
-            metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-            summary = reader.get_summary()
-            topics = {} if summary is None else {
-                c.topic: (summary.schemas[c.schema_id].name if c.schema_id in summary.schemas else "")
-                for c in summary.channels.values()}
-            return Records(profile, metadata, list(reader.iter_messages(log_time_order=False)), True, topics)
-    except (FileNotFoundError, IsADirectoryError, PermissionError):
-        raise
-    except Exception as error:  # no summary, a damaged chunk: scan what is there
-        first = error
-    profile, schemas, channels, metadata, messages = "", {}, {}, {}, []
+    """The :class:`Records` of the MCAP file at ``path``, read record by record from the start
+    with the CRCs checked (each chunk's, and the data section's where the writer stored them).
+    A file that its writer did not finish (no closing magic) keeps every record written whole
+    before it stopped (MCAP writes messages in chunks, each complete once closed). Raises
+    ``ValueError`` naming the file for a corrupt file: a CRC that does not match, a record
+    that cannot be decoded in a finished file, an id defined twice differently, a metadata
+    name twice, a message on an undefined channel. Raises the reader's error when a file
+    cut short gives not even one message (not an MCAP file)."""
+    scan = _Scan(path)
     with open(path, "rb") as stream:
         try:
-            for record in StreamReader(stream).records:
-                if isinstance(record, Header):
-                    profile = record.profile
-                elif isinstance(record, Schema):
-                    schemas[record.id] = record
-                elif isinstance(record, Channel):
-                    channels[record.id] = record
-                elif isinstance(record, Metadata):
-                    metadata[record.name] = dict(record.metadata)
-                elif isinstance(record, Message) and record.channel_id in channels:
-                    channel = channels[record.channel_id]
-                    messages.append((schemas.get(channel.schema_id), channel, record))
-        except Exception:  # the record the writer did not finish: the end of what can be read
-            pass
-    if not messages:
-        raise first
-    topics = {c.topic: (schemas[c.schema_id].name if c.schema_id in schemas else "") for c in channels.values()}
-    return Records(profile, metadata, messages, False, topics)
+            for record in StreamReader(stream, validate_crcs=True).records:
+                scan.add(record)
+            return scan.records(True)
+        except _Corrupt:
+            raise
+        except CRCValidationError as error:
+            raise scan.corrupt(f"{error} (its bytes changed after they were written)") from None
+        except Exception as error:  # a record cut short (the end of what a killed writer left) or damaged
+            if _finished(path):
+                raise scan.corrupt(f"a damaged record ({type(error).__name__}: {error})") from None
+            if not scan.messages:
+                raise
+    return scan.records(False)
 
 
 class _Reader:
@@ -371,12 +432,13 @@ class _Reader:
         ``self.complete`` False for a file that ends early (read up to its last whole record)."""
         try:
             records = read_records(self.path)
-        except (FileNotFoundError, IsADirectoryError, PermissionError):
+        except (FileNotFoundError, IsADirectoryError, PermissionError, _Corrupt):
             raise
         except Exception as error:  # McapError, EndOfFile, struct and decompression errors of a damaged file
             raise self.error(f"not a readable MCAP file: truncated or corrupt ({type(error).__name__}: {error})") \
                 from None
         self.complete, metadata = records.complete, records.metadata
+        self._one_channel_per_topic(records.channels)
         data, other = {}, {}
         for schema, channel, message in records.messages:
             name = schema.name if schema is not None else ""
@@ -398,12 +460,22 @@ class _Reader:
         if TAG not in data and records.topics.get(TAG) in _DATA_SCHEMAS[TAG]:
             data[TAG] = (records.topics[TAG], [])  # the channel without a message: no tag frame was seen
         for topic in (FINGERS, TAG):
+            if topic not in data and topic == FINGERS and topic in records.topics:
+                raise self.error(f"channel {topic!r} holds no messages (not one finger sample)")
             if topic not in data:
                 raise self.error(f"missing channel {topic!r} (a jaxpush log needs {FINGERS!r} and {TAG!r}; found "
                                  f"{', '.join(sorted(set(data) | set(other))) or 'no channels'})")
         for _, messages in data.values():  # in arrival order; the file's own order breaks ties
             messages.sort(key=lambda m: (m[0], m[1]))
         return metadata, data, other
+
+    def _one_channel_per_topic(self, channels: dict):
+        """``ValueError`` when a data topic has more than one channel (their samples would mix)."""
+        for topic in _DATA_SCHEMAS:
+            ids = sorted(c.id for c in channels.values() if c.topic == topic)
+            if len(ids) > 1:
+                raise self.error(f"channel {topic!r} is defined {len(ids)} times (channel ids "
+                                 f"{', '.join(map(str, ids))}); a jaxpush log has one channel per data topic")
 
     def field(self, topic, message, getter):
         try:
@@ -413,10 +485,25 @@ class _Reader:
 
 
 def _planar_pose(schema, m) -> tuple[int, tuple[float, float, float]]:
+    """``(timestamp ns, (x m, y m, θ rad))`` of a ``jaxpush.PlanarPose`` or ``foxglove.PoseInFrame``
+    message; ``ValueError`` for a ``frame_id`` other than ``world`` (a missing one is taken as
+    ``world``) and for a quaternion that is not a rotation about z (:func:`schemas.yaw`)."""
+    frame = m.get("frame_id", S.WORLD)
+    if frame != S.WORLD:
+        raise ValueError(f"frame_id {frame!r}: poses must be in the {S.WORLD!r} frame (the table)")
     if schema == "foxglove.PoseInFrame":
         p = m["pose"]
-        return S.ns(m["timestamp"]), (float(p["position"]["x"]), float(p["position"]["y"]), S.yaw(p["orientation"]))
+        return S.ns(m["timestamp"]), (S.float_or_nan(p["position"]["x"]), S.float_or_nan(p["position"]["y"]),
+                                      S.yaw(p["orientation"]))
     return S.ns(m["timestamp"]), tuple(S.float_or_nan(m[k]) for k in ("x", "y", "theta"))
+
+
+def _finger_index(value) -> int:
+    """A message's ``finger``: an integer (a JSON number with no fraction; not a bool or a string)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or (isinstance(value, float)
+                                                                          and not value.is_integer()):
+        raise ValueError(f"field 'finger' must be an integer index; got {value!r}")
+    return int(value)
 
 
 def _ordered(reader: _Reader, stream: str, t_ns: np.ndarray, on_fault: str) -> np.ndarray:
@@ -508,21 +595,132 @@ def _ticks_without_force(run: Run, touch_off, gaps) -> np.ndarray:
 # assemble (jaxpush.streams, as the log's metadata says) -> masks on the ticks.
 
 
+_RECORDING, _TICKS, _MASKS = "jaxpush.recording", "jaxpush.ticks", "jaxpush.masks"  # the metadata records
+_REQUIRED = object()
+
+
+def _meta(reader: _Reader, name: str, record: dict, key: str, parse, default=_REQUIRED):
+    """``parse(record[key])``, the field ``key`` of the metadata record ``name``, or
+    ``default`` where the field is missing; ``ValueError`` naming the file, the record and
+    the field when it is missing without a default or ``parse`` refuses it."""
+    if key not in record:
+        if default is _REQUIRED:
+            raise reader.error(f"metadata {name!r} lacks the field {key!r}")
+        return default
+    try:
+        return parse(record[key])
+    except (ValueError, TypeError, KeyError, IndexError) as error:
+        text = record[key] if len(record[key]) <= 80 else record[key][:80] + "..."
+        raise reader.error(f"metadata {name!r}: field {key!r} = {text!r}: {error}") from None
+
+
+def _integer(text: str) -> int:
+    """A decimal integer within int64 (a count, or ns)."""
+    if not re.fullmatch(r"\s*[+-]?\d+\s*", text):
+        raise ValueError("not an integer")
+    value = int(text)
+    if not -2**63 <= value < 2**63:
+        raise ValueError("beyond int64")
+    return value
+
+
+def _count(text: str) -> int:
+    value = _integer(text)
+    if value < 1:
+        raise ValueError("must be >= 1")
+    return value
+
+
+def _number(text: str) -> float:
+    """A finite float64."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise ValueError("not a number") from None
+    if not math.isfinite(value):
+        raise ValueError("not a finite number")
+    return value
+
+
+def _length(text: str) -> float:
+    """A finite length >= 0 (m)."""
+    value = _number(text)
+    if value < 0:
+        raise ValueError("a length must be >= 0 (m)")
+    return value
+
+
+def _number_or_null(text: str) -> float | None:
+    """A JSON number or null."""
+    value = json.loads(text)
+    if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))):
+        raise ValueError("not a JSON number or null")
+    return None if value is None else float(value)
+
+
+def _json_object(text: str) -> dict:
+    value = json.loads(text)
+    if not isinstance(value, dict):
+        raise ValueError("not a JSON object")
+    return value
+
+
+def _format_version(text: str) -> str:
+    if text != S.FORMAT_VERSION:
+        raise ValueError(f"this reader reads format version {S.FORMAT_VERSION!r} only")
+    return text
+
+
+def _simple_polygon(text: str, name: str) -> _shapes.Shape:
+    """The shape of the JSON vertex list ``text`` ((V, 2), m), refused unless a simple polygon."""
+    vertices = np.asarray(json.loads(text), np.float64)
+    shape = _shapes.polygon(vertices, name)  # a ValueError for too few, non-finite or collinear vertices
+    crossing = _shapes.crossing_edges(np.asarray(shape.vertices))
+    if crossing is not None:
+        raise ValueError(f"not a simple polygon (edges {crossing[0]} and {crossing[1]} cross)")
+    return shape
+
+
+def _recorded_shape(reader: _Reader, recording: dict) -> _shapes.Shape:
+    """The shape the log recorded: its ``shape_vertices`` (a warning when the log names a
+    built-in shape whose vertices differ: the log's are used), else the built-in shape of
+    its name; ``ValueError`` naming the file and the field when neither gives one."""
+    if "shape" not in recording:
+        raise reader.error(f"no object shape in the metadata ({_RECORDING!r}); pass shape=")
+    name = recording["shape"]
+    stored = _meta(reader, _RECORDING, recording, "shape_vertices", lambda text: _simple_polygon(text, name), None)
+    builtin = _shapes.get(name) if name in _shapes.names() else None
+    if stored is None and builtin is None:
+        raise reader.error(f"metadata {_RECORDING!r}: field 'shape' = {name!r} is not a built-in shape and the field "
+                           f"'shape_vertices' is missing; pass shape=")
+    if stored is None or (builtin is not None and _same_vertices(stored, builtin)):
+        return builtin
+    if builtin is not None:
+        warnings.warn(f"{reader.path}: metadata {_RECORDING!r}: the log's shape_vertices of {name!r} "
+                      f"({len(stored.vertices)} vertices) differ from the built-in shape {name!r} "
+                      f"({len(builtin.vertices)} vertices); reading with the log's vertices", UserWarning, stacklevel=4)
+    return stored
+
+
+def _same_vertices(a: _shapes.Shape, b: _shapes.Shape, atol: float = 1e-9) -> bool:
+    """Whether two shapes have the same vertices, in order, to ``atol`` (m)."""
+    va, vb = np.asarray(a.vertices), np.asarray(b.vertices)
+    return va.shape == vb.shape and np.allclose(va, vb, rtol=0.0, atol=atol)
+
+
 def _recording_description(reader: _Reader, recording: dict, shape, finger_radius):
     """``(shape, finger_radius m, epoch_ns)`` from the ``jaxpush.recording`` metadata, where
-    the caller does not pass them; ``ValueError`` naming the file when neither has them."""
-    if shape is None:
-        if "shape" not in recording:
-            raise reader.error("no object shape in the metadata ('jaxpush.recording'); pass shape=")
-        name = recording["shape"]
-        shape = _shapes.get(name) if name in _shapes.names() else _shapes.polygon(
-            json.loads(recording["shape_vertices"]), name)
+    the caller does not pass them; ``ValueError`` naming the file (and the field) when neither
+    has them, for a ``format_version`` other than this reader's, and for a field that does
+    not parse (see :func:`_recorded_shape`)."""
+    _meta(reader, _RECORDING, recording, "format_version", _format_version, None)
+    shape = _recorded_shape(reader, recording) if shape is None else shape
     shape = _shapes.get(shape) if isinstance(shape, str) else shape
     if finger_radius is None:
         if "finger_radius" not in recording:
-            raise reader.error("no finger radius in the metadata ('jaxpush.recording'); pass finger_radius=")
-        finger_radius = float(recording["finger_radius"])
-    return shape, finger_radius, int(recording.get("epoch_ns", 0))
+            raise reader.error(f"no finger radius in the metadata ({_RECORDING!r}); pass finger_radius=")
+        finger_radius = _meta(reader, _RECORDING, recording, "finger_radius", _length)
+    return shape, finger_radius, _meta(reader, _RECORDING, recording, "epoch_ns", _integer, 0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -545,7 +743,7 @@ def _decode_fingers(reader: _Reader, messages, recording: dict) -> _FingerRows:
     ``ValueError`` naming the file and channel for a malformed message, no message, or a
     finger index below 0 or beyond the recording's ``num_fingers`` (default: the largest
     index + 1)."""
-    rows = [reader.field(FINGERS, m, lambda m: (int(m[2]["finger"]), S.ns(m[2]["timestamp"]),
+    rows = [reader.field(FINGERS, m, lambda m: (_finger_index(m[2]["finger"]), S.ns(m[2]["timestamp"]),
                                                  S.from_xy(m[2].get("position")), S.from_xy(m[2].get("force"))))
             for m in messages]
     fingers = np.array([r[0] for r in rows], np.int64)
@@ -553,7 +751,9 @@ def _decode_fingers(reader: _Reader, messages, recording: dict) -> _FingerRows:
         raise reader.error(f"channel {FINGERS!r} holds no messages")
     if fingers.min() < 0:
         raise reader.error(f"channel {FINGERS!r}: negative finger index {int(fingers.min())}")
-    num_fingers = int(recording.get("num_fingers", fingers.max() + 1))
+    num_fingers = _meta(reader, _RECORDING, recording, "num_fingers", _count, None)
+    if num_fingers is None:
+        num_fingers = _fingers_without_a_count(reader, fingers)
     if fingers.max() >= num_fingers:
         raise reader.error(f"channel {FINGERS!r}: finger index {int(fingers.max())} out of range for "
                            f"{num_fingers} finger(s)")
@@ -563,6 +763,17 @@ def _decode_fingers(reader: _Reader, messages, recording: dict) -> _FingerRows:
     position = np.array([r[2] if r[2] is not None else (0.0, 0.0) for r in rows], np.float64).reshape(-1, 2)
     force = np.array([r[3] if r[3] is not None else (0.0, 0.0) for r in rows], np.float64).reshape(-1, 2)
     return _FingerRows(fingers, t_ns, position, force, has_p, has_f, num_fingers)
+
+
+def _fingers_without_a_count(reader: _Reader, fingers: np.ndarray) -> int:
+    """The number of fingers of a log without ``num_fingers``: the largest index + 1, each
+    index below it seen; ``ValueError`` naming the file and the field otherwise."""
+    unseen = np.setdiff1d(np.arange(int(fingers.max()) + 1), fingers)
+    if unseen.size:
+        raise reader.error(f"channel {FINGERS!r}: finger index {int(fingers.max())} but no sample of finger(s) "
+                           f"{', '.join(map(str, unseen[:5].tolist()))}{' ...' if unseen.size > 5 else ''}, and "
+                           f"metadata {_RECORDING!r} has no field 'num_fingers' to say how many there are")
+    return int(fingers.max()) + 1
 
 
 def _usable_finger_rows(reader: _Reader, rows: _FingerRows, on_fault: str):
@@ -626,52 +837,104 @@ def _truth_samples(reader: _Reader, data: dict, epoch_ns: int, on_fault: str) ->
     return PoseSamples(_seconds(t_truth[keep], epoch_ns), pose[keep])
 
 
-def _tick_plan(metadata: dict, ticks: TickSettings | None):
+def _tick_plan(reader: _Reader, metadata: dict, ticks: TickSettings | None):
     """``(tick settings, t_start, t_end)`` (s from the epoch, None: the streams' span): the
     caller's ``ticks`` over the default span, else the log's ``jaxpush.ticks``, else
-    ``TickSettings()``."""
+    ``TickSettings()``; ``ValueError`` naming the file and the field of ``jaxpush.ticks``
+    that is missing, does not parse or is out of range."""
     if ticks is not None:
         return ticks, None, None
-    saved = metadata.get("jaxpush.ticks")
+    saved = metadata.get(_TICKS)
     if saved is None:
         return TickSettings(), None, None
-    return (TickSettings(float(saved["rate_hz"]), saved["tags"], float(saved["max_tag_delay_s"]),
-                         json.loads(saved["contact_threshold"])), float(saved["t_start"]), float(saved["t_end"]))
+    rate, delay, t_start, t_end = (_meta(reader, _TICKS, saved, key, _number) for key in
+                                   ("rate_hz", "max_tag_delay_s", "t_start", "t_end"))
+    threshold = _meta(reader, _TICKS, saved, "contact_threshold", _number_or_null)
+    try:
+        settings = TickSettings(rate, _meta(reader, _TICKS, saved, "tags", str), delay, threshold)
+    except ValueError as error:
+        raise reader.error(f"metadata {_TICKS!r}: {error}") from None
+    return settings, t_start, t_end
 
 
-def _check_tick_span(reader, streams: Streams, ticks: TickSettings, t_start, t_end) -> None:
-    """``ValueError`` when the saved tick span reaches more than a tick past the samples (a
-    damaged or hand-edited ``jaxpush.ticks``: ticks that would hold made-up values, or so many
-    that memory runs out)."""
-    times = [streams.fingers.t, streams.tags.t_capture] + ([] if streams.truth is None else [streams.truth.t])
-    times = [t for t in times if len(t)]
-    first, last = min(float(t[0]) for t in times), max(float(t[-1]) for t in times)
+def _held_spans(rows: _FingerRows, truth: PoseSamples | None, epoch_ns: int) -> list:
+    """``[(stream, times s)]``: the stamps of each finger's positions and forces (every
+    sample the log holds, faulty or not) and of the truth; the default tick span is their
+    common span (:meth:`Streams.span`)."""
+    spans = [(f"{FINGERS} finger {i} {label}", _seconds(rows.t_ns[(rows.finger == i) & present], epoch_ns))
+             for i in range(rows.num_fingers) for label, present in (("position", rows.has_position),
+                                                                      ("force", rows.has_force))]
+    return spans + ([] if truth is None or not len(truth.t) else [(TRUTH, truth.t)])
+
+
+def _check_tick_span(reader, spans: list, ticks: TickSettings, t_start, t_end) -> int:
+    """The number of samples stamped more than a tick outside the tick span ``t_start`` to
+    ``t_end`` (s; None: the common span of ``spans``, see :func:`_held_spans`), which no
+    tick holds. ``ValueError`` when the saved span reaches more than a tick past a stream's
+    first or last sample (a damaged or hand-edited ``jaxpush.ticks``: ticks that would hold
+    one stale value, or so many that memory runs out); a warning when it leaves out more than
+    a tick of what every stream holds."""
+    spans = [(name, t) for name, t in spans if len(t)]
+    first, last = max(float(t[0]) for _, t in spans), min(float(t[-1]) for _, t in spans)
     slack = 1.0 / ticks.rate_hz + 1e-6
     for name, value, outside in (("t_start", t_start, t_start is not None and t_start < first - slack),
                                  ("t_end", t_end, t_end is not None and t_end > last + slack)):
-        if outside or (value is not None and not np.isfinite(value)):
-            raise reader.error(f"metadata 'jaxpush.ticks': {name} = {value!r} s lies outside the samples' span "
-                               f"({first:.6g} to {last:.6g} s); the log's tick span is damaged")
+        if outside:
+            raise reader.error(f"metadata {_TICKS!r}: {name} = {value!r} s lies outside the samples' common span "
+                               f"({first:.6g} to {last:.6g} s, where every finger stream and the truth have "
+                               f"samples); the log's tick span is damaged")
+    start, end = first if t_start is None else t_start, last if t_end is None else t_end
+    outside = sum(int(np.sum((t < start - slack) | (t > end + slack))) for _, t in spans)
+    if start > first + slack or end < last - slack:
+        warnings.warn(f"{reader.path}: metadata {_TICKS!r}: the ticks span {start:.6g} to {end:.6g} s, less than "
+                      f"the samples' common span ({first:.6g} to {last:.6g} s); {outside} sample(s) lie outside "
+                      f"the ticks (run.settings['samples_outside_ticks'])", UserWarning, stacklevel=3)
+    return outside
 
 
-def _mask_ticks(run: Run, masks: dict, touch_off, gaps):
+def _saved_masks(reader: _Reader, masks: dict, T: int, F: int):
+    """``(force_zeroed [(tick, finger)] below tick T, contact (T, F) bool or None)`` of the
+    ``jaxpush.masks`` record of a run of ``T`` ticks and ``F`` fingers (the masks of a file
+    cut short cover more ticks than it holds); ``ValueError`` naming the file and the field
+    for a mask that does not parse, a finger out of range or flags of another shape."""
+    def zeroed(text):
+        pairs = json.loads(text)
+        if not (isinstance(pairs, list) and all(isinstance(p, list) and len(p) == 2 and all(
+                isinstance(v, int) and not isinstance(v, bool) for v in p) for p in pairs)):
+            raise ValueError("not a JSON list of [tick, finger] integer pairs")
+        bad = [p for p in pairs if p[0] < 0 or not 0 <= p[1] < F]
+        if bad:
+            raise ValueError(f"[tick, finger] {bad[0]} out of range for ticks >= 0 and {F} finger(s)")
+        return [(k, i) for k, i in pairs if k < T]
+
+    def contact(text):
+        flags = json.loads(text)
+        if flags is None:
+            return None
+        flags = np.asarray(flags)
+        if flags.ndim != 2 or flags.shape[1] != F or len(flags) < T or (reader.complete and len(flags) != T) or \
+                not np.isin(flags, (0, 1)).all():
+            raise ValueError(f"must be null or ({T}, {F}) flags, 0 or 1; got shape {flags.shape}")
+        return flags[:T].astype(bool)
+
+    return (_meta(reader, _MASKS, masks, "force_zeroed", zeroed, []),
+            _meta(reader, _MASKS, masks, "contact", contact, None))
+
+
+def _mask_ticks(run: Run, zeroed, contact, touch_off, gaps):
     """``(measurements, number of (tick, finger) forces masked)``: ``run``'s measurements (T
-    ticks, F fingers) with the log's masks applied again (``jaxpush.masks``: ``force_zeroed``
-    ``[[tick, finger]]``, ``contact`` (T, F) flags or null) and the force faults found while
+    ticks, F fingers) with the log's masks applied again (:func:`_saved_masks`: ``zeroed``
+    ``[(tick, finger)]``, ``contact`` (T, F) flags or None) and the force faults found while
     reading: the force (N) zeroed and contact False at the ticks of
     :func:`_ticks_without_force`. Unchanged measurements where nothing is masked."""
     m = run.measurements
-    T = m.num_ticks  # fewer than the masks cover when the file was cut short
-    zeroed = [(k, i) for k, i in json.loads(masks.get("force_zeroed", "[]")) if k < T]
-    contact = json.loads(masks.get("contact", "null"))
-    contact = None if contact is None else contact[:T]
     ticks_off = _ticks_without_force(run, touch_off, gaps)
     if zeroed or contact is not None or ticks_off.any():
         force = np.asarray(m.finger_force).copy()
         for k, i in zeroed:
             force[k, i] = 0.0
         force[ticks_off] = 0.0
-        flags = m.contact if contact is None else np.asarray(contact, bool)
+        flags = m.contact if contact is None else contact
         if flags is not None:
             flags = np.asarray(flags) & ~ticks_off
         m = Measurements(m.vision_pose, m.vision_valid, m.finger_pos, force, flags)
@@ -712,7 +975,7 @@ def read(path, on_fault: str = "raise", *, shape=None, finger_radius: float | No
         raise FileNotFoundError(2, f"no such file: {path}", str(path))
     reader = _Reader(path)
     metadata, data, other = reader.load()
-    recording = metadata.get("jaxpush.recording", {})
+    recording = metadata.get(_RECORDING, {})
     shape, finger_radius, epoch_ns = _recording_description(reader, recording, shape, finger_radius)
 
     rows = _decode_fingers(reader, data[FINGERS][1], recording)
@@ -723,21 +986,22 @@ def read(path, on_fault: str = "raise", *, shape=None, finger_radius: float | No
     tags = _tag_samples(reader, data[TAG][0], data[TAG][1], epoch_ns, on_fault)
     truth = _truth_samples(reader, data, epoch_ns, on_fault)
 
-    settings = json.loads(recording.get("settings", "{}"))
+    settings = _meta(reader, _RECORDING, recording, "settings", _json_object, {})
     try:
         streams = Streams(samples, tags, truth, rows.num_fingers, shape, float(finger_radius), epoch_ns / 1e9,
                           settings, recording.get("name", path.stem))
     except ValueError as error:
         raise reader.error(error) from None
-    ticks, t_start, t_end = _tick_plan(metadata, ticks)
+    ticks, t_start, t_end = _tick_plan(reader, metadata, ticks)
     if not reader.complete:
         t_end = None  # the ticks the samples it holds span, not those it was written for
-    _check_tick_span(reader, streams, ticks, t_start, t_end)
+    outside = _check_tick_span(reader, _held_spans(rows, truth, epoch_ns), ticks, t_start, t_end)
     try:
         run = assemble(streams, ticks, t_start=t_start, t_end=t_end)
     except ValueError as error:
         raise reader.error(error) from None
-    m, masked = _mask_ticks(run, metadata.get("jaxpush.masks", {}), touch_off, gaps)
+    zeroed, contact = _saved_masks(reader, metadata.get(_MASKS, {}), len(run), rows.num_fingers)
+    m, masked = _mask_ticks(run, zeroed, contact, touch_off, gaps)
 
     faults = [f.to_dict() for f in reader.faults]
     if faults:
@@ -748,5 +1012,5 @@ def read(path, on_fault: str = "raise", *, shape=None, finger_radius: float | No
                       f"whole, {len(run)} ticks ({float(run.t[-1]):.2f} s)", IncompleteLogWarning, stacklevel=2)
     run_settings = {**run.settings, "file": str(path), "format": "mcap", "on_fault": on_fault, "faults": faults,
                     "masked_ticks": {"finger_force": masked, "touch_stream_masked": sorted(touch_off)},
-                    "other_channels": other, "file_complete": reader.complete}
+                    "other_channels": other, "file_complete": reader.complete, "samples_outside_ticks": outside}
     return dataclasses.replace(run, measurements=m, settings=jsonable(run_settings))

@@ -123,10 +123,13 @@ def time(ns: int) -> dict:
 
 
 def ns(stamp: dict) -> int:
-    """Integer nanoseconds from a Foxglove time (raises ``KeyError``/``TypeError`` when malformed)."""
+    """Integer nanoseconds from a Foxglove time (raises ``KeyError``/``TypeError`` when
+    malformed, ``ValueError`` for ``nsec`` outside 0 to 999 999 999)."""
     sec, nsec = stamp["sec"], stamp["nsec"]
     if not (isinstance(sec, int) and isinstance(nsec, int)) or isinstance(sec, bool) or isinstance(nsec, bool):
         raise TypeError(f"a time needs integer sec and nsec; got {stamp!r}")
+    if not 0 <= nsec < 1_000_000_000:
+        raise ValueError(f"a time's nsec must be 0 to 999999999; got {stamp!r}")
     return sec * 1_000_000_000 + nsec
 
 
@@ -137,8 +140,13 @@ def finite_or_none(value):
 
 
 def float_or_nan(value) -> float:
-    """The inverse of :func:`finite_or_none`."""
-    return math.nan if value is None else float(value)
+    """The inverse of :func:`finite_or_none`: a JSON number as a float, null as NaN
+    (``TypeError`` for anything else: a string, a bool)."""
+    if value is None:
+        return math.nan
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise TypeError(f"expected a number or null; got {value!r}")
+    return float(value)
 
 
 def xy(vector) -> dict | None:
@@ -198,9 +206,27 @@ def rotation_quaternion(R) -> dict:
     return dict(zip("xyzw", (sign * v for v in q)))
 
 
+YAW_TOLERANCE = 1e-3  # rad: the tilt, and the departure from unit length, :func:`yaw` lets pass
+
+
 def yaw(orientation: dict) -> float:
-    """The rotation about z (rad, in (−π, π]) of a Foxglove quaternion that turns about z only."""
-    return 2.0 * math.atan2(orientation["z"], orientation["w"])
+    """The rotation about z (rad, in (−π, π]) of a Foxglove quaternion that turns about z only.
+
+    NaN for a quaternion with a non-finite (or null) component. ``ValueError`` for one that
+    is not a rotation about z within ``YAW_TOLERANCE``:
+    its length not 1, or tilted (turning about x or y too) by more than that angle (rad). A
+    tilt that small changes the yaw by less than its square."""
+    x, y, z, w = (float_or_nan(orientation[k]) for k in "xyzw")
+    if not all(math.isfinite(v) for v in (x, y, z, w)):
+        return math.nan  # a non-finite value: a sensor fault, as in a PlanarPose
+    length = math.sqrt(x * x + y * y + z * z + w * w)
+    if not abs(length - 1.0) <= YAW_TOLERANCE:
+        raise ValueError(f"orientation {orientation!r} is not a unit quaternion (length {length!r})")
+    tilt = 2.0 * math.atan2(math.hypot(x, y), math.hypot(z, w))
+    if tilt > YAW_TOLERANCE:
+        raise ValueError(f"orientation {orientation!r} is not a rotation about z (tilted by {tilt:.3g} rad; "
+                         f"at most {YAW_TOLERANCE} rad)")
+    return 2.0 * math.atan2(z, w)
 
 
 def encode(message: dict) -> bytes:
