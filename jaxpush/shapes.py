@@ -93,7 +93,8 @@ class Shape(eqx.Module):
     counter-clockwise. Traced vertices (construction inside ``jit``/``vmap``) are only
     shape-checked and must already be counter-clockwise. Pytree flattening/unflattening
     (``jit``, ``vmap``, ``tree_map``) does not call the constructor, so it never validates
-    tracers. Simplicity (no self-intersections) is assumed, not checked.
+    tracers. Simplicity (no self-intersections) is assumed, not checked here
+    (:func:`crossing_edges` finds a crossing; the MCAP reader and writer refuse one).
     """
 
     vertices: jax.Array
@@ -273,7 +274,8 @@ def crossing_edges(vertices) -> tuple[int, int] | None:
     keep = ~((i == 0) & (j == V - 1))  # the last edge meets the first at vertex 0
     i, j = i[keep], j[keep]
     a, b, c, d = v[i], v[(i + 1) % V], v[j], v[(j + 1) % V]
-    straddle = (_orientation(a, b, c) * _orientation(a, b, d) <= 0) & (_orientation(c, d, a) * _orientation(c, d, b) <= 0)
+    straddle = ((_orientation(a, b, c) * _orientation(a, b, d) <= 0)
+                & (_orientation(c, d, a) * _orientation(c, d, b) <= 0))
     boxes = np.all((np.minimum(a, b) <= np.maximum(c, d)) & (np.minimum(c, d) <= np.maximum(a, b)), axis=-1)
     hits = np.flatnonzero(straddle & boxes)
     return None if hits.size == 0 else (int(i[hits[0]]), int(j[hits[0]]))

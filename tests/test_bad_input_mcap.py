@@ -352,3 +352,10 @@ def test_the_writer_refuses_a_non_finite_epoch(tmp_path):
     with pytest.raises(ValueError, match=r"write: streams.epoch must be finite .* got nan"):
         M.write(tmp_path / "nan.mcap", dataclasses.replace(streams, epoch=float("nan")))
     assert not (tmp_path / "nan.mcap").exists()
+
+
+def test_crossing_edges_finds_crossings_and_touches_and_passes_every_built_in_shape():
+    assert jaxpush.shapes.crossing_edges(BOW) == (0, 2)
+    assert jaxpush.shapes.crossing_edges([[0, 0], [1, 0], [1, 1], [0.5, 0], [0, 1]]) == (0, 2)  # a vertex on an edge
+    assert all(jaxpush.shapes.crossing_edges(np.asarray(jaxpush.shapes.get(n).vertices)) is None
+               for n in jaxpush.shapes.names())

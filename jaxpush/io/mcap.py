@@ -227,9 +227,8 @@ def write(path, run_or_streams, estimates: Estimates | list[Estimates] | None = 
     run back, ``estimates`` on the run's ticks, the Foxglove display topics and, given
     ``camera_frames``, each camera's frames and calibration for Foxglove's image panel
     (:mod:`jaxpush.io.camera_messages`; needs OpenCV). Returns the path. Raises ``ValueError``
-    for estimates of the wrong shape or bad frames, a shape that is not a simple polygon, an
-    epoch that is not finite, ``OSError`` when the file cannot be
-    written."""
+    for estimates of the wrong shape or bad frames, a shape that is not a simple polygon or
+    an epoch that is not finite, ``OSError`` when the file cannot be written."""
     streams, settings, t_start, t_end, run = _plan(run_or_streams)
     _check_writable(streams)
     estimates = [] if estimates is None else [estimates] if isinstance(estimates, Estimates) else list(estimates)
@@ -624,13 +623,6 @@ def _integer(text: str) -> int:
     return value
 
 
-def _count(text: str) -> int:
-    value = _integer(text)
-    if value < 1:
-        raise ValueError("must be >= 1")
-    return value
-
-
 def _number(text: str) -> float:
     """A finite float64."""
     try:
@@ -642,12 +634,18 @@ def _number(text: str) -> float:
     return value
 
 
-def _length(text: str) -> float:
-    """A finite length >= 0 (m)."""
-    value = _number(text)
-    if value < 0:
-        raise ValueError("a length must be >= 0 (m)")
-    return value
+def _at_least(parse, low, rule: str):
+    """``parse``, refusing (``ValueError(rule)``) a value below ``low``."""
+    def parsed(text: str):
+        value = parse(text)
+        if value < low:
+            raise ValueError(rule)
+        return value
+    return parsed
+
+
+_count = _at_least(_integer, 1, "must be >= 1")  # a number of fingers
+_length = _at_least(_number, 0.0, "a length must be >= 0 (m)")
 
 
 def _number_or_null(text: str) -> float | None:
@@ -964,9 +962,16 @@ def read(path, on_fault: str = "raise", *, shape=None, finger_radius: float | No
       contact); a gap in it: zeroed at the ticks inside the gap.
 
     Raises ``FileNotFoundError`` for a missing file and ``ValueError`` naming the file (and
-    the channel) for a truncated or corrupt file, a missing channel, an unknown schema or
-    encoding, a malformed message, missing metadata, or streams that cannot make ticks (a
-    finger without any usable sample, no common time span).
+    the channel, or the metadata record and field) for a corrupt file (CRCs are checked),
+    a missing or doubled channel, an unknown schema or encoding, a malformed message (a
+    ``frame_id`` other than ``world``, a quaternion that is not a rotation about z, a finger
+    index that is not an integer), missing or unparsable metadata (a ``format_version``
+    other than this reader's, a shape that is not a simple polygon, masks or tick settings
+    out of range, a tick span past the samples), or streams that cannot make ticks (a finger
+    without any usable sample, no common time span). A log naming a built-in shape with
+    other vertices is read with its own vertices, with a warning; a tick span narrower than
+    the samples' is read with a warning, ``run.settings["samples_outside_ticks"]`` counting
+    the samples outside it.
     """
     if on_fault not in ON_FAULT:
         raise ValueError(f"on_fault must be one of {ON_FAULT}; got {on_fault!r}")
