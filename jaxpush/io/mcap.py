@@ -334,7 +334,7 @@ _MAGIC = b"\x89MCAP0\r\n"  # an MCAP file's first and last 8 bytes
 
 
 class _Corrupt(ValueError):
-    """A file whose bytes changed after they were written (the message names the file)."""
+    """A file damaged after it was written, or not written as MCAP or jaxpush allow (the message names the file)."""
 
 
 class _Scan:
@@ -369,8 +369,9 @@ class _Scan:
     def _define(self, known: dict, record):
         kind = type(record).__name__.lower()
         if known.setdefault(record.id, record) != record:
-            raise self.corrupt(f"{kind} id {record.id} defined twice, differently ({known[record.id]!r} and "
-                               f"{record!r})")
+            label = (lambda r: repr(r.topic)) if isinstance(record, Channel) else (lambda r: repr(r.name))
+            raise self.corrupt(f"{kind} id {record.id} defined twice, differently ({label(known[record.id])} and "
+                               f"{label(record)})")
 
     def records(self, complete: bool) -> Records:
         topics = {c.topic: (self.schemas[c.schema_id].name if c.schema_id in self.schemas else "")
