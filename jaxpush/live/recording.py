@@ -109,7 +109,7 @@ class Recorder:
         fd, partial = tempfile.mkstemp(dir=self.path.parent, prefix=f"{self.path.name}.", suffix=".partial")
         self.partial = Path(partial)
         self._file = os.fdopen(fd, "wb")
-        self._writer = Writer(self._file, compression=CompressionType.ZSTD)
+        self._writer = Writer(self._file, compression=CompressionType.ZSTD, enable_data_crcs=True)
         self._writer.start(profile="", library="jaxpush")
         self._channels = {}
         for topic, schema in _CHANNELS.items():
@@ -243,8 +243,9 @@ def rerun(path) -> tuple[list[Estimate], list[dict]]:
     metadata, messages = _messages(path)
     recording, live = metadata["jaxpush.recording"], metadata["jaxpush.live"]
     name = recording["shape"]
-    shape = _shapes.get(name) if name in _shapes.names() else _shapes.polygon(
-        json.loads(recording["shape_vertices"]), name)
+    vertices = np.asarray(json.loads(recording["shape_vertices"]), np.float64)
+    built_in = name in _shapes.names() and np.array_equal(np.asarray(_shapes.get(name).vertices), vertices)
+    shape = _shapes.get(name) if built_in else _shapes.polygon(vertices, name)  # the recorded vertices win
     params = Params.from_dict(json.loads(live["params"]), str(path), shape=shape)
     pose0 = json.loads(live["pose0"])
     counters = json.loads(live["extra_counters"])
