@@ -49,6 +49,7 @@ nav:
       - Estimators: guide/estimators.md
       - Noise models and parameters: guide/noise-models.md
       - Health: guide/health.md
+      - Bad input: guide/bad-input.md
       - Calibration: guide/calibration.md
       - Simulated and recorded logs: guide/logs.md
       - Your own robot's logs: guide/mcap.md

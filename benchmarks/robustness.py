@@ -17,8 +17,11 @@ Three parts, each printed and written to ``benchmarks/results/robustness.json``:
    false-contact bursts (``false_contact_rate_hz``) with the default contact gate
    (``Params.contact_gate``), without it, with Huber touch costs and with an extra gate at
    the held tag pose; mean ± std over seeds, and a figure of the window's error.
-3. **The bad-input matrix**: ``tests/test_bad_input.py`` and ``tests/test_bad_input_io.py``
-   run by pytest in a subprocess; the count of cases and any that failed.
+3. **The bad-input matrix**: every ``tests/test_bad_input*.py`` run by pytest in a
+   subprocess; the count of cases and any that failed.
+4. **Live fault scenarios** (``benchmarks/live_faults.py``): sender clocks (from 0 s, 1000 s,
+   UNIX time, an hour ahead or behind, jumps), a stalled tick loop, a recording server
+   killed with SIGKILL, and outlier tag frames arriving late; the figures of each.
 
 Usage: ``python benchmarks/robustness.py [--quick]`` (``--quick``: one seed, four
 false-contact cases, no batch smoother, results with the suffix ``_quick``). Figures:
@@ -42,6 +45,7 @@ import numpy as np
 import jaxpush
 from jaxpush import metrics, plots
 from jaxpush.evaluation import SimulatedLogs, format_table, over_seeds
+import live_faults
 from study import result_path, study_arguments, write_result
 from jaxpush.params import MM
 from jaxpush.solvers.health import STATUSES
@@ -289,8 +293,9 @@ def bad_input_matrix():
     """Run the bad-input tests in a subprocess; counts and the failures."""
     with tempfile.TemporaryDirectory() as folder:
         report = Path(folder) / "matrix.xml"
-        proc = subprocess.run([sys.executable, "-m", "pytest", "tests/test_bad_input.py", "tests/test_bad_input_io.py",
-                               "-q", f"--junitxml={report}"], cwd=ROOT, capture_output=True, text=True, check=False)
+        files = sorted(str(p.relative_to(ROOT)) for p in (ROOT / "tests").glob("test_bad_input*.py"))
+        proc = subprocess.run([sys.executable, "-m", "pytest", *files, "-q", f"--junitxml={report}"], cwd=ROOT,
+                              capture_output=True, text=True, check=False)
         cases = ET.parse(report).getroot().iter("testcase") if report.exists() else []
         outcome = {"passed": 0, "failed": [], "skipped": []}
         for case in cases:
@@ -302,7 +307,7 @@ def bad_input_matrix():
             else:
                 outcome["passed"] += 1
     outcome["pytest_exit_code"] = proc.returncode
-    print(f"\nBad-input matrix (tests/test_bad_input.py, tests/test_bad_input_io.py): {outcome['passed']} cases "
+    print(f"\nBad-input matrix (tests/test_bad_input*.py): {outcome['passed']} cases "
           f"passed, {len(outcome['failed'])} failed, {len(outcome['skipped'])} skipped (pytest exit {proc.returncode})")
     for label in outcome["failed"]:
         print(f"  FAILED {label}")
@@ -411,6 +416,8 @@ def main(argv=None):
     _, meas, truth = logs.get("rect1", "plywood", seeds[0], **FALSE_CONTACT)
     plot(result_path(RESULTS, "robustness", args.quick, ".png"), meas, logs.get("rect1", "plywood", seeds[0])[1],
          truth, kept, seeds[0])
+    print("live fault scenarios...", flush=True)
+    live = live_faults.run_all(args.quick)
     matrix = bad_input_matrix()
     summary = {name: {str(seed): {k: v for k, v in r.items() if k not in ("error_mm", "clean_error_mm")}
                       for seed, r in per_seed.items()} for name, per_seed in faults.items()}
@@ -420,9 +427,14 @@ def main(argv=None):
         "recovered_within_2s_of_each_fault": all(r["recovered_within_target"] for p in faults.values()
                                                  for r in p.values()),
         "bad_input_matrix_passes": matrix["pytest_exit_code"] == 0 and not matrix["failed"],
+        "live_any_clock_fresh": all(r["fresh_after_first_tag"] > 0.95 for r in live["clocks"].values()),
+        "live_late_outliers_gated": all(r["max_difference_from_dropped"] == 0.0 for name, r in
+                                        live["late_outliers"].items() if "max_difference_from_dropped" in r),
+        "live_crash_loses_at_most_flush_s": live["crash"]["lost_s"] <= live["crash"]["flush_s"] + 0.5,
     }
     print("targets: " + ", ".join(f"{k} {'PASS' if v else 'MISS'}" for k, v in targets.items()))
     write_result(RESULTS, "robustness", args.quick, {"faults": summary, "false_contact": result, "matrix": matrix,
+                                                      "live": live,
                                                       "targets": targets, "seeds": seeds, "ticks": args.ticks}, start)
 
 

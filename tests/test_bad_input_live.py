@@ -1,6 +1,10 @@
-"""Bad input on the live path (jaxpush.live.LiveEstimator): late tag frames pass the outlier
-gate as frames on time do; wild clocks and a tick loop that stalls are refused or marked,
-never passed off as fresh estimates."""
+"""Bad input on the live path (jaxpush.live.LiveEstimator and the server's receiver): late tag
+frames pass the outlier gate as frames on time do; wild clocks, wild tick times and a tick
+loop that stalls are refused or marked, never passed off as fresh estimates; a silent
+finger is named, a callback or a message that raises is counted and the loop goes on."""
+
+import math
+import time
 
 import numpy as np
 import pytest
@@ -19,6 +23,14 @@ def log():
     params = jaxpush.Params.default(shape)
     pose0 = np.asarray(meas.vision_pose[np.argmax(np.asarray(meas.vision_valid))])
     return shape, params, meas, np.asarray(synthetic.truth[:T]), pose0
+
+
+def _feed(live, meas, t, k):
+    """Push tick k's finger samples and its tag frame (if any), at its time."""
+    for f in range(meas.num_fingers):
+        live.push_finger(t[k], f, np.asarray(meas.finger_pos[k, f]), np.asarray(meas.finger_force[k, f]))
+    if bool(meas.vision_valid[k]):
+        live.push_tag(t[k], np.asarray(meas.vision_pose[k]))
 
 
 def _run_live(shape, params, meas, pose0, tag_poses, valid, delay=DELAY, ticks=T):
@@ -146,3 +158,102 @@ def test_a_wild_first_stamp_is_dropped_at_the_first_tick_and_the_stream_goes_on(
     assert live.counts["out_of_order"] == 1 + int(bool(meas.vision_valid[0]))
     offline = jaxpush.WindowEstimator(shape, params, size=SIZE).run(meas[1:], pose0).poses
     np.testing.assert_allclose(out[-1].pose, offline[-1], atol=0.01)
+
+
+def test_a_wild_tick_time_is_refused_and_counted_and_the_ticks_go_on(log):
+    shape, params, meas, _, _ = log
+    live = LiveEstimator(shape, params, num_fingers=meas.num_fingers, size=20, pose0=np.zeros(3))
+    t = 0.01 * np.arange(T)
+    for k in range(3):
+        _feed(live, meas, t, k)
+        assert live.tick(t[k]) is not None
+    for wild in (math.inf, math.nan, "soon", t[2] + 1e9):  # a tick 1e9 s after the newest sample
+        assert live.tick(wild) is None
+    assert live.health["bad_timestamps"] == 4
+    _feed(live, meas, t, 3)
+    e = live.tick(t[3])
+    assert e is not None and e.t == t[3] and e.health["ticks"] == 4
+
+
+def test_a_finger_that_never_reports_is_named_and_the_waiting_ticks_counted(log):
+    shape, params, meas, _, _ = log
+    live = LiveEstimator(shape, params, num_fingers=meas.num_fingers + 1, size=20, pose0=np.zeros(3))
+    t = 0.01 * np.arange(T)
+    for k in range(5):
+        _feed(live, meas, t, k)  # the log's fingers only
+        assert live.tick(t[k]) is None
+    assert live.silent_fingers == [meas.num_fingers]
+    assert live.health["ticks_waiting_for_fingers"] == 5
+
+
+def test_a_callback_that_raises_is_counted_and_the_loop_goes_on(log):
+    shape, params, meas, _, _ = log
+    calls = []
+
+    def callback(estimate):
+        calls.append(estimate)
+        raise ValueError("the caller's bug")
+
+    live = LiveEstimator(shape, params, num_fingers=meas.num_fingers, size=20, pose0=np.zeros(3), callback=callback)
+    t = 0.01 * np.arange(T)
+    with pytest.warns(RuntimeWarning, match="the callback raised ValueError: the caller's bug"):
+        for k in range(3):
+            _feed(live, meas, t, k)
+            assert live.tick(t[k]) is not None
+    assert len(calls) == 3 and live.health["callback_errors"] == 3
+    assert live.last_callback_error == "ValueError: the caller's bug" and live.estimates.qsize() == 3
+
+
+def test_a_message_no_check_foresaw_is_counted_and_the_receiver_goes_on(log, capfd):
+    """Whatever handling a message raises, the receiver thread counts it, says so on stderr
+    and keeps receiving: a dead receiver would leave the loop publishing stale estimates."""
+    import zmq
+    from jaxpush.live import wire
+    from jaxpush.live.server import Server
+
+    shape, params, meas, _, _ = log
+    server = Server(shape, params, finger_radius=0.004, num_fingers=meas.num_fingers, size=20,
+                    sensors="tcp://127.0.0.1:0", estimates="tcp://127.0.0.1:0")
+    handled, broken = [], b"a message that breaks the handler"
+    plain = server.handle
+
+    def handle(data):
+        if data == broken:
+            raise RuntimeError("unforeseen")
+        handled.append(data)
+        plain(data)
+
+    server.handle = handle
+    server.start()
+    context = zmq.Context()
+    push = context.socket(zmq.PUSH)
+    push.connect(server.sensors_endpoint)
+    try:
+        push.send(broken)
+        for k in range(5):
+            push.send(wire.finger(1.0 + 0.01 * k, 0, [0.1, 0.0], [0.0, 0.0]))
+        deadline = time.monotonic() + 10
+        while len(handled) < 5 and time.monotonic() < deadline:
+            time.sleep(0.01)
+    finally:
+        server.stop()
+        push.close(linger=0)
+        context.term()
+    assert len(handled) == 5 and server.estimator.counts["receive_errors"] == 1
+    assert "RuntimeError: unforeseen" in capfd.readouterr().err
+
+
+@pytest.mark.parametrize("stamp", ["0.02", True, b"0.02", None, [0.02]])
+def test_a_stamp_that_is_not_a_number_is_dropped_and_counted(log, stamp):
+    shape, params, meas, _, pose0 = log
+    live = LiveEstimator(shape, params, num_fingers=meas.num_fingers, size=SIZE, pose0=pose0)
+    assert not live.push_finger(stamp, 0, [0.1, 0.0], [0.0, 0.0])
+    assert not live.push_tag(stamp, [0.0, 0.0, 0.0])
+    assert live.counts["bad_timestamps"] == 2 and live.counts["finger_samples"] == 0
+
+
+def test_an_unknown_counter_is_named(log):
+    shape, params, meas, _, pose0 = log
+    live = LiveEstimator(shape, params, num_fingers=meas.num_fingers, size=SIZE, pose0=pose0)
+    with pytest.raises(ValueError, match="no counter 'wire_typo'.*extra_counters"):
+        live.count("wire_typo")

@@ -3,7 +3,6 @@ late tag frames placed at their capture ticks give the offline answer; bad sampl
 counted and dropped; the loop starts and stops cleanly."""
 
 import json
-import math
 import threading
 import time
 import warnings
@@ -312,86 +311,3 @@ def test_insert_tag_rebuilds_the_slot_it_changes_as_the_whole_window_would(log):
         others = np.arange(N) != j
         np.testing.assert_array_equal(np.asarray(new.terms.H)[others], np.asarray(state.terms.H)[others])
         assert not np.array_equal(np.asarray(new.terms.g[j]), np.asarray(state.terms.g[j]))
-
-
-def test_a_wild_tick_time_is_refused_and_counted_and_the_ticks_go_on(log):
-    shape, params, meas, _ = log
-    live = LiveEstimator(shape, params, num_fingers=meas.num_fingers, size=20, pose0=np.zeros(3))
-    t = 0.01 * np.arange(T)
-    for k in range(3):
-        _feed(live, meas, t, k)
-        assert live.tick(t[k]) is not None
-    for wild in (math.inf, math.nan, "soon", t[2] + 1e9):  # a tick 1e9 s after the newest sample
-        assert live.tick(wild) is None
-    assert live.health["bad_timestamps"] == 4
-    _feed(live, meas, t, 3)
-    e = live.tick(t[3])
-    assert e is not None and e.t == t[3] and e.health["ticks"] == 4
-
-
-def test_a_finger_that_never_reports_is_named_and_the_waiting_ticks_counted(log):
-    shape, params, meas, _ = log
-    live = LiveEstimator(shape, params, num_fingers=meas.num_fingers + 1, size=20, pose0=np.zeros(3))
-    t = 0.01 * np.arange(T)
-    for k in range(5):
-        _feed(live, meas, t, k)  # the log's fingers only
-        assert live.tick(t[k]) is None
-    assert live.silent_fingers == [meas.num_fingers]
-    assert live.health["ticks_waiting_for_fingers"] == 5
-
-
-def test_a_callback_that_raises_is_counted_and_the_loop_goes_on(log):
-    shape, params, meas, _ = log
-    calls = []
-
-    def callback(estimate):
-        calls.append(estimate)
-        raise ValueError("the caller's bug")
-
-    live = LiveEstimator(shape, params, num_fingers=meas.num_fingers, size=20, pose0=np.zeros(3), callback=callback)
-    t = 0.01 * np.arange(T)
-    with pytest.warns(RuntimeWarning, match="the callback raised ValueError: the caller's bug"):
-        for k in range(3):
-            _feed(live, meas, t, k)
-            assert live.tick(t[k]) is not None
-    assert len(calls) == 3 and live.health["callback_errors"] == 3
-    assert live.last_callback_error == "ValueError: the caller's bug" and live.estimates.qsize() == 3
-
-
-def test_a_message_no_check_foresaw_is_counted_and_the_receiver_goes_on(log, capfd):
-    """Whatever handling a message raises, the receiver thread counts it, says so on stderr
-    and keeps receiving: a dead receiver would leave the loop publishing stale estimates."""
-    import zmq
-    from jaxpush.live import wire
-    from jaxpush.live.server import Server
-
-    shape, params, meas, _ = log
-    server = Server(shape, params, finger_radius=0.004, num_fingers=meas.num_fingers, size=20,
-                    sensors="tcp://127.0.0.1:0", estimates="tcp://127.0.0.1:0")
-    handled, broken = [], b"a message that breaks the handler"
-    plain = server.handle
-
-    def handle(data):
-        if data == broken:
-            raise RuntimeError("unforeseen")
-        handled.append(data)
-        plain(data)
-
-    server.handle = handle
-    server.start()
-    context = zmq.Context()
-    push = context.socket(zmq.PUSH)
-    push.connect(server.sensors_endpoint)
-    try:
-        push.send(broken)
-        for k in range(5):
-            push.send(wire.finger(1.0 + 0.01 * k, 0, [0.1, 0.0], [0.0, 0.0]))
-        deadline = time.monotonic() + 10
-        while len(handled) < 5 and time.monotonic() < deadline:
-            time.sleep(0.01)
-    finally:
-        server.stop()
-        push.close(linger=0)
-        context.term()
-    assert len(handled) == 5 and server.estimator.counts["receive_errors"] == 1
-    assert "RuntimeError: unforeseen" in capfd.readouterr().err

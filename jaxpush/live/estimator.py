@@ -198,6 +198,9 @@ class LiveEstimator:
     def count(self, counter: str, data: bytes | None = None, n: int = 1) -> None:
         """Add ``n`` to ``counter`` (one of :data:`COUNTERS` or ``extra_counters``), e.g. for
         messages refused upstream (their bytes, ``data``, go to the journal)."""
+        if counter not in self.counts:
+            raise ValueError(f"LiveEstimator.count: no counter {counter!r}; the counters are {sorted(self.counts)} "
+                             "(name new ones in extra_counters)")
         with self._lock:
             if self.journal is not None:
                 self.journal.counted(counter, data, n)
@@ -267,9 +270,10 @@ class LiveEstimator:
 
     def _time(self, t):
         """``(t as a float, None)``, or ``(None, the counter)`` for a time that is not finite or
-        lies more than :data:`MAX_AHEAD_S` after the latest tick."""
+        lies more than :data:`MAX_AHEAD_S` after the latest tick. Text and booleans are not
+        times (``"0.02"``, ``True``: a caller's bug, not a stamp)."""
         try:
-            t = float(t)
+            t = math.nan if isinstance(t, (bool, str, bytes)) else float(t)
         except (TypeError, ValueError):
             t = math.nan
         if not math.isfinite(t):
