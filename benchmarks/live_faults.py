@@ -14,10 +14,10 @@ frames 50 ms late), each returning a dict of figures:
   0.5 and 2 s mid-push while the samples go on: stalls counted, estimates stale after it,
   the time from the resumed tick to the first fresh estimate, and the error of the first
   fresh estimate and over the second after it, against the same ticks of an unbroken run.
-- :func:`crash_scenario`: ``jaxpush serve --record`` killed with SIGKILL after the push has
-  played for a while: the seconds of samples :func:`jaxpush.io.mcap.read` recovers from
-  the partial file, and the seconds lost (target: at most ``recording.FLUSH_S`` plus the
-  last messages in flight).
+- :func:`crash_scenario`: ``jaxpush serve --record`` killed with SIGKILL while the push is
+  being sent to it: the seconds of samples :func:`jaxpush.io.mcap.read` recovers from the
+  partial file, and the seconds lost (target: at most ``recording.FLUSH_S``, plus the
+  messages in flight).
 - :func:`late_outlier_scenarios`: one and four consecutive tag frames 0.2 m off, or with
   θ = 1e12, all arriving late: the largest difference of the present pose from the run
   with those frames dropped (target: 0), frames gated; and an object moved 8 cm by hand,
@@ -51,9 +51,11 @@ HOUR = 3600.0
 
 def _sender(endpoint: str, plan, base: float, jumps, seconds: float):
     """Send ``plan`` (:func:`jaxpush.live.replay.messages`) in real time for ``seconds`` s of
-    the log, stamped ``base + t + the jumps (at, by) passed``: the sender's clock."""
+    the log, stamped ``base + t + the jumps (at, by) passed``: the sender's clock. Stops
+    early when the server goes away (nothing is queued for a server that is not there)."""
     context = zmq.Context()
     push = context.socket(zmq.PUSH)
+    push.setsockopt(zmq.IMMEDIATE, 1)
     push.connect(endpoint)
     t0, start = plan[0][0], time.monotonic() + 0.2
     try:
@@ -62,12 +64,14 @@ def _sender(endpoint: str, plan, base: float, jumps, seconds: float):
                 break
             time.sleep(max(0.0, start + (t - t0) - time.monotonic()))
             stamp = lambda s: base + (s - t0) + sum(by for at, by in jumps if t - t0 >= at)  # noqa: E731
-            if fields[0] == wire.FINGERS:
-                push.send(wire.finger(stamp(fields[1]), fields[2], fields[3], fields[4]))
-            else:
-                push.send(wire.pose(fields[0], stamp(fields[1]), fields[2]))
+            message = (wire.finger(stamp(fields[1]), fields[2], fields[3], fields[4]) if fields[0] == wire.FINGERS
+                       else wire.pose(fields[0], stamp(fields[1]), fields[2]))
+            try:
+                push.send(message, zmq.NOBLOCK)
+            except zmq.Again:  # the server is gone
+                break
     finally:
-        push.close(linger=2000)
+        push.close(linger=1000)  # (a server that is gone holds nothing: IMMEDIATE)
         context.term()
 
 
@@ -229,32 +233,35 @@ def late_outlier_scenarios(seconds: float) -> dict:
 
 
 def crash_scenario(seconds: float) -> dict:
+    """Kill ``jaxpush serve --record`` with SIGKILL while the push is being sent, ``seconds``
+    s into it; the seconds of samples the partial file gives back."""
     run, streams = simulated(LATENCY_S)
+    plan = _replay.messages(streams)
     with tempfile.TemporaryDirectory() as tmp:
-        folder = Path(tmp)
-        log = mcap.write(folder / "push.mcap", streams)
-        target = folder / "killed.mcap"
+        target = Path(tmp) / "killed.mcap"
         server = subprocess.Popen([sys.executable, "-m", "jaxpush.cli", "serve", "--shape", "rect1", "--sensors",
                                    "tcp://127.0.0.1:0", "--estimates", "tcp://127.0.0.1:0", "--record", str(target)],
                                   stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
         try:
             endpoint = server.stdout.readline().split("sensors on ")[1].split(",")[0]
-            start = time.monotonic()
-            subprocess.run([sys.executable, "-m", "jaxpush.cli", "replay", str(log), "--to", endpoint, "--seconds",
-                            str(seconds)], capture_output=True, timeout=seconds + 120, check=True)
-            played = time.monotonic() - start - _replay.LEAD_S
+            sender = threading.Thread(target=_sender, args=(endpoint, plan, 0.0, (), seconds + 5.0))
+            start = time.monotonic() + 0.2  # when _sender sends its first message
+            sender.start()
+            time.sleep(max(0.0, start + seconds - time.monotonic()))
             server.send_signal(signal.SIGKILL)
+            sent = time.monotonic() - start
             server.wait(30)
+            sender.join(30)
         finally:
             if server.poll() is None:
                 server.kill()
                 server.wait()
-        (partial,) = folder.glob("killed.mcap.*.partial")
+        (partial,) = Path(tmp).glob("killed.mcap.*.partial")
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", mcap.IncompleteLogWarning)
             recovered = mcap.read(partial)
         span = float(recovered.t[-1] - recovered.t[0])
-    return {"played_s": played, "recovered_s": span, "lost_s": played - span, "flush_s": recording.FLUSH_S,
+    return {"sent_s": sent, "recovered_s": span, "lost_s": sent - span, "flush_s": recording.FLUSH_S,
             "ticks_recovered": len(recovered)}
 
 

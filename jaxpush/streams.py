@@ -665,6 +665,17 @@ class TickAssembler:
         self._frames = frames
         return dropped
 
+    def forget_before(self, t: float) -> int:
+        """Live: forget the finger samples that no tick at or after ``t`` (s) can hold (each
+        field keeps its newest sample at or before ``t``) and the buffered tag frames captured
+        before ``t``; returns how many frames were forgotten."""
+        for held in self._fields.values():
+            held.at(t)
+        frames = [frame for frame in self._frames if frame[0] >= t]
+        forgotten = len(self._frames) - len(frames)
+        self._frames = frames
+        return forgotten
+
     def newest_finger_time(self, finger: int) -> float | None:
         """The newest sample time (s) held for ``finger`` (either field), or None."""
         times = [held.t[-1] for (i, _), held in self._fields.items() if i == finger and held.t]

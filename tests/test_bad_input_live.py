@@ -112,10 +112,10 @@ def test_ticks_that_stop_restart_the_window_and_never_pass_off_a_stale_pose(log)
     assert np.linalg.norm(out[T - 1].pose[:2] - (truth[-1, :2] + [0.08, 0.0])) < 0.03
 
 
-def test_samples_during_a_long_stall_are_dropped_and_counted_and_the_window_restarts(log):
-    """No tick for 5 s while finger samples go on at 100 Hz: those more than a second after
-    the last tick are dropped (counted in too_far_ahead, so the buffers stay bounded); the
-    next tick restarts the window and waits for a tag frame."""
+def test_samples_during_a_long_stall_are_kept_bounded_and_the_resumed_tick_holds_the_newest(log):
+    """No tick for 5 s while finger samples and tag frames go on at 100 Hz and 30 Hz: they
+    are kept (the buffers hold about the last second, not 5 s), and the resumed tick holds
+    the newest samples and restarts the window from the newest frame."""
     shape, params, meas, _, pose0 = log
     live = LiveEstimator(shape, params, num_fingers=meas.num_fingers, size=SIZE, pose0=pose0)
     position, force = np.asarray(meas.finger_pos[0]), np.asarray(meas.finger_force[0])
@@ -125,14 +125,17 @@ def test_samples_during_a_long_stall_are_dropped_and_counted_and_the_window_rest
         last = live.tick(0.01 * k)
     assert last.health["fresh"]
     stamps = 0.09 + 0.01 * np.arange(1, 501)
-    for ts in stamps:
+    for n, ts in enumerate(stamps):
         for f in range(meas.num_fingers):
-            live.push_finger(ts, f, position[f], force[f])
-    ahead = int(np.sum(stamps > 0.09 + 1.0)) * meas.num_fingers
-    assert live.counts["too_far_ahead"] == ahead
-    resumed = live.tick(stamps[100])  # within a second of the last tick: its samples were kept
-    assert resumed.health["tick_stalls"] == 1 and not resumed.health["fresh"]
-    assert live.counts["bad_timestamps"] == 0
+            live.push_finger(ts, f, position[f] + [0.0001 * n, 0.0], force[f])
+        if n % 3 == 0:
+            live.push_tag(ts, pose0 + [0.0001 * n, 0.0, 0.0])
+    assert live.counts["too_far_ahead"] == 0 and live.counts["finger_samples"] == 10 * 2 + 500 * 2
+    assert live._ticks.samples_held <= 2 * meas.num_fingers * 102 and live._ticks.frames_pending <= 35
+    resumed = live.tick(stamps[-1])
+    assert resumed.health["tick_stalls"] == 1 and resumed.health["fresh"]  # from the frame on this tick
+    np.testing.assert_array_equal(resumed.measurements.finger_pos, position + [0.0001 * 499, 0.0])
+    assert abs(resumed.pose[0] - (pose0[0] + 0.0001 * 498)) < 0.002
 
 
 @pytest.mark.parametrize("wild", [1e12, 1e9, 500.0])

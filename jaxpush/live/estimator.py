@@ -57,7 +57,7 @@ from jaxpush.solvers.window import (TAG_GATED, TAG_PLACED, TAG_RELOCALISES, TAG_
 
 PLACEMENTS = ("capture", "arrival")
 TIMING_KEPT = 200_000  # the loop's per-tick timings kept (33 min at 100 Hz; 4.8 MB, allocated at once)
-MAX_AHEAD_S = 1.0  # a sample stamped further than this after the latest tick is dropped (clock jump)
+MAX_AHEAD_S = 1.0  # a sample stamped further than this after the newest tick or sample is dropped (clock jump)
 MAX_TICK_GAP_S = 5.0  # a tick further than this after the newest sample is refused (a wild tick time)
 STALL_S = 0.25  # a tick further than this after the previous one restarts the window (ticks stopped)
 _LATE_COUNTERS = {TAG_PLACED: "tag_frames_late_placed", TAG_TOO_OLD: "tag_frames_too_old",
@@ -253,6 +253,11 @@ class LiveEstimator:
         self._last_finger_t[finger] = t
         if values[0] is not None or values[1] is not None:  # (a sample of neither keeps both held)
             self._ticks.push_finger(t, int(finger), position=values[0], force=values[1])
+        last_tick = self._ticks.last_tick_time
+        if last_tick is not None and t > last_tick + MAX_AHEAD_S:
+            # the ticks stall while samples come: keep what a tick a second back could still
+            # use, so the buffers stay bounded (the frames forgotten were too old for the window)
+            self.counts["tag_frames_too_old"] += self._ticks.forget_before(t - MAX_AHEAD_S)
         return None
 
     def _tag(self, t_capture, pose) -> str | None:
@@ -270,8 +275,9 @@ class LiveEstimator:
 
     def _time(self, t):
         """``(t as a float, None)``, or ``(None, the counter)`` for a time that is not finite or
-        lies more than :data:`MAX_AHEAD_S` after the latest tick. Text and booleans are not
-        times (``"0.02"``, ``True``: a caller's bug, not a stamp)."""
+        lies more than :data:`MAX_AHEAD_S` after the newest tick or kept sample (a stream that
+        goes on while the ticks stall is kept). Text and booleans are not times (``"0.02"``,
+        ``True``: a caller's bug, not a stamp)."""
         try:
             t = math.nan if isinstance(t, (bool, str, bytes)) else float(t)
         except (TypeError, ValueError):
@@ -279,7 +285,9 @@ class LiveEstimator:
         if not math.isfinite(t):
             return None, "bad_timestamps"
         last = self._ticks.last_tick_time
-        if last is not None and t > last + MAX_AHEAD_S:
+        newest = max((s for s in (last, *self._last_finger_t) if s is not None), default=None)
+        newest = self._last_tag_capture if newest is None else max(newest, self._last_tag_capture)
+        if newest is not None and newest > -math.inf and t > newest + MAX_AHEAD_S:
             return None, "too_far_ahead"
         return t, None
 
