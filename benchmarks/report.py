@@ -283,6 +283,30 @@ def live(d: dict) -> list[str]:
             "Targets (as recorded):", targets_list(d["targets"])]
 
 
+def live_faults(d: dict) -> list[str]:
+    """The live fault scenarios of ``benchmarks/live_faults.py``."""
+    clocks = [[name, r["published"], pct(r["fresh_after_first_tag"]), r["clock_jumps"], r["tag_frames_placed"],
+               r["tag_frames_too_old"], r["rmse_mm"]] for name, r in d["clocks"].items()]
+    stalls = [[name, r["tick_stalls"], r["stale_after"], r["to_fresh_ms"], r["first_fresh_error_mm"],
+               r["second_after_rmse_mm"], r["unbroken_rmse_mm"]] for name, r in d["stall"].items()]
+    late = [[name, r.get("max_difference_from_dropped", "–"), r.get("gated", "–"),
+             r.get("relocalisations", "–"), r.get("to_relocalised_ms", "–")] for name, r in d["late_outliers"].items()]
+    c = d["crash"]
+    return ["**Live: sender clocks** (`jaxpush serve` in process, a sender on its own clock, tag frames 50 ms late; "
+            "RMSE of the fresh estimates against the truth at their time):",
+            table(["sender clock", "published", "fresh after the first tag", "clock jumps", "frames placed",
+                   "too old", "RMSE (mm)"], clocks),
+            "**Live: ticks that stall** mid-push while the samples go on (error of the first fresh estimate after "
+            "it, and over the second after, against the same ticks of an unbroken run):",
+            table(["stall", "stalls counted", "stale after", "to fresh (ms)", "first fresh (mm)",
+                   "second after (mm)", "unbroken (mm)"], stalls),
+            "**Live: outlier tag frames arriving late** (largest difference of the present pose from the run with "
+            "those frames dropped):",
+            table(["frames", "max difference (m, rad)", "gated", "relocalisations", "to relocalised (ms)"], late),
+            f"**Live: `serve --record` killed with SIGKILL** {fmt(c['sent_s'])} s into a push: "
+            f"{fmt(c['recovered_s'])} s recovered, {fmt(c['lost_s'])} s lost (flushed every {fmt(c['flush_s'])} s)."]
+
+
 def robustness(d: dict) -> list[str]:
     rows = []
     for case, seeds in d["faults"].items():
@@ -301,6 +325,7 @@ def robustness(d: dict) -> list[str]:
             table(["case / estimator", "translation (mm)", "rotation (deg)", "runs"], rmse_rows(fc["rows"])),
             f"**Bad-input matrix**: {fmt(m['passed'])} passed, {len(m['failed'])} failed, {len(m['skipped'])} "
             f"skipped (pytest exit code {m['pytest_exit_code']}).",
+            *(live_faults(d["live"]) if "live" in d else []),
             "Targets:", targets_list(d["targets"]),
             figure("benchmarks/results/robustness_faults.png", "fault scenarios"),
             figure("benchmarks/results/robustness.png", "false contact")]

@@ -63,10 +63,11 @@ STALL_S = 0.25  # a tick further than this after the previous one restarts the w
 _LATE_COUNTERS = {TAG_PLACED: "tag_frames_late_placed", TAG_TOO_OLD: "tag_frames_too_old",
                   TAG_GATED: "tag_frames_late_gated", TAG_RELOCALISES: "tag_frames_late_relocalising"}
 DEADLINE_S = 0.010  # a tick finished later than this after it was due missed its deadline
-COUNTERS = ("ticks", "finger_samples", "tag_frames", "truth_samples", "tag_frames_on_time", "tag_frames_late_placed", "tag_frames_started",
-            "tag_frames_too_old", "tag_frames_late_gated", "tag_frames_late_relocalising", "tag_frames_superseded", "bad_finger_index", "bad_values", "bad_timestamps",
-            "out_of_order", "too_far_ahead", "estimates_dropped", "ticks_skipped", "deadlines_missed", "clock_jumps",
-            "ticks_waiting_for_fingers", "callback_errors", "tick_stalls")
+COUNTERS = ("ticks", "finger_samples", "tag_frames", "truth_samples", "tag_frames_on_time", "tag_frames_late_placed",
+            "tag_frames_started", "tag_frames_too_old", "tag_frames_late_gated", "tag_frames_late_relocalising",
+            "tag_frames_superseded", "bad_finger_index", "bad_values", "bad_timestamps", "out_of_order", "too_far_ahead",
+            "estimates_dropped", "ticks_skipped", "deadlines_missed", "clock_jumps", "ticks_waiting_for_fingers",
+            "callback_errors", "tick_stalls")
 
 
 @dataclasses.dataclass(frozen=True)
