@@ -15,6 +15,7 @@ import numpy as np
 
 from jaxpush._tracing import is_concrete
 from jaxpush.costs.motion import MOTION_FORMS
+from jaxpush.costs.motion_models import Ellipsoid
 from jaxpush import params_file
 from jaxpush.noise import NOISE_FIELDS, RESIDUAL_DIM, NoiseModel
 
@@ -38,6 +39,19 @@ def _scalar(name, value) -> jax.Array:
     if a.shape != ():
         raise ValueError(f"Params.{name} must be a scalar (shape ()); got shape {a.shape}")
     return a
+
+
+def _motion_model(model, pressure_constant):
+    """``(pressure_constant, motion_model)`` as stored: an :class:`Ellipsoid` becomes its ``c``
+    and None; another model must be a callable :class:`equinox.Module`."""
+    if model is None:
+        return pressure_constant, None
+    if isinstance(model, Ellipsoid):
+        return model.c, None
+    if not (isinstance(model, eqx.Module) and callable(model)):
+        raise ValueError(f"Params.motion_model must be None or an equinox.Module mapping the wrench (3,) to a "
+                         f"twist direction (3,) (jaxpush/costs/motion_models.py); got {type(model).__name__}")
+    return pressure_constant, model
 
 
 class Params(eqx.Module):
@@ -68,6 +82,14 @@ class Params(eqx.Module):
       A finger whose force is larger (or not finite) at a tick is a sensor fault: the
       estimators mask that finger at that tick (no contact, no motion input) and count it.
     - ``motion_form`` (static): ``"paper"`` or ``"safe"`` (``jaxpush/costs/motion.py``).
+    - ``motion_model``: the limit surface, an :class:`equinox.Module` mapping the wrench
+      (F_x, F_y, m) (3,) to the twist direction (3,) (``jaxpush/costs/motion_models.py``),
+      its leaves differentiable. None (the default) is :class:`Ellipsoid`
+      ``(pressure_constant)``, run by the fused closed-form kernel; an ``Ellipsoid`` given
+      here is stored that way (its ``c`` becomes ``pressure_constant``, the field None).
+      Any other model (:class:`jaxpush.costs.motion_models.Quartic`, one's own) runs the
+      generic path, with ``pressure_constant`` as the characteristic length ℓ of the
+      residual forms only. :attr:`limit_surface` is the model in use either way.
 
     The camera (3,):
 
@@ -92,11 +114,12 @@ class Params(eqx.Module):
     contact_gate: jax.Array
     max_force: jax.Array
     camera_correction: jax.Array
+    motion_model: eqx.Module | None
     motion_form: str = eqx.field(static=True)
 
     def __init__(self, *, vision, contact, motion, stationary, initial, pressure_constant, finger_radius,
                  contact_threshold, contact_gate, max_force=MAX_FORCE, camera_correction=(0.0, 0.0, 0.0),
-                 motion_form="paper"):
+                 motion_form="paper", motion_model=None):
         for name, model in zip(NOISE_FIELDS, (vision, contact, motion, stationary, initial)):
             if not isinstance(model, NoiseModel):
                 raise ValueError(f"Params.{name} must be a jaxpush.NoiseModel; got {type(model).__name__}")
@@ -105,6 +128,7 @@ class Params(eqx.Module):
                                  f"(the residual has {RESIDUAL_DIM} rows); got {model.sqrt_info.shape}")
         self.vision, self.contact, self.motion = vision, contact, motion
         self.stationary, self.initial = stationary, initial
+        pressure_constant, self.motion_model = _motion_model(motion_model, pressure_constant)
         self.pressure_constant = _scalar("pressure_constant", pressure_constant)
         self.finger_radius = _scalar("finger_radius", finger_radius)
         self.contact_threshold = _scalar("contact_threshold", contact_threshold)
@@ -136,6 +160,11 @@ class Params(eqx.Module):
                 and not float(self.max_force) > float(self.contact_threshold)):
             raise ValueError(f"Params.max_force must exceed contact_threshold ({float(self.contact_threshold)} N), "
                              f"or no force could count as contact; got {float(self.max_force)}")
+
+    @property
+    def limit_surface(self) -> eqx.Module:
+        """The motion model in use: ``motion_model``, or ``Ellipsoid(pressure_constant)``."""
+        return Ellipsoid(self.pressure_constant) if self.motion_model is None else self.motion_model
 
     def replace(self, **fields) -> "Params":
         """A copy with ``fields`` replaced (checked like the constructor)."""

@@ -9,6 +9,7 @@ The file (format ``jaxpush.params``, version 1)::
      "constants": {"pressure_constant": {"value": 0.0383, "unit": "m"}, ...},
      "camera_correction": {"value": [0.0, 0.0, 0.0], "unit": ["m", "m", "rad"]},
      "motion_form": "paper",
+     "motion_model": {"type": "Ellipsoid", "parameters": {}},
      "provenance": {"method": ..., "logs": [...], "shape": ..., "date": ..., "jaxpush": ...},
      "shapes": {"pressure_constants": {"rect1": 0.0431, ...}, "pressure_multiplier": 1.13}}
 
@@ -22,6 +23,13 @@ shortest round-tripping repr, so ``Params.load`` gives back exactly the saved va
 (``inf`` is the string ``"inf"``). ``sigmas`` (the square roots of the covariance's
 diagonal, in the residual's units) are written for people; a file whose sigmas disagree
 with its ``sqrt_info`` (a hand edit of one of them) is refused.
+
+``motion_model`` names the limit surface (:mod:`jaxpush.costs.motion_models`) by its type
+and holds its parameters: ``{"type": "Ellipsoid", "parameters": {}}`` is the default (its
+c is the pressure constant above, so a ``shapes`` section applies to it), ``{"type":
+"Quartic", "parameters": {"forms": [[a_x, a_y, a_ω], ...]}}`` a quartic. A file without it
+(written before models existed) loads as the ellipsoid. Only the built-in models are
+written; saving parameters with one's own model is refused.
 """
 
 from __future__ import annotations
@@ -35,6 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxpush._json import jsonable, loads
+from jaxpush.costs.motion_models import MOTION_MODELS
 from jaxpush.noise import NOISE_FIELDS, RESIDUAL_DIM, NoiseModel
 
 FORMAT, VERSION = "jaxpush.params", 1
@@ -104,7 +113,8 @@ def to_dict(params, *, method: str | None = None, logs=(), shape: str | None = N
                              for name, unit in CONSTANT_UNITS.items()},
                "camera_correction": {"value": [_number(v) for v in np.asarray(params.camera_correction)],
                                      "unit": list(CAMERA_UNITS)},
-               "motion_form": params.motion_form, "provenance": provenance}
+               "motion_form": params.motion_form, "motion_model": _model_entry(params.motion_model),
+               "provenance": provenance}
     if pressure_constants is not None or pressure_multiplier is not None:
         content["shapes"] = {"pressure_constants": {str(k): _number(v) for k, v in (pressure_constants or {}).items()},
                              "pressure_multiplier": None if pressure_multiplier is None else _number(pressure_multiplier)}
@@ -188,7 +198,36 @@ def fields(content: dict, where: str = "parameters", shape=None) -> dict:
         fields["pressure_constant"] = constants[shape.name]
     elif shape is not None and multiplier is not None:
         fields["pressure_constant"] = multiplier * float(shape.pressure_constant)
-    return {**fields, "motion_form": content["motion_form"]}
+    return {**fields, "motion_form": content["motion_form"], "motion_model": _read_model(content, where)}
+
+
+def _model_entry(model) -> dict:
+    """The file's ``motion_model`` entry for ``Params.motion_model`` (None: the ellipsoid)."""
+    if model is None:
+        return {"type": "Ellipsoid", "parameters": {}}
+    name = type(model).__name__
+    if MOTION_MODELS.get(name) is not type(model):
+        raise ValueError(f"cannot save a motion model of type {name}: a parameter file holds one of "
+                         f"{sorted(MOTION_MODELS)}")
+    return {"type": name, "parameters": model.to_parameters()}
+
+
+def _read_model(content: dict, where: str):
+    """``Params.motion_model`` from the file's ``motion_model`` entry (absent: the ellipsoid, None)."""
+    entry = content.get("motion_model", {"type": "Ellipsoid", "parameters": {}})
+    if not isinstance(entry, dict) or entry.get("type") not in MOTION_MODELS:
+        raise ValueError(f"{where}: motion_model must be {{\"type\": one of {sorted(MOTION_MODELS)}, "
+                         f"\"parameters\": {{...}}}}; got {str(entry)[:80]}")
+    parameters = entry.get("parameters", {})
+    if entry["type"] == "Ellipsoid":
+        if parameters:
+            raise ValueError(f"{where}: motion_model Ellipsoid has no parameters (its c is "
+                             f"constants.pressure_constant); got {sorted(parameters)}")
+        return None
+    try:
+        return MOTION_MODELS[entry["type"]].from_parameters(parameters)
+    except (KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"{where}: motion_model {entry['type']} parameters {str(parameters)[:80]}: {e}") from None
 
 
 def _check_sigmas(sigmas, model: NoiseModel, where: str) -> None:

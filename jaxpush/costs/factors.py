@@ -40,7 +40,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxpush.costs.contact import _contact_linearized, contact_residual
-from jaxpush.costs.motion import _motion_linearized, motion_residual
+from jaxpush.costs.motion import _model_linearized, _motion_linearized, model_residual, motion_residual
 from jaxpush.costs.prior import _stationary_linearized, pose_prior_residual, stationary_residual
 from jaxpush.costs.vision import _vision_linearized, vision_residual
 
@@ -122,18 +122,30 @@ def motion_contact(pose, tick, shape, params):
 
 
 def _motion_rows(poses, tick, shape, params):
+    """The motion residual (1, 3): the ellipsoid's reference function when ``params.motion_model``
+    is None (the default), else the model's (:func:`jaxpush.costs.motion.model_residual`)."""
     previous, current = poses
     contact = motion_contact(current, tick, shape, params)
+    if params.motion_model is not None:
+        return model_residual(previous, current, tick.finger_pos, tick.finger_force, contact, shape.centroid,
+                              params.motion_model, params.pressure_constant, params.finger_radius,
+                              params.motion_form)[None]
     return motion_residual(previous, current, tick.finger_pos, tick.finger_force, contact, shape,
                            params.pressure_constant, params.finger_radius, params.motion_form)[None]
 
 
 def _motion_linear(poses, tick, shape, params):
+    """Residual (1, 3) and pose Jacobians: the ellipsoid's fused closed-form kernel by default,
+    a model's generic path (Jacobians by ``jax.jacfwd``) when ``params.motion_model`` is set."""
     previous, current = poses
     contact = motion_contact(current, tick, shape, params)
-    r, J_prev, J_cur = _motion_linearized(previous, current, tick.finger_pos, tick.finger_force, contact,
-                                          shape.centroid, params.pressure_constant, params.finger_radius,
-                                          params.motion_form)
+    fingers = (tick.finger_pos, tick.finger_force, contact, shape.centroid)
+    if params.motion_model is not None:
+        r, J_prev, J_cur = _model_linearized(previous, current, *fingers, params.motion_model,
+                                             params.pressure_constant, params.finger_radius, params.motion_form)
+    else:
+        r, J_prev, J_cur = _motion_linearized(previous, current, *fingers, params.pressure_constant,
+                                              params.finger_radius, params.motion_form)
     return r[None], (J_prev[None], J_cur[None])
 
 

@@ -1,4 +1,4 @@
-"""Motion cost M (paper eq. 2): Lynch's quasi-static pushing model, ellipsoidal limit surface.
+"""Motion cost M (paper eq. 2): Lynch's quasi-static pushing model, ellipsoidal limit surface by default.
 
 Let V = (v_x, v_y, ω) be the displacement of the object's centre of pressure (the
 polygon centroid, uniform pressure) from ``x_{t−1}`` to ``x_t``, in the frame of
@@ -20,6 +20,13 @@ contact points B_i = p_i − r·f̂_i). The limit surface makes the twist parall
 
 Both forms are homogeneous in (F, m): force sign and gain errors cancel.
 
+The limit surface is a motion model (:mod:`jaxpush.costs.motion_models`), a map from the
+wrench (F_x, F_y, m) to the twist direction d; the ellipsoid's is d = (F_x, F_y, m/c²).
+:func:`model_residual` evaluates both forms for any model, as the ellipsoid's residual
+(c = ℓ) for the equivalent wrench (d_x, d_y, ℓ²d_ω), ℓ a characteristic length (m,
+``Params.pressure_constant``); :func:`_model_linearized` adds its pose Jacobians by
+``jax.jacfwd``. The ellipsoid itself runs the functions below.
+
 :func:`motion_residual` is the reference, from :mod:`jaxpush.geometry` primitives;
 :func:`_motion_linearized` the fused kernel the solvers run: the same residual with its
 closed-form Jacobians with respect to both poses. Like the contact kernel, it computes the
@@ -27,6 +34,7 @@ per-link quantities as scalars (``(N,)`` arrays under ``vmap``) with the fingers
 which XLA fuses well.
 """
 
+import jax
 import jax.numpy as jnp
 
 from jaxpush.costs._safe import computed_once, safe_unit2
@@ -70,6 +78,12 @@ def motion_residual(previous, current, finger_pos, finger_force, contact, shape,
     """
     v_x, v_y, omega = centroid_displacement(previous, current, shape.centroid)
     force, moment = object_wrench(previous, finger_pos, finger_force, contact, shape.centroid, finger_radius)
+    return _form_residual(v_x, v_y, omega, force, moment, c, form)
+
+
+def _form_residual(v_x, v_y, omega, force, moment, c, form):
+    """The residual (3,) of ``form`` for the displacement (v_x, v_y, ω) (scalars) and the
+    wrench ``force`` (2,), ``moment`` () under the ellipsoid of constant ``c`` (m)."""
     if form == "paper":
         return jnp.stack([v_x * moment - c**2 * force[0] * omega, v_y * moment - c**2 * force[1] * omega,
                           jnp.zeros_like(moment)])
@@ -78,6 +92,35 @@ def motion_residual(previous, current, finger_pos, finger_force, contact, shape,
         g_hat = safe_unit(jnp.stack([c * force[0], c * force[1], moment]))
         return twist - jnp.dot(g_hat, twist) * g_hat
     raise ValueError(f"motion form must be one of {MOTION_FORMS}; got {form!r}")
+
+
+def model_residual(previous, current, finger_pos, finger_force, contact, centroid, model, length, finger_radius,
+                   form="paper"):
+    """M between ``previous`` and ``current`` (3,) under any motion ``model``: (3,) residual.
+
+    ``model`` maps the wrench (F_x, F_y, m) (3,) (N, N, N·m, frame of ``previous``, about
+    the centroid) to the twist direction d (3,) (:mod:`jaxpush.costs.motion_models`);
+    ``length`` ℓ () (m) scales rotation against translation. The residual is the ellipsoid's
+    (c = ℓ) for the equivalent wrench (d_x, d_y, ℓ²d_ω): paper form
+    ``[ℓ²(v_x d_ω − d_x ω), ℓ²(v_y d_ω − d_y ω), 0]``, safe form ``V' − (ĝ·V')ĝ`` with
+    ``V' = (v_x, v_y, ℓω)``, ``ĝ ∝ (ℓd_x, ℓd_y, ℓ²d_ω)``. Other arguments as
+    :func:`_motion_linearized`.
+    """
+    v_x, v_y, omega = centroid_displacement(previous, current, centroid)
+    force, moment = object_wrench(previous, finger_pos, finger_force, contact, centroid, finger_radius)
+    d = model(jnp.concatenate([force, moment[None]]))
+    return _form_residual(v_x, v_y, omega, d[:2], length**2 * d[2], length, form)
+
+
+def _model_linearized(previous, current, finger_pos, finger_force, contact, centroid, model, length,
+                      finger_radius, form="paper"):
+    """:func:`model_residual` and its Jacobians with respect to both poses (3, 3) by ``jax.jacfwd``:
+    ``(r, J_prev, J_cur)`` as :func:`_motion_linearized` returns them."""
+    def residual(a, b):
+        return model_residual(a, b, finger_pos, finger_force, contact, centroid, model, length, finger_radius, form)
+
+    J_prev, J_cur = jax.jacfwd(residual, argnums=(0, 1))(previous, current)
+    return residual(previous, current), J_prev, J_cur
 
 
 def _wrench(cos, sin, pose, finger_pos, finger_force, contact, centroid, finger_radius):

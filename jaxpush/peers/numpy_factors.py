@@ -220,6 +220,9 @@ class Weights:
     def from_params(cls, params) -> "Weights":
         from jaxpush.params import NOISE_FIELDS
 
+        if params.motion_model is not None:
+            raise ValueError(f"the NumPy twin implements the ellipsoidal limit surface only; these parameters "
+                             f"have motion_model {type(params.motion_model).__name__} (use Params.motion_model=None)")
         models = {name: params.noise_model(name) for name in NOISE_FIELDS}
         return cls({n: np.asarray(m.sqrt_info, np.float64) for n, m in models.items()},
                    {n: float(m.huber) for n, m in models.items()}, float(params.pressure_constant),
