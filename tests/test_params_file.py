@@ -23,6 +23,9 @@ def _leaves_equal(a, b):
                                    name="contact"),
         contact_gate=np.inf, max_force=np.inf, pressure_constant=1 / 3, contact_threshold=0.1 + 0.2,
         camera_correction=[0.1 / 3, -2e-3, np.pi / 7]),
+    # a quartic limit surface with awkward forms
+    lambda: jaxpush.Params.default().replace(motion_model=jaxpush.costs.Quartic(
+        np.asarray(jaxpush.costs.Quartic.from_ellipsoid(0.04).forms) * (1 + np.random.default_rng(4).normal(size=(6, 3))))),
 ])
 def test_round_trip_is_exact(tmp_path, make):
     params = make()
@@ -99,3 +102,21 @@ def test_a_shape_may_be_named_when_loading(tmp_path):
     path = jaxpush.Params.default().save(tmp_path / "p.json")
     by_name = jaxpush.Params.load(path, "hex")
     assert by_name == jaxpush.Params.load(path, jaxpush.shapes.get("hex"))
+
+
+def test_motion_model_entry(tmp_path):
+    params = jaxpush.Params.default()
+    content = json.loads(params.save(tmp_path / "p.json").read_text())
+    assert content["motion_model"] == {"type": "Ellipsoid", "parameters": {}}
+    del content["motion_model"]  # a file written before motion models: the ellipsoid
+    back = jaxpush.Params.from_dict(content)
+    assert back.motion_model is None and _leaves_equal(back, params)
+    quartic = params.replace(motion_model=jaxpush.costs.Quartic.from_ellipsoid(0.04))
+    content = json.loads(quartic.save(tmp_path / "q.json").read_text())
+    assert content["motion_model"]["type"] == "Quartic" and len(content["motion_model"]["parameters"]["forms"]) == 6
+    for entry, match in (({"type": "Spline"}, "motion_model must be"),
+                         ({"type": "Quartic", "parameters": {}}, "motion_model Quartic parameters"),
+                         ({"type": "Quartic", "parameters": {"forms": [1.0, 2.0]}}, "motion_model Quartic parameters"),
+                         ({"type": "Ellipsoid", "parameters": {"c": 0.1}}, "Ellipsoid has no parameters")):
+        with pytest.raises(ValueError, match=match):
+            jaxpush.Params.from_dict({**content, "motion_model": entry}, "f.json")
