@@ -165,3 +165,25 @@ def test_own_models_are_refused_by_the_file_and_the_numpy_twin(tmp_path):
         params.save(tmp_path / "p.json")
     with pytest.raises(ValueError, match="NumPy twin implements the ellipsoidal limit surface only"):
         Weights.from_params(params.replace(motion_model=Quartic.from_ellipsoid(0.04)))
+
+
+def test_smooth_gradient_wrt_quartic_matches_central_differences(pushes):
+    """Implicit gradients of the smoother's poses reach the quartic's forms (rtol 2e-3, as
+    tests/test_gradients.py: the solution is converged to the solver's tolerance only)."""
+    shape, meas, _ = pushes
+    params = jaxpush.Params.default(shape, motion_form="safe")
+    forms = Quartic.from_ellipsoid(shape.pressure_constant).forms
+    forms = forms * (1.0 + 0.2 * jnp.asarray(np.random.default_rng(7).normal(size=forms.shape)))
+    weights = jnp.asarray(np.random.default_rng(8).normal(size=(meas.vision_valid.shape[0], 3)))
+
+    @jax.jit
+    def loss(forms):
+        p = params.replace(motion_model=Quartic(forms))
+        return jnp.sum(weights * jaxpush.smooth(meas, shape, p, init=meas.vision_pose[0]).poses)
+
+    grad = np.asarray(jax.grad(loss)(forms))
+    assert np.abs(grad).max() > 0
+    for index in [(0, 1), (4, 2)]:
+        eps = 1e-3 * float(jnp.abs(forms[:, index[1]]).max())
+        fd = central_difference(lambda v: loss(forms.at[index].set(v)), forms[index], eps)
+        np.testing.assert_allclose(grad[index], fd, rtol=2e-3, atol=1e-3 * np.abs(grad).max(), err_msg=str(index))
