@@ -83,10 +83,10 @@ def _icosahedron_axes() -> np.ndarray:
 class Quartic(MotionModel):
     """Convex quartic limit surface ``H(w) = Σ_k (a_kᵀw)⁴ = 1``; see the module docstring.
 
-    ``forms`` (K, 3): the linear forms a_k, units (1/N, 1/N, 1/(N·m)) times a common scale
-    (only their shape matters: the residuals use the direction up to a positive factor
-    and the degree-2 scale of ``d`` sets the residual's units, as ``d = Qw`` for the
-    ellipsoid).
+    ``forms`` (K, 3): the linear forms a_k, each a_kᵀw a force (N): a_k is dimensionless
+    in (F_x, F_y) and in 1/m in m, as Q^{1/2} of :meth:`from_ellipsoid`. ``d`` is then in
+    (N, N, N/m), as the ellipsoid's. Scaling every a_k by s scales d by s² (the limit
+    surface's size is not observable from motion; it scales the residual like a noise model).
     """
 
     forms: jax.Array
@@ -103,7 +103,7 @@ class Quartic(MotionModel):
         return cls((5.0 / 6.0) ** 0.25 * jnp.asarray(_icosahedron_axes()) * root_q[None])
 
     def surface(self, wrench):
-        """H(w) () (≥ 0), the limit surface is ``H = 1`` in the forms' scale."""
+        """H(w) = Σ_k (a_kᵀw)⁴ () (N⁴, ≥ 0) for the wrench ``w`` (3,); its level sets are the limit surface's shape."""
         return jnp.sum((self.forms @ wrench) ** 4)
 
     def __call__(self, wrench):
