@@ -25,7 +25,8 @@ def _leaves_equal(a, b):
         camera_correction=[0.1 / 3, -2e-3, np.pi / 7]),
     # a quartic limit surface with awkward forms
     lambda: jaxpush.Params.default().replace(motion_model=jaxpush.costs.Quartic(
-        np.asarray(jaxpush.costs.Quartic.from_ellipsoid(0.04).forms) * (1 + np.random.default_rng(4).normal(size=(6, 3))))),
+        np.asarray(jaxpush.costs.Quartic.from_ellipsoid(0.04).forms)
+        * (1 + np.random.default_rng(4).normal(size=(6, 3))))),
 ])
 def test_round_trip_is_exact(tmp_path, make):
     params = make()

@@ -103,7 +103,8 @@ class Quartic(MotionModel):
         return cls((5.0 / 6.0) ** 0.25 * jnp.asarray(_icosahedron_axes()) * root_q[None])
 
     def surface(self, wrench):
-        """H(w) = Σ_k (a_kᵀw)⁴ () (N⁴, ≥ 0) for the wrench ``w`` (3,); its level sets are the limit surface's shape."""
+        """H(w) = Σ_k (a_kᵀw)⁴ () (N⁴, ≥ 0) for the wrench ``w`` (3,); its level sets have the
+        limit surface's shape."""
         return jnp.sum((self.forms @ wrench) ** 4)
 
     def __call__(self, wrench):
