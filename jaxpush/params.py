@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxpush._tracing import is_concrete
+from jaxpush.costs.contact import CONTACT_FORMS
 from jaxpush.costs.motion import MOTION_FORMS
 from jaxpush import params_file
 from jaxpush.noise import NOISE_FIELDS, RESIDUAL_DIM, NoiseModel
@@ -31,6 +32,9 @@ VISION_CORRELATIONS = {(0, 2): 0.30, (1, 2): 0.21}
 # largest calibration of the ATI Nano17, the class of sensor used in pushing experiments
 # (the MIT pushes peak at 3-15 N). Beyond it a sample is a sensor fault, not a push.
 MAX_FORCE = 50.0
+# Pusher-object friction coefficient of the friction contact form: the paper's value for its
+# setup (atan 0.25 ≈ 14°; the MIT pushes' forces tilt 9-17° from the normal, docs/findings.md §4)
+FRICTION_COEFFICIENT = 0.25
 
 
 def _scalar(name, value) -> jax.Array:
@@ -48,7 +52,8 @@ class Params(eqx.Module):
 
     - ``vision``: the tag pose residual (m, m, rad); Huber by default (tags jump).
     - ``contact``: the contact residual (B − A in m, 2 rows; signed distance minus finger
-      radius in m, 1 row).
+      radius in m, 1 row); with the friction form, the cone row (m), a zero row and the
+      signed-distance row (``jaxpush/costs/contact.py``).
     - ``motion``: the motion residual; the paper form has two rows (N·m², third row
       identically zero), the safe form three (m).
     - ``stationary``: the per-tick stationary prior (m, m, rad); also the EKF's process noise.
@@ -68,6 +73,10 @@ class Params(eqx.Module):
       A finger whose force is larger (or not finite) at a tick is a sensor fault: the
       estimators mask that finger at that tick (no contact, no motion input) and count it.
     - ``motion_form`` (static): ``"paper"`` or ``"safe"`` (``jaxpush/costs/motion.py``).
+    - ``contact_form`` (static): ``"paper"`` (eq. 3, the fingers push at B) or ``"friction"``
+      (they push at A with the force anywhere in a friction cone; ``jaxpush/costs/contact.py``).
+    - ``friction_coefficient`` μ (dimensionless), in [0, 2]: the cone's half-angle is atan μ;
+      read by the friction form only.
 
     The camera (3,):
 
@@ -92,11 +101,13 @@ class Params(eqx.Module):
     contact_gate: jax.Array
     max_force: jax.Array
     camera_correction: jax.Array
+    friction_coefficient: jax.Array
     motion_form: str = eqx.field(static=True)
+    contact_form: str = eqx.field(static=True)
 
     def __init__(self, *, vision, contact, motion, stationary, initial, pressure_constant, finger_radius,
                  contact_threshold, contact_gate, max_force=MAX_FORCE, camera_correction=(0.0, 0.0, 0.0),
-                 motion_form="paper"):
+                 motion_form="paper", contact_form="paper", friction_coefficient=FRICTION_COEFFICIENT):
         for name, model in zip(NOISE_FIELDS, (vision, contact, motion, stationary, initial)):
             if not isinstance(model, NoiseModel):
                 raise ValueError(f"Params.{name} must be a jaxpush.NoiseModel; got {type(model).__name__}")
@@ -110,6 +121,7 @@ class Params(eqx.Module):
         self.contact_threshold = _scalar("contact_threshold", contact_threshold)
         self.contact_gate = _scalar("contact_gate", contact_gate)
         self.max_force = _scalar("max_force", max_force)
+        self.friction_coefficient = _scalar("friction_coefficient", friction_coefficient)
         self.camera_correction = jnp.asarray(camera_correction, dtype=jnp.float64)
         if self.camera_correction.shape != (3,):
             raise ValueError(f"Params.camera_correction must be a planar transform (x, y, theta), shape (3,); "
@@ -122,12 +134,17 @@ class Params(eqx.Module):
         if motion_form not in MOTION_FORMS:
             raise ValueError(f"Params.motion_form must be one of {MOTION_FORMS}; got {motion_form!r}")
         self.motion_form = motion_form
+        if contact_form not in CONTACT_FORMS:
+            raise ValueError(f"Params.contact_form must be one of {CONTACT_FORMS}; got {contact_form!r}")
+        self.contact_form = contact_form
         # upper bounds catch lengths given in mm: no fingertip or pushed object is metres wide
         checks = (("pressure_constant", lambda v: 0 < v <= 1.0, "> 0 and <= 1 (m; a length given in mm?)"),
                   ("finger_radius", lambda v: 0 <= v <= 0.1, "finite, >= 0 and <= 0.1 (m; a radius in mm?)"),
                   ("contact_threshold", lambda v: 0 <= v < np.inf, "finite and >= 0 (N)"),
                   ("contact_gate", lambda v: v > 0, "> 0 (m; inf for no gate)"),
-                  ("max_force", lambda v: v > 0, "> 0 (N; inf for no bound)"))
+                  ("max_force", lambda v: v > 0, "> 0 (N; inf for no bound)"),
+                  ("friction_coefficient", lambda v: 0 <= v <= 2.0,
+                   "finite, >= 0 and <= 2 (dimensionless; a cone half-angle of at most atan 2 = 63 deg)"))
         for name, ok, rule in checks:
             value = getattr(self, name)
             if is_concrete(value) and not ok(float(value)):
@@ -167,7 +184,8 @@ class Params(eqx.Module):
     @classmethod
     def default(cls, shape=None, *, motion_form: str = "paper", finger_radius: float = 3.125 * MM,
                 contact_threshold: float = 0.4, contact_gate: float = 30 * MM, max_force: float = MAX_FORCE,
-                stationary_sigmas=PUSHING_STATIONARY_SIGMAS) -> "Params":
+                stationary_sigmas=PUSHING_STATIONARY_SIGMAS, contact_form: str = "paper",
+                friction_coefficient: float = FRICTION_COEFFICIENT) -> "Params":
         """The authors' reference values (``docs/design.md``), except the stationary prior.
 
         The paper's stationary prior, σ = (0.114 mm, 0.128 mm, 1.29°) per tick, says the object
@@ -180,7 +198,8 @@ class Params(eqx.Module):
 
         ``shape`` (a :class:`jaxpush.Shape`) supplies the pressure constant ``c``; without
         one, the authors' ``c = 0.0383 m`` is used. The safe motion form has no published
-        σ; it uses 0.06 mm per tick (10 % of a 0.6 mm step at 60 mm/s and 100 Hz).
+        σ; it uses 0.06 mm per tick (10 % of a 0.6 mm step at 60 mm/s and 100 Hz). The
+        friction contact form keeps the contact σs (its cone row is in metres, like B − A).
         """
         if motion_form not in MOTION_FORMS:
             raise ValueError(f"Params.motion_form must be one of {MOTION_FORMS}; got {motion_form!r}")
@@ -198,6 +217,8 @@ class Params(eqx.Module):
             contact_gate=contact_gate,
             max_force=max_force,
             motion_form=motion_form,
+            contact_form=contact_form,
+            friction_coefficient=friction_coefficient,
         )
 
     def save(self, path, **provenance):

@@ -8,7 +8,7 @@ The file (format ``jaxpush.params``, version 1)::
                                  "sigmas": [...]}, ...},
      "constants": {"pressure_constant": {"value": 0.0383, "unit": "m"}, ...},
      "camera_correction": {"value": [0.0, 0.0, 0.0], "unit": ["m", "m", "rad"]},
-     "motion_form": "paper",
+     "motion_form": "paper", "contact_form": "paper",
      "provenance": {"method": ..., "logs": [...], "shape": ..., "date": ..., "jaxpush": ...},
      "shapes": {"pressure_constants": {"rect1": 0.0431, ...}, "pressure_multiplier": 1.13}}
 
@@ -16,6 +16,10 @@ The optional ``shapes`` section (written by a calibration, :mod:`jaxpush.calibra
 the file serve every shape: loaded ``for_shape``, a shape it names gets its fitted c, any
 other ``pressure_multiplier`` × its polygon's uniform-pressure c; without a shape, or
 without the section, c is ``constants.pressure_constant``.
+
+``contact_form`` and ``constants.friction_coefficient`` are optional on reading: a file
+without them (written before the friction form existed) loads as the paper's contact form
+with the default μ.
 
 ``sqrt_info`` and the constants are what is read back; floats are written with Python's
 shortest round-tripping repr, so ``Params.load`` gives back exactly the saved values
@@ -41,14 +45,15 @@ FORMAT, VERSION = "jaxpush.params", 1
 
 RESIDUAL_UNITS = {
     "vision": ("m", "m", "rad"),
-    "contact": ("m", "m", "m"),
+    "contact": {"paper": ("m", "m", "m"), "friction": ("m", "(always 0)", "m")},
     "motion": {"paper": ("N m^2", "N m^2", "(always 0)"), "safe": ("m", "m", "m")},
     "stationary": ("m", "m", "rad"),
     "initial": ("m", "m", "rad"),
 }
 CAMERA_UNITS = ("m", "m", "rad")
 CONSTANT_UNITS = {"pressure_constant": "m", "finger_radius": "m", "contact_threshold": "N",
-                  "contact_gate": "m", "max_force": "N"}
+                  "contact_gate": "m", "max_force": "N", "friction_coefficient": "1"}
+OPTIONAL_CONSTANTS = {"friction_coefficient"}  # absent in files before the friction contact form
 
 
 def _number(x: float):
@@ -68,9 +73,11 @@ def _read_number(text_or_number, where: str) -> float:
                          f"{len(str(abs(text_or_number)))} digits") from None
 
 
-def _units(cost: str, motion_form: str):
+def _units(cost: str, params):
     units = RESIDUAL_UNITS[cost]
-    return list(units[motion_form] if isinstance(units, dict) else units)
+    if isinstance(units, dict):
+        units = units[params.motion_form if cost == "motion" else params.contact_form]
+    return list(units)
 
 
 def to_dict(params, *, method: str | None = None, logs=(), shape: str | None = None,
@@ -85,7 +92,7 @@ def to_dict(params, *, method: str | None = None, logs=(), shape: str | None = N
         model = params.noise_model(cost)
         models[cost] = {"sqrt_info": [[_number(v) for v in row] for row in np.asarray(model.sqrt_info)],
                         "huber": _number(model.huber),
-                        "residual_units": _units(cost, params.motion_form),
+                        "residual_units": _units(cost, params),
                         "sigmas": [_number(math.sqrt(max(float(v), 0.0)))
                                    for v in np.diag(np.asarray(model.covariance))]}
     try:
@@ -104,7 +111,7 @@ def to_dict(params, *, method: str | None = None, logs=(), shape: str | None = N
                              for name, unit in CONSTANT_UNITS.items()},
                "camera_correction": {"value": [_number(v) for v in np.asarray(params.camera_correction)],
                                      "unit": list(CAMERA_UNITS)},
-               "motion_form": params.motion_form, "provenance": provenance}
+               "motion_form": params.motion_form, "contact_form": params.contact_form, "provenance": provenance}
     if pressure_constants is not None or pressure_multiplier is not None:
         content["shapes"] = {"pressure_constants": {str(k): _number(v) for k, v in (pressure_constants or {}).items()},
                              "pressure_multiplier": None if pressure_multiplier is None else _number(pressure_multiplier)}
@@ -171,6 +178,8 @@ def fields(content: dict, where: str = "parameters", shape=None) -> dict:
             raise ValueError(f"{where}: {e}") from None
         _check_sigmas(entry.get("sigmas"), fields[cost], f"{where}: noise_models.{cost}")
     for name in CONSTANT_UNITS:
+        if name in OPTIONAL_CONSTANTS and name not in constants:
+            continue
         entry = constants.get(name)
         if not isinstance(entry, dict) or "value" not in entry:
             raise ValueError(f"{where}: constants.{name} must have a 'value'")
@@ -188,7 +197,7 @@ def fields(content: dict, where: str = "parameters", shape=None) -> dict:
         fields["pressure_constant"] = constants[shape.name]
     elif shape is not None and multiplier is not None:
         fields["pressure_constant"] = multiplier * float(shape.pressure_constant)
-    return {**fields, "motion_form": content["motion_form"]}
+    return {**fields, "motion_form": content["motion_form"], "contact_form": content.get("contact_form", "paper")}
 
 
 def _check_sigmas(sigmas, model: NoiseModel, where: str) -> None:

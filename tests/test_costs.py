@@ -158,3 +158,114 @@ def test_total_cost_reference_equals_the_solvers_graph(form="paper"):
     evaluated = jaxpush.costs.factors.evaluate(poses, meas, shape, params)
     assert np.asarray(evaluated["contact"][1]).sum() >= 1 and not np.asarray(evaluated["contact"][1])[5, 1]
     assert np.asarray(evaluated["motion"][1]).any() and np.asarray(evaluated["vision"][1]).any()
+
+
+# --------------------------------------------------------------------------- friction contact form
+SQUARE = jaxpush.shapes.rectangle(0.1, 0.1)  # 100 mm square about its centre
+MU = 0.25
+
+
+def _square_touch(pose, tilt, distance=RADIUS, magnitude=2.0):
+    """Finger on the +x edge of ``SQUARE`` at (0.05 + distance, 0.01) in the object frame, and the
+    force the object exerts on it, ``magnitude`` N tilted by ``tilt`` (rad) from the outward normal."""
+    p_obj = np.array([0.05 + distance, 0.01])
+    f_obj = magnitude * np.array([np.cos(tilt), np.sin(tilt)])
+    return pose[:2] + rotate(pose[2], jnp.asarray(p_obj)), rotate(pose[2], jnp.asarray(f_obj))
+
+
+def _friction(pose, finger, force, mu=MU):
+    return np.asarray(contact_residual(pose, finger, force, SQUARE, RADIUS, "friction", mu))
+
+
+def test_friction_form_rows_by_hand():
+    from jaxpush.costs.contact import CONE_SMOOTHING as w
+
+    pose = jnp.array([0.2, -0.1, 0.4])
+    alpha = np.arctan(MU)  # 14.04°
+    along = _friction(pose, *_square_touch(pose, 0.0))
+    np.testing.assert_allclose(along, 0.0, atol=1e-15)  # on the surface, force along the normal
+    inside = _friction(pose, *_square_touch(pose, np.radians(10.0)))
+    np.testing.assert_allclose(inside, 0.0, atol=1e-15)  # inside the cone: zero, not just small
+    smoothing = _friction(pose, *_square_touch(pose, alpha + 0.01))  # in the hinge's quadratic part
+    np.testing.assert_allclose(smoothing[0], RADIUS * 0.01**2 / (2 * w), rtol=1e-9)
+    tilts = np.radians([20.0, 30.0, 45.0, 80.0])
+    rows = np.array([_friction(pose, *_square_touch(pose, t)) for t in tilts])
+    np.testing.assert_allclose(rows[:, 0], RADIUS * (tilts - alpha - w / 2), rtol=1e-9)  # arc length past the cone
+    np.testing.assert_allclose(rows[:, 1:], 0.0, atol=1e-15)
+    assert np.all(np.diff(rows[:, 0]) > 0)
+    mirrored = _friction(pose, *_square_touch(pose, -tilts[1]))  # the cone is symmetric
+    np.testing.assert_allclose(mirrored, rows[1], rtol=1e-12)
+    # the signed-distance row is the paper form's; a wider cone admits the 30° force
+    away = _square_touch(pose, 0.0, distance=RADIUS + 1e-3)
+    np.testing.assert_allclose(_friction(pose, *away)[2], 1e-3, atol=1e-12)
+    np.testing.assert_allclose(_friction(pose, *_square_touch(pose, tilts[1]), mu=0.6), 0.0, atol=1e-15)
+    # a force pulling the finger in is far outside the cone: the largest value, π − α past its edge
+    np.testing.assert_allclose(_friction(pose, *_square_touch(pose, np.pi))[0], RADIUS * (np.pi - alpha - w / 2),
+                               rtol=1e-9)
+
+
+def test_friction_form_is_finite_at_zero_force():
+    pose = jnp.array([0.2, -0.1, 0.4])
+    finger, _ = _square_touch(pose, 0.0)
+    zero = jnp.zeros(2)
+    np.testing.assert_allclose(_friction(pose, finger, zero), 0.0, atol=1e-15)
+    grads = jax.jacfwd(lambda x, f, mu: contact_residual(x, finger, f, SQUARE, RADIUS, "friction", mu),
+                       (0, 1, 2))(pose, zero, jnp.asarray(MU))
+    assert all(np.all(np.isfinite(g)) for g in grads)
+
+
+def test_contact_form_unknown_raises():
+    with pytest.raises(ValueError, match="contact form must be one of"):
+        contact_residual(jnp.zeros(3), jnp.array([0.06, 0.0]), jnp.array([1.0, 0.0]), SQUARE, RADIUS, "cone")
+
+
+def test_friction_motion_moment_uses_the_boundary_point():
+    """The friction form's moment is A × F_object about the centroid, the paper's B × F_object."""
+    from jaxpush.costs.contact import contact_points
+    from jaxpush.costs.motion import object_wrench
+
+    pose = jnp.zeros(3)
+    finger = jnp.array([[0.05 + RADIUS, 0.01], [0.0, 0.0]])
+    force = jnp.array([[2.0, 1.0], [0.0, 0.0]])  # on the finger; (−2, −1) on the object at A = (0.05, 0.01)
+    on = jnp.array([True, False])
+    a = contact_points(pose, finger, force, SQUARE, RADIUS, "friction")
+    np.testing.assert_allclose(a[0], [0.05, 0.01], atol=1e-15)
+    f_on, m_on = object_wrench(pose, finger, force, on, SQUARE.centroid, RADIUS, a)
+    np.testing.assert_allclose(f_on, [-2.0, -1.0], atol=1e-15)
+    np.testing.assert_allclose(m_on, 0.05 * -1.0 - 0.01 * -2.0, atol=1e-15)  # −0.03 N·m
+    b = np.array([0.05 + RADIUS, 0.01]) - RADIUS * np.array([2.0, 1.0]) / np.sqrt(5.0)
+    _, m_paper = object_wrench(pose, finger, force, on, SQUARE.centroid, RADIUS)
+    np.testing.assert_allclose(m_paper, b[0] * -1.0 - b[1] * -2.0, rtol=1e-12)
+    # the motion residual (paper motion form) with that moment, by hand
+    c = 0.04
+    cur = jnp.array([1e-3, -2e-4, 0.02])
+    r = motion_residual(pose, cur, finger, force, on, SQUARE, c, RADIUS, "paper", "friction")
+    v_x, v_y = 1e-3, -2e-4  # the centroid is the origin, previous pose zero
+    np.testing.assert_allclose(r, [v_x * -0.03 - c**2 * -2.0 * 0.02, v_y * -0.03 - c**2 * -1.0 * 0.02, 0.0],
+                               rtol=1e-12, atol=1e-18)
+
+
+def test_friction_coefficient_gradient_of_the_smoothers_cost():
+    """``jax.grad`` of eq. 1 (the smoothers' cost) w.r.t. μ with the friction form: finite,
+    nonzero, and equal to central differences."""
+    import equinox as eqx
+    from jaxpush.costs.factors import total_cost
+    from helpers import central_difference, short_log
+
+    shape, log = short_log(num_pushes=1, push_ticks=14, gap_ticks=2)
+    meas = log.measurements[:30]
+    params = jaxpush.Params.default(shape, contact_form="friction", friction_coefficient=0.05)
+    meas = meas.with_contact(params.contact_threshold)
+    rng = np.random.default_rng(0)
+    poses = jnp.asarray(np.asarray(log.truth[:30]) + rng.normal(0, [1e-3, 1e-3, 0.02], (30, 3)))
+    # tilt the forces by 20° so that some lie outside the 3° cone
+    forces = rotate(jnp.radians(20.0), meas.finger_force)
+    meas = eqx.tree_at(lambda m: m.finger_force, meas, forces)
+
+    def cost(mu):
+        return total_cost(poses, meas, shape, params.replace(friction_coefficient=mu), poses[0])
+
+    g = float(jax.jit(jax.grad(cost))(jnp.asarray(0.05)))
+    fd = central_difference(jax.jit(cost), 0.05, 1e-6)
+    assert np.isfinite(g) and abs(g) > 0
+    np.testing.assert_allclose(g, fd, rtol=1e-4)

@@ -27,3 +27,10 @@ def computed_once(*values):
     """
     out = jnp.dot(jnp.stack(values), jnp.eye(len(values), dtype=values[0].dtype))
     return tuple(out[i] for i in range(len(values)))
+
+
+def safe_atan2(y, x):
+    """``atan2(y, x)`` (rad), but 0 with zero derivatives at ``x = y = 0`` (where ``atan2``'s
+    derivative is 0/0)."""
+    ok = x * x + y * y > 0.0
+    return jnp.where(ok, jnp.arctan2(jnp.where(ok, y, 0.0), jnp.where(ok, x, 1.0)), 0.0)

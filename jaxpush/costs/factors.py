@@ -72,17 +72,22 @@ def _vision_active(residuals, poses, tick, shape, params):
 
 
 # --------------------------------------------------------------------------- contact
-_PER_FINGER = (None, 0, 0, None, None)  # vmap over the fingers of one tick
+_PER_FINGER = (None, 0, 0, None)  # vmap over the fingers of one tick
+
+
+def _per_finger(function, poses, tick, shape, params):
+    """``function`` (the contact residual or its kernel) over the fingers of one tick, in ``params.contact_form``."""
+    def one(pose, finger_pos, finger_force, mu):
+        return function(pose, finger_pos, finger_force, shape, params.finger_radius, params.contact_form, mu)
+    return jax.vmap(one, _PER_FINGER)(poses[0], tick.finger_pos, tick.finger_force, params.friction_coefficient)
 
 
 def _contact_rows(poses, tick, shape, params):
-    return jax.vmap(contact_residual, _PER_FINGER)(poses[0], tick.finger_pos, tick.finger_force, shape,
-                                                   params.finger_radius)
+    return _per_finger(contact_residual, poses, tick, shape, params)
 
 
 def _contact_linear(poses, tick, shape, params):
-    r, J = jax.vmap(_contact_linearized, _PER_FINGER)(poses[0], tick.finger_pos, tick.finger_force, shape,
-                                                      params.finger_radius)
+    r, J = _per_finger(_contact_linearized, poses, tick, shape, params)
     return r, (J,)
 
 
@@ -125,7 +130,8 @@ def _motion_rows(poses, tick, shape, params):
     previous, current = poses
     contact = motion_contact(current, tick, shape, params)
     return motion_residual(previous, current, tick.finger_pos, tick.finger_force, contact, shape,
-                           params.pressure_constant, params.finger_radius, params.motion_form)[None]
+                           params.pressure_constant, params.finger_radius, params.motion_form,
+                           params.contact_form)[None]
 
 
 def _motion_linear(poses, tick, shape, params):
@@ -133,7 +139,7 @@ def _motion_linear(poses, tick, shape, params):
     contact = motion_contact(current, tick, shape, params)
     r, J_prev, J_cur = _motion_linearized(previous, current, tick.finger_pos, tick.finger_force, contact,
                                           shape.centroid, params.pressure_constant, params.finger_radius,
-                                          params.motion_form)
+                                          params.motion_form, params.contact_form, shape.vertices)
     return r[None], (J_prev[None], J_cur[None])
 
 

@@ -30,6 +30,7 @@ which XLA fuses well.
 import jax.numpy as jnp
 
 from jaxpush.costs._safe import computed_once, safe_unit2
+from jaxpush.costs.contact import CONTACT_FORMS, _closest_on_edge, contact_points
 from jaxpush.geometry import compose, relative, safe_unit, to_object, unrotate, wrap
 
 MOTION_FORMS = ("paper", "safe")  # the two forms of the residual, see the module docstring
@@ -42,22 +43,26 @@ def centroid_displacement(previous, current, centroid):
     return relative(compose(previous, offset), compose(current, offset))
 
 
-def object_wrench(pose, finger_pos, finger_force, contact, centroid, finger_radius):
+def object_wrench(pose, finger_pos, finger_force, contact, centroid, finger_radius, points=None):
     """F (2,) (N) and m () (N·m): total force and moment about the centroid on the object, in
     the frame of ``pose``, from the fingers with ``contact`` (F,) True.
 
     ``finger_pos``, ``finger_force`` (F, 2), world frame: finger centres (m) and the force
-    the object exerts on each finger (N), whose opposite acts on the object at the sensed
-    contact point B = p − r·f̂; ``centroid`` (2,) object frame (m).
+    the object exerts on each finger (N), whose opposite acts on the object at ``points``
+    (F, 2) (m, object frame), by default the sensed contact points B = p − r·f̂
+    (:func:`jaxpush.costs.contact.contact_points`); ``centroid`` (2,) object frame (m).
     """
     on = contact[:, None].astype(finger_force.dtype)
-    points = to_object(pose, finger_pos - finger_radius * safe_unit(finger_force)) - centroid  # B_i − centroid
+    if points is None:
+        points = to_object(pose, finger_pos - finger_radius * safe_unit(finger_force))
+    points = points - centroid  # contact points − centroid
     forces = -unrotate(pose[..., None, 2], finger_force) * on  # on the object, object frame
     moment = jnp.sum(points[:, 0] * forces[:, 1] - points[:, 1] * forces[:, 0])
     return jnp.sum(forces, axis=0), moment
 
 
-def motion_residual(previous, current, finger_pos, finger_force, contact, shape, c, finger_radius, form="paper"):
+def motion_residual(previous, current, finger_pos, finger_force, contact, shape, c, finger_radius, form="paper",
+                    contact_form="paper"):
     """M of eq. 2 between x_{t−1} = ``previous`` and x_t = ``current`` (3,): (3,) residual.
 
     Args:
@@ -67,9 +72,14 @@ def motion_residual(previous, current, finger_pos, finger_force, contact, shape,
         c: limit-surface pressure constant (m).
         finger_radius: (m).
         form: ``"paper"`` (N·m²) or ``"safe"`` (m), static; see the module docstring.
+        contact_form: where the fingers push (static): ``"paper"`` at B, ``"friction"`` at A
+            (:func:`jaxpush.costs.contact.contact_points`).
     """
     v_x, v_y, omega = centroid_displacement(previous, current, shape.centroid)
-    force, moment = object_wrench(previous, finger_pos, finger_force, contact, shape.centroid, finger_radius)
+    points = None if contact_form == "paper" else contact_points(previous, finger_pos, finger_force, shape,
+                                                                  finger_radius, contact_form)
+    force, moment = object_wrench(previous, finger_pos, finger_force, contact, shape.centroid, finger_radius,
+                                  points)
     if form == "paper":
         return jnp.stack([v_x * moment - c**2 * force[0] * omega, v_y * moment - c**2 * force[1] * omega,
                           jnp.zeros_like(moment)])
@@ -101,6 +111,36 @@ def _wrench(cos, sin, pose, finger_pos, finger_force, contact, centroid, finger_
     return force_x, force_y, moment
 
 
+def _friction_wrench(cos, sin, pose, finger_pos, finger_force, contact, centroid, vertices):
+    """As :func:`_wrench` with the fingers pushing at A, the boundary point (of ``vertices``
+    (E, 2)) closest to each finger centre: ``(F_x, F_y, m, dm)``, with ``dm`` = ∂m/∂pose
+    (3 scalars: N·m/m, N·m/m, N·m/rad).
+
+    Per finger, with q = A − centroid, f_o the force on the object and D = êêᵀ (0 when p
+    projects onto a vertex): ∂A/∂pose = D ∂p/∂pose (∂p/∂t = −Rᵀ, ∂p/∂θ = (p_y, −p_x)), and
+    ∂f_o/∂θ = (f_o,y, −f_o,x), so ∂m = ∂A × f_o − [0, 0, q·f_o].
+    """
+    on = contact.astype(finger_force.dtype)
+    force_x = force_y = moment = dm_x = dm_y = dm_t = jnp.zeros((), finger_force.dtype)
+    for i in range(finger_pos.shape[0]):  # few fingers: unrolled
+        fx, fy = finger_force[i, 0], finger_force[i, 1]
+        fo_x, fo_y = -(cos * fx + sin * fy) * on[i], -(cos * fy - sin * fx) * on[i]
+        rel_x, rel_y = finger_pos[i, 0] - pose[0], finger_pos[i, 1] - pose[1]
+        p_x, p_y = cos * rel_x + sin * rel_y, cos * rel_y - sin * rel_x
+        a_x, a_y, edge_x, edge_y, length2, t_raw = _closest_on_edge(vertices, p_x, p_y)
+        q_x, q_y = a_x - centroid[0], a_y - centroid[1]
+        interior = (length2 > 0.0) & (t_raw > 0.0) & (t_raw < 1.0)
+        inv = jnp.where(interior, 1.0 / jnp.where(interior, length2, 1.0), 0.0)
+        # s = D (f_o,y, −f_o,x): ∂A·u × f_o = u·s for a displacement u of p
+        along = (edge_x * fo_y - edge_y * fo_x) * inv
+        s_x, s_y = edge_x * along, edge_y * along
+        force_x, force_y, moment = force_x + fo_x, force_y + fo_y, moment + (q_x * fo_y - q_y * fo_x)
+        dm_x = dm_x + (sin * s_y - cos * s_x)
+        dm_y = dm_y - (sin * s_x + cos * s_y)
+        dm_t = dm_t + (p_y * s_x - p_x * s_y) - (q_x * fo_x + q_y * fo_y)
+    return force_x, force_y, moment, (dm_x, dm_y, dm_t)
+
+
 def _displacement(cos_a, sin_a, cos_b, sin_b, previous, current, centroid):
     """Centroid displacement (v_x, v_y, ω) from ``previous`` to ``current`` in the frame of ``previous``,
     and R(θ_b − θ_a)·centroid (2 scalars, m), the current centroid offset seen from ``previous``."""
@@ -114,15 +154,25 @@ def _displacement(cos_a, sin_a, cos_b, sin_b, previous, current, centroid):
     return v_x, v_y, wrap(current[2] - previous[2]), rel_x, rel_y
 
 
-def _motion_terms(previous, current, finger_pos, finger_force, contact, centroid, c, finger_radius, form):
+def _motion_terms(previous, current, finger_pos, finger_force, contact, centroid, c, finger_radius, form,
+                  contact_form="paper", vertices=None):
     """Residual (3,) of :func:`motion_residual` (fused) and, as nested tuples of scalars, its partial
     derivatives ∂r/∂V (3×3) and ∂r/∂(F_x, F_y, m) (3×3), plus the scalars the pose
-    derivatives of V, F and m need: (residual, dr_dv, dr_dw, cos_a, sin_a, v, rel, wrench)."""
+    derivatives of V, F and m need: (residual, dr_dv, dr_dw, cos_a, sin_a, v, rel, wrench, dm),
+    ``dm`` = ∂m/∂previous (3 scalars) for the friction contact form, None for the paper's."""
     cos_a, sin_a, cos_b, sin_b = computed_once(jnp.cos(previous[2]), jnp.sin(previous[2]),
                                                 jnp.cos(current[2]), jnp.sin(current[2]))
-    # computed once (see jaxpush.costs._safe.computed_once) rather than again in each of the three outputs' fusions
-    force_x, force_y, moment = computed_once(*_wrench(cos_a, sin_a, previous, finger_pos, finger_force, contact,
-                                                       centroid, finger_radius))
+    dm = None
+    if contact_form == "friction":
+        force_x, force_y, moment, dm = _friction_wrench(cos_a, sin_a, previous, finger_pos, finger_force, contact,
+                                                        centroid, vertices)
+        force_x, force_y, moment, *dm = computed_once(force_x, force_y, moment, *dm)
+    elif contact_form == "paper":
+        # computed once (see jaxpush.costs._safe.computed_once) rather than again in each of the three outputs' fusions
+        force_x, force_y, moment = computed_once(*_wrench(cos_a, sin_a, previous, finger_pos, finger_force, contact,
+                                                           centroid, finger_radius))
+    else:
+        raise ValueError(f"contact form must be one of {CONTACT_FORMS}; got {contact_form!r}")
     v_x, v_y, v_w, rel_x, rel_y = _displacement(cos_a, sin_a, cos_b, sin_b, previous, current, centroid)
     k2 = c**2
     if form == "paper":
@@ -150,7 +200,7 @@ def _motion_terms(previous, current, finger_pos, finger_force, contact, centroid
         dr_dw = tuple((row[0] * c, row[1] * c, row[2]) for row in dr_dg)  # g = diag(c, c, 1) (F, m)
     else:
         raise ValueError(f"motion form must be one of {MOTION_FORMS}; got {form!r}")
-    return (residual, dr_dv, dr_dw, cos_a, sin_a, (v_x, v_y, v_w), (rel_x, rel_y), (force_x, force_y, moment))
+    return (residual, dr_dv, dr_dw, cos_a, sin_a, (v_x, v_y, v_w), (rel_x, rel_y), (force_x, force_y, moment), dm)
 
 
 def _matmul(a, b):
@@ -175,13 +225,14 @@ def _as_array(m, like):
 
 
 def _motion_linearized(previous, current, finger_pos, finger_force, contact, centroid, c, finger_radius,
-                       form="paper"):
+                       form="paper", contact_form="paper", vertices=None):
     """:func:`motion_residual` and its closed-form Jacobians with respect to both poses (fused).
 
     Arguments as :func:`motion_residual`, with the shape's ``centroid`` (2,) (m, object frame)
     instead of the shape: poses ``previous`` = x_{t−1} and ``current`` = x_t (3,) (m, m, rad);
     fingers (F, 2) at tick t (m, N, world frame), ``contact`` (F,), ``c`` (m),
-    ``finger_radius`` (m), ``form`` (static).
+    ``finger_radius`` (m), ``form`` (static); ``contact_form`` (static) ``"friction"`` puts the
+    fingers' push at A on the polygon ``vertices`` (E, 2) (m, object frame) rather than at B.
 
     Returns:
         ``(r, J_prev, J_cur)``: ``r`` (3,) as :func:`motion_residual` (N·m² for ``"paper"``, m for
@@ -192,18 +243,20 @@ def _motion_linearized(previous, current, finger_pos, finger_force, contact, cen
     ∂V_xy/∂t_b = R_aᵀ, ∂V_xy/∂θ_b = Jrot R(θ_b − θ_a) cen, ∂V_xy/∂t_a = −R_aᵀ,
     ∂V_xy/∂θ_a = −Jrot (V_xy + cen), ∂ω/∂θ_b = 1 = −∂ω/∂θ_a; only a moves the wrench:
     ∂F/∂t_a = 0, ∂F/∂θ_a = −Jrot F, ∂m/∂t_a = −(R_aᵀe_x × F, R_aᵀe_y × F), ∂m/∂θ_a = cen·F
-    (the sensed contact points are fixed in the world). With no finger in contact the
+    (the sensed contact points are fixed in the world; for the friction form ∂m/∂x_a is
+    :func:`_friction_wrench`'s, as A moves with the pose). With no finger in contact the
     residual and both Jacobians are finite (the safe form's ĝ is 0 there).
     """
-    residual, dr_dv, dr_dw, cos_a, sin_a, v, rel, wrench = _motion_terms(
-        previous, current, finger_pos, finger_force, contact, centroid, c, finger_radius, form)
+    residual, dr_dv, dr_dw, cos_a, sin_a, v, rel, wrench, dm = _motion_terms(
+        previous, current, finger_pos, finger_force, contact, centroid, c, finger_radius, form, contact_form,
+        vertices)
     (v_x, v_y, _), (rel_x, rel_y), (force_x, force_y, _) = v, rel, wrench
     c_x, c_y = centroid[0], centroid[1]
     dv_dprev = ((-cos_a, -sin_a, v_y + c_y), (sin_a, -cos_a, -(v_x + c_x)), (0.0, 0.0, -1.0))
     dv_dcur = ((cos_a, sin_a, -rel_y), (-sin_a, cos_a, rel_x), (0.0, 0.0, 1.0))
     dw_dprev = ((0.0, 0.0, force_y), (0.0, 0.0, -force_x),
                 (-(cos_a * force_y + sin_a * force_x), cos_a * force_x - sin_a * force_y,
-                 c_x * force_x + c_y * force_y))
+                 c_x * force_x + c_y * force_y) if dm is None else tuple(dm))
     j_prev = _add(_matmul(dr_dv, dv_dprev), _matmul(dr_dw, dw_dprev))
     j_cur = _matmul(dr_dv, dv_dcur)
     return residual, _as_array(j_prev, residual[0]), _as_array(j_cur, residual[0])

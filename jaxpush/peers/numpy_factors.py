@@ -220,6 +220,9 @@ class Weights:
     def from_params(cls, params) -> "Weights":
         from jaxpush.params import NOISE_FIELDS
 
+        if params.contact_form != "paper":
+            raise ValueError(f"the NumPy/GTSAM twin has the paper contact form only; got contact_form="
+                             f"{params.contact_form!r} (use Params(..., contact_form='paper'))")
         models = {name: params.noise_model(name) for name in NOISE_FIELDS}
         return cls({n: np.asarray(m.sqrt_info, np.float64) for n, m in models.items()},
                    {n: float(m.huber) for n, m in models.items()}, float(params.pressure_constant),
