@@ -120,14 +120,18 @@ def _projection_trace(closed_out, poses):
     return np.trace(d, axis1=1, axis2=2)
 
 
-def _contact_check(shape, points):
+def _contact_check(shape, points, form="paper"):
     rng = np.random.default_rng(len(points))
     poses = _random_poses(rng, len(points))
     fingers, forces = _world_fingers(rng, poses, points, zero_force=2)
     n = len(points)
     args = (jnp.asarray(poses), jnp.asarray(fingers), jnp.asarray(forces), jnp.full(n, RADIUS))
-    value = lambda pose, p, f, r: contact_residual(pose, p, f, shape, r)  # noqa: E731
-    closed = lambda pose, p, f, r: _contact_linearized(pose, p, f, shape, r)  # noqa: E731
+    if form == "paper":
+        value = lambda pose, p, f, r: contact_residual(pose, p, f, shape, r)  # noqa: E731
+        closed = lambda pose, p, f, r: _contact_linearized(pose, p, f, shape, r)  # noqa: E731
+    else:  # μ = 1: about half of the random force directions lie inside the cone
+        value = lambda pose, p, f, r: contact_residual(pose, p, f, shape, r, form, 1.0)  # noqa: E731
+        closed = lambda pose, p, f, r: _contact_linearized(pose, p, f, shape, r, form, 1.0)  # noqa: E731
     return _derivatives(value, closed, args, (0,)), poses
 
 
@@ -167,6 +171,23 @@ def test_contact_jacobian_on_the_boundary_uses_the_edge_normal():
     assert np.all(np.isfinite(J))
 
 
+@pytest.mark.parametrize("name", ["rect1", "ellip2", "butter"])
+def test_contact_jacobian_friction_form(name):
+    """The friction form's cone row and its Jacobian: through edges' interiors (n fixed in the
+    object frame) and vertices (n turns with p), inside and outside the cone, zero forces."""
+    shape = jaxpush.shapes.get(name)
+    rng = np.random.default_rng(4)
+    points = _rect1_points(rng) if name == "rect1" else _near_boundary_points(rng, shape.vertices, 50)
+    (closed_out, r_value, ad, fd), poses = _contact_check(shape, points, "friction")
+    _assert_jacobians(closed_out, r_value, ad, fd)
+    cone = np.asarray(closed_out[0][:, 0])
+    np.testing.assert_array_equal(np.asarray(closed_out[0][:, 1]), 0.0)
+    np.testing.assert_array_equal(cone[:2], 0.0)  # zero force
+    assert np.any(cone[2:] == 0.0) and np.any(cone > 0.0)
+    j_cone = np.asarray(closed_out[1][:, 0])
+    assert np.any(np.abs(j_cone[:, :2]).max(1) > 1e-3)  # the translation terms, at vertices, are exercised
+
+
 # --------------------------------------------------------------------------- motion
 
 
@@ -183,8 +204,9 @@ def _motion_cases(rng, n_per):
     return prev, cur, fingers, forces, on
 
 
-@pytest.mark.parametrize("form", ["paper", "safe"])
-def test_motion_jacobians(form):
+@pytest.mark.parametrize("form, contact_form", [("paper", "paper"), ("safe", "paper"), ("paper", "friction"),
+                                                ("safe", "friction")])
+def test_motion_jacobians(form, contact_form):
     tri = jaxpush.shapes.get("tri1")
     assert float(np.abs(tri.centroid).min()) > 1e-3  # the centroid terms are exercised
     centroid, c = tri.centroid, tri.pressure_constant
@@ -192,10 +214,10 @@ def test_motion_jacobians(form):
     args = tuple(jnp.asarray(a) for a in (prev, cur, fingers, forces, on))
 
     def value(a, b, p, f, o):
-        return motion_residual(a, b, p, f, o, tri, c, RADIUS, form)
+        return motion_residual(a, b, p, f, o, tri, c, RADIUS, form, contact_form)
 
     def closed(a, b, p, f, o):
-        return _motion_linearized(a, b, p, f, o, centroid, c, RADIUS, form)
+        return _motion_linearized(a, b, p, f, o, centroid, c, RADIUS, form, contact_form, tri.vertices)
 
     closed_out, r_value, ad, fd = _derivatives(value, closed, args, (0, 1))
     # FD of the paper form's N·m² rows: compare on the scale of its typical Jacobian entry

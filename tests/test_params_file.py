@@ -17,6 +17,7 @@ def _leaves_equal(a, b):
 @pytest.mark.parametrize("make", [
     lambda: jaxpush.Params.default(),
     lambda: jaxpush.Params.paper(jaxpush.shapes.get("ellip2"), motion_form="safe"),
+    lambda: jaxpush.Params.default(contact_form="friction", friction_coefficient=0.1 / 3),
     # awkward values: a full random square-root information, inf thresholds, an inf gate and bound
     lambda: jaxpush.Params.default().replace(
         contact=jaxpush.NoiseModel(np.tril(np.random.default_rng(3).normal(size=(3, 3))) + 5 * np.eye(3), 1.345,
@@ -29,6 +30,7 @@ def test_round_trip_is_exact(tmp_path, make):
     path = params.save(tmp_path / "p.json", method="mle", logs=["a.h5", "b.mcap"], shape="rect1")
     back = jaxpush.Params.load(path)
     assert type(back) is jaxpush.Params and back.motion_form == params.motion_form
+    assert back.contact_form == params.contact_form
     assert jax.tree.structure(back) == jax.tree.structure(params) and _leaves_equal(back, params)
     record = params_file.provenance(path)
     assert record["method"] == "mle" and record["logs"] == ["a.h5", "b.mcap"] and record["shape"] == "rect1"
@@ -65,6 +67,9 @@ def _edited(tmp_path, edit):
     (lambda c: c["constants"]["finger_radius"].update(unit="mm"), "finger_radius must be in m; got 'mm'"),
     (lambda c: c["constants"]["finger_radius"].update(value=3.0), "finger_radius must be finite, >= 0 and <= 0.1"),
     (lambda c: c.update(motion_form="quick"), "motion_form must be one of"),
+    (lambda c: c.update(contact_form="sticky"), "contact_form must be one of"),
+    (lambda c: c["constants"]["friction_coefficient"].update(value=25.0), "friction_coefficient must be finite"),
+    (lambda c: c["constants"]["friction_coefficient"].update(unit="deg"), "friction_coefficient must be in 1"),
     (lambda c: c["camera_correction"].update(value=[0.0, 0.0]), "camera_correction must be"),
     (lambda c: c["camera_correction"].update(value=[5.0, 0.0, 0.0]), r"camera_correction must be finite with \|x\|"),
 ])
@@ -99,3 +104,22 @@ def test_a_shape_may_be_named_when_loading(tmp_path):
     path = jaxpush.Params.default().save(tmp_path / "p.json")
     by_name = jaxpush.Params.load(path, "hex")
     assert by_name == jaxpush.Params.load(path, jaxpush.shapes.get("hex"))
+
+
+def test_a_file_without_the_contact_form_loads_as_the_paper_form(tmp_path):
+    """Files written before the friction form have no contact_form or friction_coefficient."""
+    content = params_file.to_dict(jaxpush.Params.default(contact_form="friction", friction_coefficient=0.7))
+    del content["contact_form"], content["constants"]["friction_coefficient"]
+    path = tmp_path / "old.json"
+    path.write_text(json.dumps(content))
+    back = jaxpush.Params.load(path)
+    assert back.contact_form == "paper"
+    assert float(back.friction_coefficient) == jaxpush.params.FRICTION_COEFFICIENT
+
+
+def test_the_file_states_the_friction_forms_units(tmp_path):
+    params = jaxpush.Params.default(contact_form="friction")
+    content = json.loads(params.save(tmp_path / "p.json").read_text())
+    assert content["contact_form"] == "friction"
+    assert content["constants"]["friction_coefficient"] == {"value": 0.25, "unit": "1"}
+    assert content["noise_models"]["contact"]["residual_units"] == ["m", "(always 0)", "m"]
