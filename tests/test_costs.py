@@ -269,3 +269,11 @@ def test_friction_coefficient_gradient_of_the_smoothers_cost():
     fd = central_difference(jax.jit(cost), 0.05, 1e-6)
     assert np.isfinite(g) and abs(g) > 0
     np.testing.assert_allclose(g, fd, rtol=1e-4)
+
+
+def test_the_numpy_twin_refuses_the_friction_form():
+    from jaxpush.peers.numpy_factors import Weights
+
+    Weights.from_params(jaxpush.Params.default())
+    with pytest.raises(ValueError, match="paper contact form only"):
+        Weights.from_params(jaxpush.Params.default(contact_form="friction"))

@@ -123,3 +123,14 @@ def test_the_file_states_the_friction_forms_units(tmp_path):
     assert content["contact_form"] == "friction"
     assert content["constants"]["friction_coefficient"] == {"value": 0.25, "unit": "1"}
     assert content["noise_models"]["contact"]["residual_units"] == ["m", "(always 0)", "m"]
+
+
+@pytest.mark.parametrize("fields, message", [
+    (dict(contact_form="cone"), "contact_form must be one of"),
+    (dict(friction_coefficient=-0.1), "friction_coefficient must be finite, >= 0 and <= 2"),
+    (dict(friction_coefficient=np.nan), "friction_coefficient must be finite"),
+    (dict(friction_coefficient=[0.2, 0.3]), "friction_coefficient must be a scalar"),
+])
+def test_bad_friction_fields_raise(fields, message):
+    with pytest.raises(ValueError, match=message):
+        jaxpush.Params.default(**fields)
