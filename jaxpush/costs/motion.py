@@ -4,7 +4,8 @@ Let V = (v_x, v_y, ω) be the displacement of the object's centre of pressure (t
 polygon centroid, uniform pressure) from ``x_{t−1}`` to ``x_t``, in the frame of
 ``x_{t−1}``; F = Σ f_i the total force on the object and m = Σ r_i × f_i its moment about
 the centroid, from the fingers in contact at tick t, in the same frame (r_i the sensed
-contact points B_i = p_i − r·f̂_i). The limit surface makes the twist parallel to
+contact points B_i = p_i − r·f̂_i; with the friction contact form, ``contact_form="friction"``
+of :mod:`jaxpush.costs.contact`, the boundary points A_i closest to the finger centres). The limit surface makes the twist parallel to
 (F_x, F_y, m/c²). Departures from the paper's eq. 2, ``[v_x/ω − c²F_x/m, v_y/ω − c²F_y/m]``:
 
 - it is multiplied through by ω·m, because it divides by zero whenever the object does
