@@ -129,16 +129,18 @@ def test_cost_jacobians_match_finite_differences(random_inputs):
         np.testing.assert_allclose(J, J_fd, atol=1e-6 * scale, err_msg=name)
 
 
-def test_total_cost_reference_equals_the_solvers_graph(form="paper"):
+@pytest.mark.parametrize("contact_form", ["paper", "friction"])
+def test_total_cost_reference_equals_the_solvers_graph(contact_form, form="paper"):
     """Eq. 1 from the reference residuals (jaxpush.costs.total_cost) equals the cost of the graph
     the smoothers solve (fused kernels, masks, noise models) at perturbed poses of a pushing
-    log with contact, Huber-downweighted tags and a gated false contact."""
+    log with contact, Huber-downweighted tags and a gated false contact (the friction form
+    with a narrow cone, so that its cone rows are not all zero)."""
     from jaxpush.solvers.pushing_graph import GraphConstants, build_chain, prepare
     from helpers import short_log
 
     shape, log = short_log(num_pushes=1, push_ticks=14, gap_ticks=2)
     T = 30
-    params = jaxpush.Params.default(shape, motion_form=form)
+    params = jaxpush.Params.default(shape, motion_form=form, contact_form=contact_form, friction_coefficient=0.02)
     meas = prepare(log.measurements[:T], params)[0]
     force = np.asarray(meas.finger_force).copy()
     pos = np.asarray(meas.finger_pos).copy()
@@ -158,6 +160,9 @@ def test_total_cost_reference_equals_the_solvers_graph(form="paper"):
     evaluated = jaxpush.costs.factors.evaluate(poses, meas, shape, params)
     assert np.asarray(evaluated["contact"][1]).sum() >= 1 and not np.asarray(evaluated["contact"][1])[5, 1]
     assert np.asarray(evaluated["motion"][1]).any() and np.asarray(evaluated["vision"][1]).any()
+    if contact_form == "friction":
+        residuals, active = (np.asarray(a) for a in evaluated["contact"])
+        assert np.any(residuals[..., 0][active] > 0)
 
 
 # --------------------------------------------------------------------------- friction contact form
