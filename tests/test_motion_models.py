@@ -37,7 +37,7 @@ def _fused(links, shape, form):
 
 def _generic(links, shape, model, form):
     c = shape.pressure_constant
-    return jax.vmap(lambda a, b, p, f, o: _model_linearized(a, b, p, f, o, shape.centroid, model, c, RADIUS,
+    return jax.vmap(lambda a, b, p, f, o: _model_linearized(a, b, p, f, o, shape, model, c, RADIUS,
                                                             form))(*links)
 
 
