@@ -30,15 +30,16 @@ def _links(rng, n):
     return tuple(jnp.asarray(a) for a in (prev, cur, fingers, forces, on))
 
 
-def _fused(links, shape, form):
+def _fused(links, shape, form, contact_form="paper"):
     c = shape.pressure_constant
-    return jax.vmap(lambda a, b, p, f, o: _motion_linearized(a, b, p, f, o, shape.centroid, c, RADIUS, form))(*links)
+    return jax.vmap(lambda a, b, p, f, o: _motion_linearized(a, b, p, f, o, shape.centroid, c, RADIUS, form,
+                                                             contact_form, shape.vertices))(*links)
 
 
-def _generic(links, shape, model, form):
+def _generic(links, shape, model, form, contact_form="paper"):
     c = shape.pressure_constant
     return jax.vmap(lambda a, b, p, f, o: _model_linearized(a, b, p, f, o, shape, model, c, RADIUS,
-                                                            form))(*links)
+                                                            form, contact_form))(*links)
 
 
 def _assert_close(got, want, rtol):
@@ -47,11 +48,14 @@ def _assert_close(got, want, rtol):
         np.testing.assert_allclose(g, w, rtol=rtol, atol=rtol * np.abs(w).max())
 
 
+@pytest.mark.parametrize("contact_form", ["paper", "friction"])
 @pytest.mark.parametrize("form", ["paper", "safe"])
-def test_generic_path_with_the_ellipsoid_equals_the_fused_kernel(form):
+def test_generic_path_with_the_ellipsoid_equals_the_fused_kernel(form, contact_form):
+    """Also with the friction contact form, whose moment is taken at the boundary point A."""
     tri = jaxpush.shapes.get("tri1")
     links = _links(np.random.default_rng(0), 30)
-    _assert_close(_generic(links, tri, Ellipsoid(tri.pressure_constant), form), _fused(links, tri, form), 1e-12)
+    _assert_close(_generic(links, tri, Ellipsoid(tri.pressure_constant), form, contact_form),
+                  _fused(links, tri, form, contact_form), 1e-12)
 
 
 @pytest.mark.parametrize("form", ["paper", "safe"])
