@@ -69,11 +69,14 @@ def test_truth_in_metres_passes_the_unit_check(runs):
     (lambda runs: fit(runs, bucket=0), r"fit: bucket must be an integer >= 1 \(ticks\); got 0"),
     (lambda runs: fit(runs, bucket="10"), r"fit: bucket must be an integer >= 1 \(ticks\); got '10'"),
     (lambda runs: fit(runs, max_steps=-1, method="e2e"), r"fit: max_steps must be an integer >= 0"),
-    (lambda runs: fit(runs, held_out=[runs[1]]), r"fit: held_out runs are scored only by method='e2e'"),
+    (lambda runs: fit(runs, held_out=[dataclasses.replace(runs[1], truth=None)]),
+     r"fit: held_out: run 'sticking 1' has no ground truth"),
+    (lambda runs: fit(runs, held_out=[runs[1]], window=0), r"fit: window must be an integer >= 1 \(poses\); got 0"),
     (lambda runs: fit(runs, method="e2e", held_out=runs[1]), r"fit: held_out: runs must be a list"),
     (lambda runs: fit(runs, base="params"), r"fit: base must be a jaxpush.Params; got str"),
 ], ids=["no_runs", "one_run_not_in_a_list", "not_a_run", "no_truth", "nan_truth", "costs_string", "unknown_cost",
-        "unknown_method", "bucket_zero", "bucket_string", "max_steps_negative", "held_out_with_mle",
+        "unknown_method", "bucket_zero", "bucket_string", "max_steps_negative", "held_out_unlabelled_with_mle",
+        "window_zero",
         "held_out_one_run", "base_not_params"])
 def test_fit_refuses_bad_arguments_naming_them(runs, call, message):
     with pytest.raises(ValueError, match=message):

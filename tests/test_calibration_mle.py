@@ -8,6 +8,7 @@ import pytest
 
 import jaxpush
 from jaxpush.calibration import Calibration, fit, residual_statistics
+from jaxpush.calibration.calibrate import MLE_COSTS
 from jaxpush.calibration.likelihood import FreeAxes, MotionLikelihood, _theta0, fit_noise_model, gaussian_nll
 from jaxpush.calibration.residuals import group_by_shape, residuals_by_cost
 from helpers import central_difference
@@ -93,8 +94,8 @@ def test_fit_recovers_the_simulators_pressure_constant(simulated, calibration):
         truth = true_scale * float(run.shape.pressure_constant)
         assert calibration.pressure_constants[run.shape.name] == pytest.approx(truth, rel=0.08)
     assert calibration.pressure_multiplier == pytest.approx(true_scale, rel=0.08)
-    assert all(entry["converged"] for entry in calibration.report.values())
-    assert all(entry["nll_after"] <= entry["nll_before"] + 1e-12 for entry in calibration.report.values())
+    assert all(calibration.report[c]["converged"] for c in MLE_COSTS)
+    assert all(calibration.report[c]["nll_after"] <= calibration.report[c]["nll_before"] + 1e-12 for c in MLE_COSTS)
     # the stationary model is the second moment of the true per-tick motion
     raw = residuals_by_cost(simulated, simulated[0].default_params())["stationary"]
     np.testing.assert_allclose(calibration.base.stationary.covariance, raw.T @ raw / len(raw), rtol=1e-4)
@@ -150,7 +151,7 @@ def test_residual_statistics(simulated, calibration):
 def test_costs_not_fitted_keep_the_base(simulated):
     base = simulated[0].default_params()
     only = fit(simulated[:1], costs=("contact",))
-    assert set(only.report) == {"contact"}
+    assert set(only.report) == {"contact", "held_out"} and only.report["held_out"] is None
     for cost in ("vision", "motion", "stationary", "initial"):
         np.testing.assert_array_equal(only.base.noise_model(cost).sqrt_info, base.noise_model(cost).sqrt_info)
     np.testing.assert_array_equal(only.base.camera_correction, base.camera_correction)

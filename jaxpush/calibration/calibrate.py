@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -77,7 +78,8 @@ def default_base(runs) -> Params:
 
 
 def fit(runs, method: str = "mle", base: Params | None = None, *, costs=MLE_COSTS, camera: bool = True,
-        bucket: int = BUCKET, held_out=(), max_steps: int = MAX_STEPS, callback=None) -> Calibration:
+        bucket: int = BUCKET, held_out=(), max_steps: int = MAX_STEPS, callback=None,
+        window: int = 200) -> Calibration:
     """Learn the noise models and the pressure constant from ``runs`` (labelled
     :class:`jaxpush.Run` s, any mix of shapes and lengths).
 
@@ -97,11 +99,16 @@ def fit(runs, method: str = "mle", base: Params | None = None, *, costs=MLE_COST
     ``max_steps`` steps; ``held_out`` runs are scored at every step (the loss curve in
     ``report["e2e"]["history"]``), not fitted; ``callback(entry)`` gets each step's entry.
 
+    ``held_out`` runs (any method) are never fitted: the fitted set and ``base`` are scored
+    on them with the ``window``-pose window smoother (:func:`held_out_score`), in
+    ``report["held_out"]``, and a ``UserWarning`` says when the fitted set is worse than
+    ``base`` in translation or rotation. Without held-out runs ``report["held_out"]`` is None.
+
     ``ValueError`` naming the argument for runs that are not labelled :class:`jaxpush.Run` s
     (one run not in a list, no runs, no or non-finite truth), truth whose positions cannot be
     metres (beyond 10 m, or the touching fingers far from it: given in mm), runs of one shape
-    with different finger counts, ``costs`` given as one string, ``held_out`` runs without
-    ``method="e2e"``, and a ``bucket`` < 1 or ``max_steps`` < 0 (or not integers).
+    with different finger counts, ``costs`` given as one string, and a ``bucket`` < 1,
+    ``max_steps`` < 0 or ``window`` < 1 (or not integers).
     """
     if method not in METHODS:
         raise ValueError(f"fit: method must be one of {METHODS}; got {method!r}")
@@ -113,9 +120,8 @@ def fit(runs, method: str = "mle", base: Params | None = None, *, costs=MLE_COST
         raise ValueError(f"fit: costs must be a non-empty subset of {MLE_COSTS}; got {costs}")
     integer_at_least(bucket, 1, "fit: bucket", "ticks")
     integer_at_least(max_steps, 0, "fit: max_steps", "BFGS steps")
+    integer_at_least(window, 1, "fit: window", "poses")
     held_out = held_out if hasattr(held_out, "measurements") else list(held_out)  # one Run: refused below
-    if len(held_out) and method != "e2e":
-        raise ValueError(f"fit: held_out runs are scored only by method='e2e'; got held_out with method={method!r}")
     runs = check_labelled(runs, "fit")
     held_out = check_labelled(held_out, "fit: held_out") if len(held_out) else []
     base = default_base(runs) if base is None else base
@@ -145,7 +151,52 @@ def fit(runs, method: str = "mle", base: Params | None = None, *, costs=MLE_COST
     calibration = Calibration(base.replace(**fitted), constants, multiplier, "mle", names, report)
     if method == "e2e":
         calibration = refined(calibration, runs, held_out=held_out, max_steps=max_steps, callback=callback)
-    return calibration
+    return with_held_out(calibration, held_out, base, window=window)
+
+
+def base_params(base: Params):
+    """``shape -> Params``: ``base`` with the shape's polygon pressure constant (what an
+    uncalibrated run uses), for scoring ``base`` beside a calibration."""
+    return lambda shape: base.replace(pressure_constant=float(shape.pressure_constant))
+
+
+def held_out_score(calibration: Calibration, held_out, base: Params, *, window: int = 200) -> dict | None:
+    """The fitted set (``calibration.params``) against ``base`` (:func:`base_params`) on
+    labelled ``held_out`` runs, by the ``window``-pose window smoother
+    (:func:`jaxpush.calibration.scoring.window_errors`), or None without runs.
+
+    Returns ``{"fitted": {"window": {"translation_mm": ..., "rotation_deg": ...}},
+    "base": {same}, "worse": [...], "logs": n}``: the mean over the runs of each run's
+    translation RMSE (mm) and rotation RMSE (deg); ``"worse"`` lists ``"translation"``
+    and/or ``"rotation"`` where the fitted set's mean is above the base's."""
+    if not len(held_out):
+        return None
+    from jaxpush.calibration.scoring import window_errors
+
+    errors = window_errors(held_out, {"fitted": calibration.params, "base": base_params(base)}, size=window)
+    means = {k: np.asarray(errors[k]).mean(axis=0) for k in ("fitted", "base")}
+    score = {k: {"window": {"translation_mm": float(m[0]), "rotation_deg": float(m[1])}} for k, m in means.items()}
+    worse = [axis for axis, i in (("translation", 0), ("rotation", 1)) if means["fitted"][i] > means["base"][i]]
+    return {**score, "worse": worse, "logs": len(held_out)}
+
+
+def worse_message(score: dict) -> str:
+    """``"translation 1.20 mm against 1.00 mm; rotation ..."``: the axes in ``score["worse"]``
+    (a :func:`held_out_score` result), fitted against base."""
+    fitted, base = score["fitted"]["window"], score["base"]["window"]
+    keys = {"translation": ("translation_mm", "mm"), "rotation": ("rotation_deg", "deg")}
+    return "; ".join(f"{axis} {fitted[keys[axis][0]]:.2f} {keys[axis][1]} against {base[keys[axis][0]]:.2f} "
+                     f"{keys[axis][1]}" for axis in score["worse"])
+
+
+def with_held_out(calibration: Calibration, held_out, base: Params, *, window: int = 200) -> Calibration:
+    """``calibration`` with ``report["held_out"]`` = :func:`held_out_score`, warning
+    (``UserWarning``) when the fitted set is worse than ``base`` on the held-out runs."""
+    score = held_out_score(calibration, held_out, base, window=window)
+    if score is not None and score["worse"]:
+        warnings.warn(f"fit: the fitted parameters are worse than the base on {score['logs']} held-out log(s) "
+                      f"(window {window}, mean RMSE): {worse_message(score)}", UserWarning, stacklevel=3)
+    return dataclasses.replace(calibration, report={**calibration.report, "held_out": score})
 
 
 def refined(calibration: Calibration, runs, *, held_out=(), max_steps: int = MAX_STEPS, callback=None) -> Calibration:

@@ -131,6 +131,7 @@ def _calibrate(args) -> int:
         _print_refinement(fitted)
         sets["e2e"] = fitted.params
         history = entry["history"]
+    fitted = _scored(fitted, test, base, args.window)
     with replacing(args.out) as written:
         fitted.save(written)
     path = Path(args.out)
@@ -154,7 +155,38 @@ def _calibrate(args) -> int:
         plots.plot_residuals(written, statistics, title=f"whitened residuals at the truth, {len(train)} training "
                                                         f"logs ({args.method} fit)", history=history)
     print(f"\nfigure (residuals{', loss curve' if history else ''}): {figure}")
+    _print_held_out(fitted.report["held_out"], args.method, args.window)
     return 0
+
+
+def _scored(fitted, test, base, window: int):
+    """``fitted`` with its held-out comparison against ``base`` in the report (the fit's
+    warning silenced: :func:`_print_held_out` prints it)."""
+    import warnings
+
+    from jaxpush.calibration.calibrate import with_held_out
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        return with_held_out(fitted, test, base, window=window)
+
+
+def _print_held_out(score, method: str, window: int) -> None:
+    """The held-out comparison of the fitted set against the defaults, and a WORSE line."""
+    from jaxpush.calibration.calibrate import worse_message
+
+    if score is None:
+        print("\nno held-out files: the fit is not compared with the defaults (use --hold-out K)")
+        return
+    print(f"\nheld out ({score['logs']} log(s)), window {window}, mean RMSE:")
+    for name, label in (("fitted", method), ("base", "default")):
+        entry = score[name]["window"]
+        print(f"  {label:<8} translation {entry['translation_mm']:.2f} mm, rotation {entry['rotation_deg']:.2f}°")
+    if score["worse"]:
+        print(f"warning: the {method} fit is WORSE than the base in {' and '.join(score['worse'])} on the "
+              f"held-out logs ({worse_message(score)}); the defaults may track better")
+    else:
+        print(f"the {method} fit is no worse than the base in translation and rotation on the held-out logs")
 
 
 def _print_step(entry) -> None:
@@ -174,8 +206,12 @@ def _print_refinement(fitted) -> None:
 
 
 def _print_fit(fitted) -> None:
+    from jaxpush.calibration.calibrate import MLE_COSTS
+
     print(f"{'cost':<11} {'residuals':>9} {'σ (fitted)':>36} {'ℓ before → after (nats)':>26}")
     for cost, entry in fitted.report.items():
+        if cost not in MLE_COSTS:
+            continue
         sigmas = "  ".join(f"{s:.3g}" for s in entry["sigmas"])
         print(f"{cost:<11} {entry['count']:>9} {sigmas:>36} {entry['nll_before']:>12.2f} → {entry['nll_after']:.2f}"
               + ("" if entry["converged"] else "  (not converged)"))
