@@ -28,3 +28,26 @@ def test_usage_errors(tmp_path, monkeypatch, capsys, argv, message):
     assert info.value.code == 2
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1
+
+
+def _score(worse):
+    return {"fitted": {"window": {"translation_mm": 1.5, "rotation_deg": 2.78}},
+            "base": {"window": {"translation_mm": 1.25, "rotation_deg": 1.68}}, "worse": worse, "logs": 3}
+
+
+def test_held_out_comparison_prints_a_worse_line_naming_the_axes(capsys):
+    calibrate_command._print_held_out(_score(["translation", "rotation"]), "mle", 200)
+    printed = capsys.readouterr().out
+    assert "held out (3 log(s)), window 200" in printed
+    assert "mle      translation 1.50 mm, rotation 2.78°" in printed
+    assert "default  translation 1.25 mm, rotation 1.68°" in printed
+    assert ("WORSE than the base in translation and rotation on the held-out logs (translation 1.50 mm against "
+            "1.25 mm; rotation 2.78 deg against 1.68 deg)") in printed
+
+
+def test_held_out_comparison_without_worse_axes_or_held_out_files(capsys):
+    calibrate_command._print_held_out(_score([]), "e2e", 20)
+    calibrate_command._print_held_out(None, "mle", 20)
+    printed = capsys.readouterr().out
+    assert "WORSE" not in printed and "the e2e fit is no worse than the base" in printed
+    assert "no held-out files" in printed

@@ -71,3 +71,21 @@ def test_a_fitted_set_better_than_the_base_is_not_warned_about(runs, sets):
 
 def test_without_held_out_runs_there_is_no_score(runs, sets):
     assert with_held_out(sets[0], [], sets[1]).report["held_out"] is None
+
+
+def test_calibrate_command_prints_the_held_out_comparison_it_saves(runs, tmp_path, capsys):
+    from jaxpush import cli
+    from jaxpush.io import mcap
+
+    files = [str(mcap.write(tmp_path / f"push{i}.mcap", run)) for i, run in enumerate(runs)]
+    out = tmp_path / "params.json"
+    assert cli.main(["calibrate", *files, "--hold-out", "2", "--out", str(out), "--window", str(WINDOW),
+                     "--costs", "vision,stationary"]) == 0
+    printed = capsys.readouterr().out
+    score = Calibration.load(out).report["held_out"]
+    assert score["logs"] == 2 and f"held out (2 log(s)), window {WINDOW}, mean RMSE:" in printed
+    for name, label in (("fitted", "mle"), ("base", "default")):
+        entry = score[name]["window"]
+        assert f"{label:<8} translation {entry['translation_mm']:.2f} mm, rotation {entry['rotation_deg']:.2f}°" \
+            in printed
+    assert ("WORSE than the base" in printed) == bool(score["worse"])
