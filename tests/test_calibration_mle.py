@@ -96,8 +96,8 @@ def test_fit_recovers_the_simulators_pressure_constant(simulated, calibration):
     assert calibration.pressure_multiplier == pytest.approx(true_scale, rel=0.08)
     assert all(calibration.report[c]["converged"] for c in MLE_COSTS)
     assert all(calibration.report[c]["nll_after"] <= calibration.report[c]["nll_before"] + 1e-12 for c in MLE_COSTS)
-    # the stationary model is the second moment of the true per-tick motion
-    raw = residuals_by_cost(simulated, simulated[0].default_params())["stationary"]
+    # the stationary model is the second moment of the true per-tick motion while a finger touches
+    raw = residuals_by_cost(simulated, simulated[0].default_params(), while_touching=("stationary",))["stationary"]
     np.testing.assert_allclose(calibration.base.stationary.covariance, raw.T @ raw / len(raw), rtol=1e-4)
 
 
@@ -170,3 +170,14 @@ def test_fit_refuses_unlabelled_runs_and_unknown_methods(simulated):
         fit([])
     with pytest.raises(ValueError, match="method must be one of"):
         fit([run], method="magic")
+
+
+def test_stationary_residuals_while_touching_are_the_links_next_to_a_touching_tick(simulated):
+    run = simulated[0]
+    params = run.default_params()
+    every = residuals_by_cost([run], params)["stationary"]
+    touched = residuals_by_cost([run], params, while_touching=("stationary",))["stationary"]
+    contact = np.asarray(run.measurements.with_contact(params.contact_threshold).contact).any(axis=-1)
+    links = contact[1:] | contact[:-1]
+    assert 0 < len(touched) == links.sum() < len(every) == len(run) - 1
+    np.testing.assert_array_equal(touched, every[links])

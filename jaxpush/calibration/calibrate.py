@@ -87,7 +87,12 @@ def fit(runs, method: str = "mle", base: Params | None = None, *, costs=MLE_COST
     (:mod:`jaxpush.calibration.likelihood`): the vision model jointly with the camera
     correction (``camera=False``: the base's correction kept), the contact and stationary
     models, and the motion model jointly with c per shape, then the shared multiplier of
-    the polygons' c. ``costs``: the costs fitted (a subset of ``MLE_COSTS``); the others
+    the polygons' c. The stationary model is fitted to the true per-tick motion on the
+    links next to a tick where some finger touches (``residuals_by_cost(...,
+    while_touching=("stationary",))``): the window needs it to let the object move while
+    it is pushed, and logs that mostly rest would otherwise fit it to the resting ticks'
+    near-zero motion, holding the pushed object too stiffly (worse rotation than the
+    defaults). ``costs``: the costs fitted (a subset of ``MLE_COSTS``); the others
     keep ``base``'s models (without ``"motion"``, c is the polygon's: multiplier 1). The
     ``initial`` model (one residual per log) and every Huber threshold are kept from
     ``base`` (default: :func:`default_base`).
@@ -133,7 +138,7 @@ def fit(runs, method: str = "mle", base: Params | None = None, *, costs=MLE_COST
         fitted["vision"], fitted["camera_correction"] = vision.fit.model, vision.camera_correction
         report["vision"] = {**_report(vision.fit), "camera_correction": vision.camera_correction.tolist()}
     scalar = [c for c in costs if c != "motion" and c not in fitted]
-    residuals = residuals_by_cost(runs, base, bucket) if scalar else {}
+    residuals = residuals_by_cost(runs, base, bucket, while_touching=("stationary",)) if scalar else {}
     for cost in scalar:
         one = fit_noise_model(residuals[cost], base.noise_model(cost))
         fitted[cost] = one.model

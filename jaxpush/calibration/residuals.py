@@ -126,12 +126,20 @@ def params_of_shape(params):
     return params if callable(params) else (lambda shape: params)
 
 
-def residuals_by_cost(runs, params, bucket: int = BUCKET) -> dict:
+def touching(kind: factors.FactorKind, contact):
+    """(B, L or L−1) ticks (a link: either end) where some finger touches, from ``contact``
+    (B, L, F) flags."""
+    any_finger = np.asarray(contact).any(axis=-1)
+    return any_finger if kind.connects == "pose" else any_finger[:, 1:] | any_finger[:, :-1]
+
+
+def residuals_by_cost(runs, params, bucket: int = BUCKET, *, while_touching=()) -> dict:
     """Every factor kind's raw residuals at the true poses of ``runs`` (labelled
     :class:`jaxpush.Run` s, any mix of shapes and lengths), where the factor is present at
     the truth (a tag arrived, a finger touches, ...): ``{name: (n, 3)}`` in the residual's
     units, the runs grouped by shape. ``params``: a :class:`jaxpush.Params`, or a function
-    ``shape -> Params`` (the motion residual depends on each shape's c)."""
+    ``shape -> Params`` (the motion residual depends on each shape's c). The kinds named in
+    ``while_touching`` keep only the ticks (links) where some finger touches (:func:`touching`)."""
     runs = check_labelled(runs, "residuals_by_cost")
     params_of = params_of_shape(params)
     pieces = {kind.name: [] for kind in factors.FACTORS}
@@ -140,7 +148,10 @@ def residuals_by_cost(runs, params, bucket: int = BUCKET) -> dict:
         out = evaluate_batch(jnp.asarray(b.truth), b.meas, group.shape, params_of(group.shape))
         for kind in factors.FACTORS:
             residuals, active = out[kind.name]
-            pieces[kind.name].append(np.asarray(residuals)[present(kind, active, b.valid)])
+            keep = present(kind, active, b.valid)
+            if kind.name in while_touching:
+                keep = keep & touching(kind, b.meas.contact)[:, :, None]
+            pieces[kind.name].append(np.asarray(residuals)[keep])
     return {name: np.concatenate(p) for name, p in pieces.items()}
 
 
