@@ -53,8 +53,8 @@ def _motion_model(model, pressure_constant):
     if isinstance(model, Ellipsoid):
         return model.c, None
     if not (isinstance(model, eqx.Module) and callable(model)):
-        raise ValueError(f"Params.motion_model must be None or an equinox.Module mapping the wrench (3,) to a "
-                         f"twist direction (3,) (jaxpush/costs/motion_models.py); got {type(model).__name__}")
+        raise ValueError(f"Params.motion_model must be None or an equinox.Module called as model(wrench (3,), push) "
+                         f"returning a twist direction (3,) (jaxpush/costs/motion_models.py); got {type(model).__name__}")
     return pressure_constant, model
 
 
@@ -87,14 +87,15 @@ class Params(eqx.Module):
       A finger whose force is larger (or not finite) at a tick is a sensor fault: the
       estimators mask that finger at that tick (no contact, no motion input) and count it.
     - ``motion_form`` (static): ``"paper"`` or ``"safe"`` (``jaxpush/costs/motion.py``).
-    - ``motion_model``: the limit surface, an :class:`equinox.Module` mapping the wrench
-      (F_x, F_y, m) (3,) to the twist direction (3,) (``jaxpush/costs/motion_models.py``),
-      its leaves differentiable. None (the default) is :class:`Ellipsoid`
-      ``(pressure_constant)``, run by the fused closed-form kernel; an ``Ellipsoid`` given
-      here is stored that way (its ``c`` becomes ``pressure_constant``, the field None).
-      Any other model (:class:`jaxpush.costs.motion_models.Quartic`, one's own) runs the
-      generic path, with ``pressure_constant`` as the characteristic length ℓ of the
-      residual forms only. :attr:`limit_surface` is the model in use either way.
+    - ``motion_model``: the limit surface, an :class:`equinox.Module` called as
+      ``model(wrench (3,), push)`` returning the twist direction (3,), in the units of the
+      shape with ℓ = ``pressure_constant`` (``jaxpush/costs/motion_models.py``), its leaves
+      differentiable. None (the default) is :class:`Ellipsoid` ``(pressure_constant)``, run
+      by the fused closed-form kernel; an ``Ellipsoid`` given here is stored that way (its
+      ``c`` becomes ``pressure_constant``, the field None). Any other model
+      (:class:`jaxpush.costs.motion_models.Quartic`, ``Residual``, one's own) runs the
+      generic path, with ``pressure_constant`` as the length ℓ that scales the shape's
+      wrench and twist. :attr:`limit_surface` is the model in use either way.
     - ``contact_form`` (static): ``"paper"`` (eq. 3, the fingers push at B) or ``"friction"``
       (they push at A with the force anywhere in a friction cone; ``jaxpush/costs/contact.py``).
     - ``friction_coefficient`` μ (dimensionless), in [0, 2]: the cone's half-angle is atan μ;

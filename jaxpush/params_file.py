@@ -47,7 +47,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxpush._json import jsonable, loads
-from jaxpush.costs.motion_models import MOTION_MODELS
+from jaxpush.costs.motion_models import MOTION_MODELS, model_entry, model_from_entry
 from jaxpush.noise import NOISE_FIELDS, RESIDUAL_DIM, NoiseModel
 
 FORMAT, VERSION = "jaxpush.params", 1
@@ -215,11 +215,7 @@ def _model_entry(model) -> dict:
     """The file's ``motion_model`` entry for ``Params.motion_model`` (None: the ellipsoid)."""
     if model is None:
         return {"type": "Ellipsoid", "parameters": {}}
-    name = type(model).__name__
-    if MOTION_MODELS.get(name) is not type(model):
-        raise ValueError(f"cannot save a motion model of type {name}: a parameter file holds one of "
-                         f"{sorted(MOTION_MODELS)}")
-    return {"type": name, "parameters": model.to_parameters()}
+    return model_entry(model)
 
 
 def _read_model(content: dict, where: str):
@@ -235,7 +231,7 @@ def _read_model(content: dict, where: str):
                              f"constants.pressure_constant); got {sorted(parameters)}")
         return None
     try:
-        return MOTION_MODELS[entry["type"]].from_parameters(parameters)
+        return model_from_entry(entry)
     except (KeyError, TypeError, ValueError) as e:
         raise ValueError(f"{where}: motion_model {entry['type']} parameters {str(parameters)[:80]}: {e}") from None
 

@@ -12,7 +12,7 @@ import jaxpush
 from helpers import central_difference, short_log
 from jaxpush.costs.factors import total_cost
 from jaxpush.costs.motion import _model_linearized, _motion_linearized
-from jaxpush.costs.motion_models import Ellipsoid, Quartic
+from jaxpush.costs.motion_models import Ellipsoid, Push, Quartic, Residual
 from jaxpush.geometry import rotate
 from jaxpush.peers.numpy_factors import Weights
 
@@ -62,19 +62,21 @@ def test_generic_path_with_the_ellipsoid_equals_the_fused_kernel(form, contact_f
 def test_quartic_at_init_gives_the_ellipsoids_residuals(form):
     tri = jaxpush.shapes.get("tri1")
     links = _links(np.random.default_rng(1), 30)
-    quartic = Quartic.from_ellipsoid(tri.pressure_constant)
+    quartic = Quartic.from_ellipsoid()
     got, want = _generic(links, tri, quartic, form), _fused(links, tri, form)
     _assert_close(got, want, 1e-12)
     assert np.abs(np.asarray(want[0])).max() > 0  # not trivially zero
 
 
 def test_quartic_at_init_is_the_squared_ellipsoid():
-    c = 0.04
-    quartic = Quartic.from_ellipsoid(c)
-    w = jnp.asarray(np.random.default_rng(2).normal(size=(50, 3)) * [1.0, 1.0, 0.03])
-    q = w[:, 0] ** 2 + w[:, 1] ** 2 + w[:, 2] ** 2 / c**2
+    """In the model units (moment over ℓ), the quartic of ratio c/ℓ is the ellipsoid of constant c."""
+    c, length = 0.04, 0.05
+    quartic = Quartic.from_ellipsoid(c / length)
+    w = jnp.asarray(np.random.default_rng(2).normal(size=(50, 3)))
+    q = w[:, 0] ** 2 + w[:, 1] ** 2 + w[:, 2] ** 2 * (length / c) ** 2
     np.testing.assert_allclose(jax.vmap(quartic.surface)(w), q**2, rtol=1e-13)
-    np.testing.assert_allclose(jax.vmap(quartic)(w), jax.vmap(Ellipsoid(c))(w), rtol=1e-13)
+    push = Push(jnp.zeros((1, 2)), jnp.zeros((1, 2)), jnp.zeros((1, 2)), jnp.asarray(length))
+    np.testing.assert_allclose(jax.vmap(quartic)(w), jax.vmap(lambda v: Ellipsoid(c)(v, push))(w), rtol=1e-13)
 
 
 def _min_hessian_eigenvalue(surface, wrenches):
@@ -116,7 +118,7 @@ def pushes():
 def test_total_cost_gradient_wrt_quartic_matches_central_differences(pushes, form):
     shape, meas, truth = pushes
     params = jaxpush.Params.default(shape, motion_form=form)
-    forms = Quartic.from_ellipsoid(shape.pressure_constant).forms
+    forms = Quartic.from_ellipsoid().forms
     forms = forms * (1.0 + 0.2 * jnp.asarray(np.random.default_rng(5).normal(size=forms.shape)))
     ready = meas.with_contact(params.contact_threshold)
     poses = truth + 1e-4 * jnp.asarray(np.random.default_rng(6).normal(size=truth.shape))
@@ -134,11 +136,11 @@ def test_total_cost_gradient_wrt_quartic_matches_central_differences(pushes, for
 
 
 class Scaled(eqx.Module):
-    """A user's own motion model: twist direction = k ⊙ wrench (an ellipsoid when k = (1, 1, 1/c²))."""
+    """A user's own motion model: twist direction = k ⊙ wrench (the ellipsoid when k = (1, 1, 1))."""
 
     k: jax.Array
 
-    def __call__(self, wrench):
+    def __call__(self, wrench, push):
         return self.k * wrench
 
 
@@ -146,11 +148,11 @@ def test_own_motion_model_runs_in_the_smoother(pushes):
     shape, meas, _ = pushes
     params = jaxpush.Params.default(shape)
     c = float(shape.pressure_constant)
-    own = params.replace(motion_model=Scaled(jnp.array([1.0, 1.0, 1.0 / c**2])))
+    own = params.replace(motion_model=Scaled(jnp.array([1.0, 1.0, 1.0])))
     want = jaxpush.smooth(meas, shape, params, init=meas.vision_pose[0]).poses
     got = jaxpush.smooth(meas, shape, own, init=meas.vision_pose[0]).poses
     np.testing.assert_allclose(got, want, atol=1e-7)
-    other = jaxpush.smooth(meas, shape, params.replace(motion_model=Scaled(jnp.array([1.0, 1.0, 30.0 / c**2]))),
+    other = jaxpush.smooth(meas, shape, params.replace(motion_model=Scaled(jnp.array([1.0, 1.0, 30.0]))),
                            init=meas.vision_pose[0]).poses
     assert float(jnp.abs(other - want).max()) > 1e-6  # the model is used
 
@@ -168,7 +170,7 @@ def test_own_models_are_refused_by_the_file_and_the_numpy_twin(tmp_path):
     with pytest.raises(ValueError, match="cannot save a motion model of type Scaled"):
         params.save(tmp_path / "p.json")
     with pytest.raises(ValueError, match="NumPy twin implements the ellipsoidal limit surface only"):
-        Weights.from_params(params.replace(motion_model=Quartic.from_ellipsoid(0.04)))
+        Weights.from_params(params.replace(motion_model=Quartic.from_ellipsoid(0.8)))
 
 
 def test_smooth_gradient_wrt_quartic_matches_central_differences(pushes):
@@ -176,7 +178,7 @@ def test_smooth_gradient_wrt_quartic_matches_central_differences(pushes):
     tests/test_gradients.py: the solution is converged to the solver's tolerance only)."""
     shape, meas, _ = pushes
     params = jaxpush.Params.default(shape, motion_form="safe")
-    forms = Quartic.from_ellipsoid(shape.pressure_constant).forms
+    forms = Quartic.from_ellipsoid().forms
     forms = forms * (1.0 + 0.2 * jnp.asarray(np.random.default_rng(7).normal(size=forms.shape)))
     weights = jnp.asarray(np.random.default_rng(8).normal(size=(meas.vision_valid.shape[0], 3)))
 
@@ -190,4 +192,72 @@ def test_smooth_gradient_wrt_quartic_matches_central_differences(pushes):
     for index in [(0, 1), (4, 2)]:
         eps = 1e-3 * float(jnp.abs(forms[:, index[1]]).max())
         fd = central_difference(lambda v: loss(forms.at[index].set(v)), forms[index], eps)
+        np.testing.assert_allclose(grad[index], fd, rtol=2e-3, atol=1e-3 * np.abs(grad).max(), err_msg=str(index))
+
+
+def _random_mlp(model, seed, scale=0.3):
+    """``model`` with its MLP's arrays drawn at random (so its correction is not zero)."""
+    rng = np.random.default_rng(seed)
+    layers = jax.tree.map(lambda a: jnp.asarray(scale * rng.normal(size=a.shape)), model.layers)
+    return eqx.tree_at(lambda m: m.layers, model, layers)
+
+
+@pytest.mark.parametrize("form", ["paper", "safe"])
+def test_residual_model_at_init_gives_the_ellipsoids_residuals(form):
+    tri = jaxpush.shapes.get("tri1")
+    links = _links(np.random.default_rng(9), 30)
+    _assert_close(_generic(links, tri, Residual.create(), form), _fused(links, tri, form), 1e-12)
+    moved = _generic(links, tri, _random_mlp(Residual.create(), 10), form)
+    assert np.abs(np.asarray(moved[0]) - np.asarray(_fused(links, tri, form)[0])).max() > 1e-3 * np.abs(
+        np.asarray(moved[0])).max()  # the correction is used once the MLP is not zero
+
+
+def test_residual_model_is_odd_and_of_degree_one():
+    rng = np.random.default_rng(11)
+    model = _random_mlp(Residual.create(width=8, base=Quartic(rng.normal(size=(6, 3)))), 12)
+    push = Push(jnp.asarray(rng.normal(size=(2, 2))), jnp.asarray(rng.normal(size=(2, 2))),
+                jnp.asarray(rng.normal(size=(2, 2))), jnp.asarray(0.04))
+    w = jnp.asarray(rng.normal(size=3))
+    d = model(w, push)
+    np.testing.assert_allclose(model(2.5 * w, push), 2.5 * d, rtol=1e-12)
+    flipped = Push(push.points, push.normals, -push.forces, push.length)  # every force reversed
+    np.testing.assert_allclose(model(-w, flipped), -d, rtol=1e-12)
+    assert np.all(np.isfinite(jax.jacfwd(model)(jnp.zeros(3), push)))
+
+
+def test_push_geometry_normals_point_inward_from_the_finger():
+    """A finger at distance r outside a square's edge: its normal is the edge's inward normal,
+    its friction-form contact point the foot on the edge, scaled by 1/ℓ about the centroid."""
+    from jaxpush.costs.motion import push_geometry
+
+    square = jaxpush.Shape([[-0.05, -0.05], [0.05, -0.05], [0.05, 0.05], [-0.05, 0.05]], "sq")
+    pose = jnp.asarray([0.1, 0.2, 0.3])
+    local = jnp.asarray([[0.01, -0.05 - RADIUS]])  # below the bottom edge
+    finger = pose[:2] + rotate(pose[2], local)
+    force = rotate(pose[2], jnp.asarray([[0.0, -1.5]]))  # the object pushes the finger down
+    push = push_geometry(pose, finger, force, jnp.asarray([True]), square, 0.04, RADIUS, "friction")
+    np.testing.assert_allclose(push.normals, [[0.0, 1.0]], atol=1e-12)
+    np.testing.assert_allclose(push.points, [[0.01 / 0.04, -0.05 / 0.04]], atol=1e-12)
+    np.testing.assert_allclose(push.forces, [[0.0, 1.5]], atol=1e-12)
+
+
+def test_smooth_gradient_reaches_the_residual_models_weights(pushes):
+    """∂(loss of the smoothed poses)/∂(last-layer weights) matches central differences (the
+    last layer's bias cancels in the odd correction: its gradient is zero)."""
+    shape, meas, _ = pushes
+    params = jaxpush.Params.default(shape, motion_form="safe")
+    model = _random_mlp(Residual.create(width=6), 13, scale=0.2)
+    weights = jnp.asarray(np.random.default_rng(14).normal(size=(meas.vision_valid.shape[0], 3)))
+
+    @jax.jit
+    def loss(last):
+        m = eqx.tree_at(lambda m: m.layers[-1][0], model, last)
+        return jnp.sum(weights * jaxpush.smooth(meas, shape, params.replace(motion_model=m),
+                                                init=meas.vision_pose[0]).poses)
+
+    last = model.layers[-1][0]
+    grad = np.asarray(jax.grad(loss)(last))
+    assert np.abs(grad).max() > 0
+    for index in [(0, 1), (1, 3), (2, 5)]:
+        fd = central_difference(lambda v: loss(last.at[index].set(v)), last[index], 1e-3)
         np.testing.assert_allclose(grad[index], fd, rtol=2e-3, atol=1e-3 * np.abs(grad).max(), err_msg=str(index))

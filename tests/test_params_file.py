@@ -2,7 +2,9 @@
 
 import json
 
+import equinox as eqx
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -12,6 +14,13 @@ from jaxpush import params_file
 
 def _leaves_equal(a, b):
     return all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+
+
+def _random_residual():
+    model = jaxpush.costs.Residual.create(width=5, depth=2, base=jaxpush.costs.Quartic.from_ellipsoid(1.3), key=2)
+    rng = np.random.default_rng(5)
+    return eqx.tree_at(lambda m: m.layers, model,
+                       jax.tree.map(lambda a: jnp.asarray(rng.normal(size=a.shape) / 3), model.layers))
 
 
 @pytest.mark.parametrize("make", [
@@ -26,8 +35,10 @@ def _leaves_equal(a, b):
         camera_correction=[0.1 / 3, -2e-3, np.pi / 7]),
     # a quartic limit surface with awkward forms
     lambda: jaxpush.Params.default().replace(motion_model=jaxpush.costs.Quartic(
-        np.asarray(jaxpush.costs.Quartic.from_ellipsoid(0.04).forms)
+        np.asarray(jaxpush.costs.Quartic.from_ellipsoid(0.8).forms)
         * (1 + np.random.default_rng(4).normal(size=(6, 3))))),
+    # a residual model with random MLP weights on a quartic base
+    lambda: jaxpush.Params.default().replace(motion_model=_random_residual()),
 ])
 def test_round_trip_is_exact(tmp_path, make):
     params = make()
@@ -114,10 +125,10 @@ def test_motion_model_entry(tmp_path):
     params = jaxpush.Params.default()
     content = json.loads(params.save(tmp_path / "p.json").read_text())
     assert content["motion_model"] == {"type": "Ellipsoid", "parameters": {}}
-    del content["motion_model"]  # a file written before motion models: the ellipsoid
+    del content["motion_model"]  # a file without the entry: the ellipsoid
     back = jaxpush.Params.from_dict(content)
     assert back.motion_model is None and _leaves_equal(back, params)
-    quartic = params.replace(motion_model=jaxpush.costs.Quartic.from_ellipsoid(0.04))
+    quartic = params.replace(motion_model=jaxpush.costs.Quartic.from_ellipsoid(0.8))
     content = json.loads(quartic.save(tmp_path / "q.json").read_text())
     assert content["motion_model"]["type"] == "Quartic" and len(content["motion_model"]["parameters"]["forms"]) == 6
     for entry, match in (({"type": "Spline"}, "motion_model must be"),
@@ -127,7 +138,7 @@ def test_motion_model_entry(tmp_path):
         with pytest.raises(ValueError, match=match):
             jaxpush.Params.from_dict({**content, "motion_model": entry}, "f.json")
 def test_a_file_without_the_contact_form_loads_as_the_paper_form(tmp_path):
-    """Files written before the friction form have no contact_form or friction_coefficient."""
+    """A file may lack contact_form and friction_coefficient: the paper form is read."""
     content = params_file.to_dict(jaxpush.Params.default(contact_form="friction", friction_coefficient=0.7))
     del content["contact_form"], content["constants"]["friction_coefficient"]
     path = tmp_path / "old.json"

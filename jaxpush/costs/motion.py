@@ -40,6 +40,7 @@ import jax.numpy as jnp
 
 from jaxpush.costs._safe import computed_once, safe_unit2
 from jaxpush.costs.contact import CONTACT_FORMS, _closest_on_edge, contact_points
+from jaxpush.costs.motion_models import Push
 from jaxpush.geometry import compose, relative, safe_unit, to_object, unrotate, wrap
 
 MOTION_FORMS = ("paper", "safe")  # the two forms of the residual, see the module docstring
@@ -114,18 +115,39 @@ def model_residual(previous, current, finger_pos, finger_force, contact, shape, 
                    form="paper", contact_form="paper"):
     """M between ``previous`` and ``current`` (3,) under any motion ``model``: (3,) residual.
 
-    ``model`` maps the wrench (F_x, F_y, m) (3,) (N, N, N·m, frame of ``previous``, about
-    the centroid) to the twist direction d (3,) (:mod:`jaxpush.costs.motion_models`);
-    ``length`` ℓ () (m) scales rotation against translation. The residual is the ellipsoid's
-    (c = ℓ) for the equivalent wrench (d_x, d_y, ℓ²d_ω): paper form
-    ``[ℓ²(v_x d_ω − d_x ω), ℓ²(v_y d_ω − d_y ω), 0]``, safe form ``V' − (ĝ·V')ĝ`` with
-    ``V' = (v_x, v_y, ℓω)``, ``ĝ ∝ (ℓd_x, ℓd_y, ℓ²d_ω)``. Other arguments as
-    :func:`motion_residual`.
+    ``model(wrench, push)`` maps the wrench ``(F_x, F_y, m/ℓ)`` (3,) (N; frame of
+    ``previous``, about the centroid) and the contact geometry (:func:`push_geometry`) to
+    the direction d of the twist ``(v_x, v_y, ℓω)`` (:mod:`jaxpush.costs.motion_models`);
+    ``length`` ℓ () (m) scales rotation against translation. The residual is the
+    ellipsoid's (c = ℓ) for the equivalent wrench (d_x, d_y, ℓ·d_ω): paper form
+    ``[ℓ(v_x d_ω − d_x·ℓω), ℓ(v_y d_ω − d_y·ℓω), 0]``, safe form ``V' − (ĝ·V')ĝ`` with
+    ``V' = (v_x, v_y, ℓω)``, ``ĝ = d/‖d‖``. Other arguments as :func:`motion_residual`.
     """
     v_x, v_y, omega = centroid_displacement(previous, current, shape.centroid)
-    force, moment = _wrench_at(previous, finger_pos, finger_force, contact, shape, finger_radius, contact_form)
-    d = model(jnp.concatenate([force, moment[None]]))
-    return _form_residual(v_x, v_y, omega, d[:2], length**2 * d[2], length, form)
+    d = model(*model_inputs(previous, finger_pos, finger_force, contact, shape, length, finger_radius, contact_form))
+    return _form_residual(v_x, v_y, omega, d[:2], length * d[2], length, form)
+
+
+def model_inputs(pose, finger_pos, finger_force, contact, shape, length, finger_radius, contact_form="paper"):
+    """What a motion model is called with at ``pose`` (3,): the wrench ``(F_x, F_y, m/ℓ)`` (3,)
+    (N; ℓ = ``length``, m) of the fingers with ``contact`` (F,) and their
+    :func:`push_geometry`. Fingers as in :func:`motion_residual`."""
+    force, moment = _wrench_at(pose, finger_pos, finger_force, contact, shape, finger_radius, contact_form)
+    push = push_geometry(pose, finger_pos, finger_force, contact, shape, length, finger_radius, contact_form)
+    return jnp.concatenate([force, (moment / length)[None]]), push
+
+
+def push_geometry(pose, finger_pos, finger_force, contact, shape, length, finger_radius, contact_form="paper"):
+    """The :class:`jaxpush.costs.motion_models.Push` of the fingers with ``contact`` (F,) at
+    ``pose`` (3,): the points of ``contact_form`` (:func:`jaxpush.costs.contact.contact_points`)
+    minus the centroid, divided by ``length`` (m); the inward normals from each finger centre
+    to its closest boundary point; the forces on the object (N, object frame, 0 out of contact)."""
+    on = contact[:, None].astype(finger_force.dtype)
+    points = contact_points(pose, finger_pos, finger_force, shape, finger_radius, contact_form)
+    centre = to_object(pose, finger_pos)
+    normals = safe_unit(shape.closest_point(centre) - centre)
+    forces = -unrotate(pose[..., None, 2], finger_force) * on
+    return Push((points - shape.centroid) / length, normals, forces, jnp.asarray(length, finger_force.dtype))
 
 
 def _model_linearized(previous, current, finger_pos, finger_force, contact, shape, model, length,
