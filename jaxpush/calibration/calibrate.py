@@ -12,9 +12,11 @@ import numpy as np
 
 from jaxpush import params_file
 from jaxpush._checks import integer_at_least
-from jaxpush.calibration.end_to_end import MAX_STEPS, refine
+from jaxpush.calibration import one_step
+from jaxpush.calibration.end_to_end import MAX_STEPS, refine, refine_adam
 from jaxpush.calibration.likelihood import fit_motion, fit_noise_model, fit_vision, tag_pairs
 from jaxpush.calibration.residuals import BUCKET, check_labelled, group_by_shape, residuals_by_cost
+from jaxpush.costs.motion_models import Quartic, Residual
 from jaxpush.params import Params
 
 METHODS = ("mle", "e2e")
@@ -77,9 +79,26 @@ def default_base(runs) -> Params:
     return runs[0].default_params()
 
 
+def start_model(motion):
+    """The motion model a fit starts from: None or ``"ellipsoid"`` (None, the fused ellipsoid),
+    ``"quartic"`` (:meth:`Quartic.from_ellipsoid`), ``"residual"`` (:meth:`Residual.create`),
+    or a model (an :class:`equinox.Module`) itself."""
+    if motion is None or isinstance(motion, str):
+        if motion not in MOTION_CHOICES:
+            raise ValueError(f"fit: motion must be one of {tuple(MOTION_CHOICES)} or a motion model; got {motion!r}")
+        return MOTION_CHOICES[motion]()
+    return motion
+
+
+MOTION_CHOICES = {None: lambda: None, "ellipsoid": lambda: None, "quartic": Quartic.from_ellipsoid,
+                  "residual": Residual.create}
+OBJECTIVES = ("smoother", "one_step")
+
+
 def fit(runs, method: str = "mle", base: Params | None = None, *, costs=MLE_COSTS, camera: bool = True,
         bucket: int = BUCKET, held_out=(), max_steps: int = MAX_STEPS, callback=None,
-        window: int = 200) -> Calibration:
+        window: int = 200, motion=None, contact: str | None = None,
+        motion_objective: str = "smoother") -> Calibration:
     """Learn the noise models and the pressure constant from ``runs`` (labelled
     :class:`jaxpush.Run` s, any mix of shapes and lengths).
 
@@ -103,6 +122,19 @@ def fit(runs, method: str = "mle", base: Params | None = None, *, costs=MLE_COST
     the truth of ``runs``, by BFGS through the smoother's implicit gradients, at most
     ``max_steps`` steps; ``held_out`` runs are scored at every step (the loss curve in
     ``report["e2e"]["history"]``), not fitted; ``callback(entry)`` gets each step's entry.
+
+    ``contact``: the contact form to fit and estimate with (``"paper"``, ``"friction"``;
+    None: the base's). ``motion``: the motion model (:func:`start_model`; None: the
+    ellipsoid). A model other than the ellipsoid is first trained on the one-step direction
+    objective at the true poses (:func:`jaxpush.calibration.one_step.fit_directions`, the
+    held-out runs as its validation), with the fitted c of each shape as its ℓ; with
+    ``method="e2e"`` and ``motion_objective="smoother"`` (the default) its arrays are then
+    refined end to end with the noise models (a :class:`Residual` by Adam,
+    :func:`jaxpush.calibration.end_to_end.refine_adam`, with held-out early stopping;
+    others by BFGS), with ``"one_step"`` they stay at the one-step fit.
+    ``report["motion_model"]`` has the type, the objective and the one-step direction loss
+    and rotation error (:mod:`jaxpush.calibration.one_step`) before and after, on the
+    training and the held-out runs.
 
     ``held_out`` runs (any method) are never fitted: the fitted set and ``base`` are scored
     on them with the ``window``-pose window smoother (:func:`held_out_score`), in
@@ -132,6 +164,11 @@ def fit(runs, method: str = "mle", base: Params | None = None, *, costs=MLE_COST
     base = default_base(runs) if base is None else base
     if not isinstance(base, Params):
         raise ValueError(f"fit: base must be a jaxpush.Params; got {type(base).__name__}")
+    if motion_objective not in OBJECTIVES:
+        raise ValueError(f"fit: motion_objective must be one of {OBJECTIVES}; got {motion_objective!r}")
+    model = start_model(motion)
+    if contact is not None:
+        base = base.replace(contact_form=contact)
     fitted, report = {}, {}
     if "vision" in costs and camera:
         vision = fit_vision(*tag_pairs(runs), base.vision, base.camera_correction)
@@ -154,9 +191,48 @@ def fit(runs, method: str = "mle", base: Params | None = None, *, costs=MLE_COST
         constants, multiplier = {r.shape.name: float(r.shape.pressure_constant) for r in runs}, 1.0
     names = tuple(r.name or f"run {i}" for i, r in enumerate(runs))
     calibration = Calibration(base.replace(**fitted), constants, multiplier, "mle", names, report)
+    if model is not None:
+        calibration = with_motion_model(calibration, model, runs, held_out)
     if method == "e2e":
-        calibration = refined(calibration, runs, held_out=held_out, max_steps=max_steps, callback=callback)
+        frozen = model is not None and motion_objective == "one_step"
+        calibration = refined(calibration, runs, held_out=held_out, max_steps=max_steps, callback=callback,
+                              freeze_model=frozen)
+        if model is not None:
+            calibration = _score_model(calibration, runs, held_out, motion_objective)
     return with_held_out(calibration, held_out, base, window=window)
+
+
+def with_motion_model(calibration: Calibration, model, runs, held_out=()) -> Calibration:
+    """``calibration`` with ``model`` trained on the one-step direction objective over
+    ``runs`` (``held_out`` runs as validation), each shape's fitted c as ℓ; its report
+    gains ``"motion_model"`` (see :func:`fit`)."""
+    train = one_step.links_of(runs, calibration.params)
+    test = one_step.links_of(held_out, calibration.params) if len(held_out) else []
+    result = one_step.fit_directions(model, train, validation=test)
+    entry = {"type": type(model).__name__, "one_step_steps": result.steps,
+             "start": _model_scores(model, train, test)}
+    calibration = dataclasses.replace(calibration, base=calibration.base.replace(motion_model=result.model))
+    entry["one_step"] = _model_scores(result.model, train, test)
+    return dataclasses.replace(calibration, report={**calibration.report, "motion_model": entry})
+
+
+def _model_scores(model, train, test) -> dict:
+    """One-step direction loss and rotation error (deg) of ``model`` on the training and held-out links."""
+    out = {"train": {"direction_loss": float(one_step.direction_loss(model, train)),
+                     "rotation_error_deg": one_step.rotation_error(model, train)}}
+    if test:
+        out["held_out"] = {"direction_loss": float(one_step.direction_loss(model, test)),
+                           "rotation_error_deg": one_step.rotation_error(model, test)}
+    return out
+
+
+def _score_model(calibration: Calibration, runs, held_out, objective: str) -> Calibration:
+    """The report's ``"motion_model"`` with the final model's one-step scores and the objective."""
+    train = one_step.links_of(runs, calibration.params)
+    test = one_step.links_of(held_out, calibration.params) if len(held_out) else []
+    entry = {**calibration.report["motion_model"], "objective": objective,
+             "final": _model_scores(calibration.base.motion_model, train, test)}
+    return dataclasses.replace(calibration, report={**calibration.report, "motion_model": entry})
 
 
 def base_params(base: Params):
@@ -204,20 +280,28 @@ def with_held_out(calibration: Calibration, held_out, base: Params, *, window: i
     return dataclasses.replace(calibration, report={**calibration.report, "held_out": score})
 
 
-def refined(calibration: Calibration, runs, *, held_out=(), max_steps: int = MAX_STEPS, callback=None) -> Calibration:
+def refined(calibration: Calibration, runs, *, held_out=(), max_steps: int = MAX_STEPS, callback=None,
+            freeze_model: bool = False) -> Calibration:
     """``calibration`` refined end to end on ``runs`` (:func:`jaxpush.calibration.end_to_end.refine`),
     as a :class:`Calibration` with method ``"e2e"``; its report gains an ``"e2e"`` entry: the
     loss history, the BFGS steps, the axis multipliers of each cost (σ divided by them), c's factor, the camera's
     change, each refined cost's σ and the time taken (the other entries stay the
     maximum-likelihood fit's)."""
     start = time.perf_counter()
-    result = refine(runs, calibration, held_out=held_out, max_steps=max_steps, callback=callback)
+    model = calibration.base.motion_model
+    learn = model is not None and not freeze_model
+    if learn and isinstance(model, Residual):
+        result = refine_adam(runs, calibration, held_out=held_out, max_steps=max_steps, callback=callback)
+    else:
+        result = refine(runs, calibration, held_out=held_out, max_steps=max_steps, callback=callback,
+                        learn_model=learn)
     theta = result.theta
     factor = float(theta.pressure_multiplier())
     base = theta.apply(calibration.base, calibration.base.pressure_constant).replace(
         pressure_constant=calibration.base.pressure_constant)
     report = {**calibration.report, "e2e": {
         "history": result.history, "steps": result.steps, "converged": result.converged,
+        "optimiser": "adam" if learn and isinstance(model, Residual) else "bfgs",
         "compile_s": result.compile_s, "fit_s": time.perf_counter() - start,
         "axis_multipliers": {c: np.asarray(v).tolist() for c, v in theta.axis_scales().items()},
         "pressure_factor": factor,

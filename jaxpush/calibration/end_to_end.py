@@ -61,15 +61,20 @@ class Refinement(eqx.Module):
       is ``log(SCALE_RANGE)·tanh(u / log(SCALE_RANGE))``.
     - ``pressure``: () the same for every c.
     - ``camera``: (3,) added to the camera correction, in units of :data:`CAMERA_UNITS`.
+    - ``model``: None, or the change of the base's motion model's arrays (the model's own
+      structure, None where it has no array), added to them.
     """
 
     scales: dict
     pressure: jax.Array
     camera: jax.Array
+    model: eqx.Module | None = None
 
     @classmethod
-    def zeros(cls, costs=REFINED_COSTS) -> "Refinement":
-        return cls({c: jnp.zeros(3) for c in costs}, jnp.zeros(()), jnp.zeros(3))
+    def zeros(cls, costs=REFINED_COSTS, model=None) -> "Refinement":
+        """No change; with a motion ``model`` (the base's), its arrays are unknowns too."""
+        delta = None if model is None else jax.tree.map(jnp.zeros_like, eqx.filter(model, eqx.is_array))
+        return cls({c: jnp.zeros(3) for c in costs}, jnp.zeros(()), jnp.zeros(3), delta)
 
     def axis_scales(self) -> dict:
         """``{cost: (3,)}`` the multipliers ``exp(s)`` of each residual axis (σ divided by them)."""
@@ -85,7 +90,8 @@ class Refinement(eqx.Module):
         models = {cost: NoiseModel(params.noise_model(cost).sqrt_info * s[None, :], params.noise_model(cost).huber,
                                    name=cost)
                   for cost, s in self.axis_scales().items()}
-        return params.replace(**models, pressure_constant=c * self.pressure_multiplier(),
+        fields = {} if self.model is None else {"motion_model": eqx.apply_updates(params.motion_model, self.model)}
+        return params.replace(**models, **fields, pressure_constant=c * self.pressure_multiplier(),
                               camera_correction=params.camera_correction + self.camera * CAMERA_UNITS)
 
 
@@ -226,12 +232,13 @@ FIRST_STEP = 0.5  # the first BFGS step moves the largest unknown by this much (
 
 
 def refine(runs, calibration, *, held_out=(), max_steps: int = MAX_STEPS, bucket: int = evaluation.BUCKET,
-           callback=None) -> RefinementResult:
+           callback=None, learn_model: bool = True) -> RefinementResult:
     """Minimise L over ``runs`` (labelled :class:`jaxpush.Run` s, any mix of shapes and
     lengths) starting from ``calibration`` (a :class:`~jaxpush.calibration.Calibration`);
     ``held_out`` runs are scored at every accepted step, not fitted. ``callback(entry)``
     receives each history entry. Stops after ``max_steps`` BFGS steps or when L and θ
-    change by less than :data:`TOLERANCE` (relative).
+    change by less than :data:`TOLERANCE` (relative). With ``learn_model`` and a motion
+    model in the calibration's base, the model's arrays are unknowns too.
 
     BFGS starts with the identity as its inverse Hessian, so its first trial step is the
     gradient; the unknowns are therefore preconditioned, θ = a·z with one scale a chosen
@@ -241,7 +248,7 @@ def refine(runs, calibration, *, held_out=(), max_steps: int = MAX_STEPS, bucket
     held_out = check_labelled(held_out, "refine") if len(held_out) else []
     base = calibration.base
     train, test = groups_of(runs, calibration, bucket), groups_of(held_out, calibration, bucket) if held_out else []
-    z0 = Refinement.zeros()
+    z0 = Refinement.zeros(model=base.motion_model if learn_model else None)
     start = time.perf_counter()
     unit = (jnp.ones(()), jnp.ones(()), base, train)
     _, first, _ = _step(z0, _init(z0, unit), unit)  # evaluates the loss and its gradient at the start
@@ -272,4 +279,60 @@ def refine(runs, calibration, *, held_out=(), max_steps: int = MAX_STEPS, bucket
         done = k > 0 and bool(_terminate(z, state, args)[0])
         if done:
             break
+    return RefinementResult(best, history, k, done, compile_s)
+
+
+LEARNING_RATE = 1e-2  # Adam's step (log units for the σs and c, the model's own units for its arrays)
+PATIENCE = 8  # Adam steps without a better held-out (or training) loss before stopping
+
+
+@eqx.filter_jit
+def _loss_and_gradient(theta, base, groups):
+    return jax.value_and_grad(mean_loss, has_aux=True)(theta, base, groups)
+
+
+def refine_adam(runs, calibration, *, held_out=(), max_steps: int = MAX_STEPS, bucket: int = evaluation.BUCKET,
+                learning_rate: float = LEARNING_RATE, patience: int = PATIENCE, callback=None) -> RefinementResult:
+    """As :func:`refine` with Adam (optax) instead of BFGS, for models with many arrays (an
+    MLP): θ starts at zero (the calibration unchanged), each step uses the gradient of L over
+    every training log; the result is θ at the lowest held-out loss (the training loss
+    without held-out runs), and the run stops after ``patience`` steps without a better one
+    (``converged`` True then) or after ``max_steps``."""
+    import optax
+
+    runs = check_labelled(runs, "refine")
+    held_out = check_labelled(held_out, "refine") if len(held_out) else []
+    base = calibration.base
+    train, test = groups_of(runs, calibration, bucket), groups_of(held_out, calibration, bucket) if held_out else []
+    theta = Refinement.zeros(model=base.motion_model)
+    optimiser = optax.adam(learning_rate)
+    state = optimiser.init(eqx.filter(theta, eqx.is_array))
+    start, compile_s = time.perf_counter(), None
+    history, best, best_score, since, done, k = [], theta, np.inf, 0, False, 0
+    loss0 = None
+    for k in range(max_steps + 1):
+        (loss, not_converged), grad = _loss_and_gradient(theta, base, train)
+        compile_s = time.perf_counter() - start if compile_s is None else compile_s
+        loss = float(loss)
+        if not np.isfinite(loss):
+            raise FloatingPointError(f"refine: the loss is {loss} at step {k}; the batch smoother fails on these logs")
+        loss0 = loss if loss0 is None else loss0
+        score = float(mean_loss(theta, base, test)[0]) if test else None
+        entry = {"step": k, "loss": loss / loss0, "loss_mm_deg": loss, "not_converged": int(not_converged),
+                 "seconds": time.perf_counter() - start, "held_out": score}
+        history.append(entry)
+        if callback is not None:
+            callback(entry)
+        judged = score if score is not None else loss
+        if judged < best_score:
+            best, best_score, since = theta, judged, 0
+        else:
+            since += 1
+            if since >= patience:
+                done = True
+                break
+        if k == max_steps:
+            break
+        updates, state = optimiser.update(eqx.filter(grad, eqx.is_array), state)
+        theta = eqx.apply_updates(theta, updates)
     return RefinementResult(best, history, k, done, compile_s)

@@ -148,7 +148,7 @@ def _minimise(objective, y0, args=None):
     solver = optx.BFGS(rtol=BFGS_TOLERANCE, atol=BFGS_TOLERANCE)
     solution = optx.minimise(objective, solver, y0, args, max_steps=MAX_STEPS, throw=False)
     gradient = jax.grad(objective)(solution.value, args)
-    largest = max(float(jnp.max(jnp.abs(g))) for g in jax.tree.leaves(gradient))
+    largest = max((float(jnp.max(jnp.abs(g))) for g in jax.tree.leaves(gradient) if g.size), default=0.0)  # one free axis: no correlations
     converged = bool(solution.result == optx.RESULTS.successful) or largest < GRADIENT_TOLERANCE
     return solution.value, int(solution.stats["num_steps"]), converged
 
