@@ -15,6 +15,7 @@ import numpy as np
 
 from jaxpush._tracing import is_concrete
 from jaxpush.costs.contact import CONTACT_FORMS
+from jaxpush.costs.factors import FactorKind, check_kind
 from jaxpush.costs.motion import MOTION_FORMS
 from jaxpush.costs.motion_models import Ellipsoid
 from jaxpush import params_file
@@ -56,6 +57,26 @@ def _motion_model(model, pressure_constant):
         raise ValueError(f"Params.motion_model must be None or an equinox.Module mapping the wrench (3,) to a "
                          f"twist direction (3,) (jaxpush/costs/motion_models.py); got {type(model).__name__}")
     return pressure_constant, model
+
+
+def _user_factors(kinds, models) -> tuple[tuple, dict]:
+    """``(user_factors, user_noise_models)`` as stored: a tuple of checked kinds with distinct
+    names, none a built-in cost's, and ``{name: model}`` in the kinds' order; ``ValueError``
+    naming the factor otherwise (the models' types are checked with the built-in ones')."""
+    kinds, models = tuple(kinds), dict(models or {})
+    seen = []
+    for kind in kinds:
+        check_kind(kind, "Params.user_factors")
+        if kind.name in NOISE_FIELDS:
+            raise ValueError(f"Params: the user factor {kind.name!r} has the name of a built-in cost; the names "
+                             f"{NOISE_FIELDS} are taken: give the factor another name")
+        if kind.name in seen:
+            raise ValueError(f"Params: a user factor named {kind.name!r} is already there; names must be distinct")
+        seen.append(kind.name)
+    if set(models) != set(seen):
+        raise ValueError(f"Params.user_noise_models must have one noise model per user factor, keyed by its name: "
+                         f"factors {seen}, noise models {sorted(models)}")
+    return kinds, {name: models[name] for name in seen}
 
 
 class Params(eqx.Module):
@@ -107,6 +128,14 @@ class Params(eqx.Module):
       extrinsic error, the same for every log recorded with that camera. Zero by default;
       learnt by :func:`jaxpush.calibration.fit`. |x|, |y| ≤ 0.5 m and |θ| ≤ π.
 
+    User factors (:meth:`with_factor`; both empty by default):
+
+    - ``user_factors`` (static): a tuple of :class:`jaxpush.costs.FactorKind`, factor kinds
+      of the user's own, added to the built-in ones of ``jaxpush/costs/factors.py`` by the
+      smoothers, the EKF's update and :func:`jaxpush.costs.total_cost`.
+    - ``user_noise_models``: ``{name: NoiseModel (3 × 3)}``, one per user factor, each a
+      differentiable leaf like the built-in noise models. :meth:`noise_model` finds them.
+
     The constructor checks every field (concrete values only: inside ``jit``/``grad`` the
     value checks are skipped) and raises ``ValueError`` naming it. ``params.replace(...)``
     gives a checked copy with some fields changed.
@@ -125,14 +154,18 @@ class Params(eqx.Module):
     camera_correction: jax.Array
     friction_coefficient: jax.Array
     motion_model: eqx.Module | None
+    user_noise_models: dict
     motion_form: str = eqx.field(static=True)
     contact_form: str = eqx.field(static=True)
+    user_factors: tuple = eqx.field(static=True)
 
     def __init__(self, *, vision, contact, motion, stationary, initial, pressure_constant, finger_radius,
                  contact_threshold, contact_gate, max_force=MAX_FORCE, camera_correction=(0.0, 0.0, 0.0),
                  motion_form="paper", contact_form="paper", friction_coefficient=FRICTION_COEFFICIENT,
-                 motion_model=None):
-        for name, model in zip(NOISE_FIELDS, (vision, contact, motion, stationary, initial)):
+                 motion_model=None, user_factors=(), user_noise_models=None):
+        self.user_factors, self.user_noise_models = _user_factors(user_factors, user_noise_models)
+        models = (vision, contact, motion, stationary, initial, *self.user_noise_models.values())
+        for name, model in zip((*NOISE_FIELDS, *self.user_noise_models), models):
             if not isinstance(model, NoiseModel):
                 raise ValueError(f"Params.{name} must be a jaxpush.NoiseModel; got {type(model).__name__}")
             if model.sqrt_info.shape != (RESIDUAL_DIM, RESIDUAL_DIM):
@@ -193,23 +226,49 @@ class Params(eqx.Module):
         return Params(**{**current, **fields})
 
     def without(self, *costs: str) -> "Params":
-        """A copy in which the named costs (``"contact"``, ``"motion"``, ...) have zero weight.
+        """A copy in which the named costs (``"contact"``, ``"motion"``, ..., or a user
+        factor's name) have zero weight.
 
         For ablations: a zero square-root information removes a cost's every factor from the
         graph (its rows and Jacobians become exactly zero). The constructor refuses a zero
         weight, which is singular, so this copy is built without that check.
         """
-        unknown = [c for c in costs if c not in NOISE_FIELDS]
+        unknown = [c for c in costs if c not in self.costs]
         if unknown:
-            raise ValueError(f"Params.without: unknown cost(s) {unknown}; costs are {NOISE_FIELDS}")
-        return eqx.tree_at(lambda p: tuple(getattr(p, c).sqrt_info for c in costs), self,
-                           tuple(jnp.zeros_like(getattr(self, c).sqrt_info) for c in costs))
+            raise ValueError(f"Params.without: unknown cost(s) {unknown}; costs are {self.costs}")
+        return eqx.tree_at(lambda p: tuple(p.noise_model(c).sqrt_info for c in costs), self,
+                           tuple(jnp.zeros_like(self.noise_model(c).sqrt_info) for c in costs))
+
+    @property
+    def costs(self) -> tuple[str, ...]:
+        """The names of the noise models: ``NOISE_FIELDS``, then the user factors'."""
+        return (*NOISE_FIELDS, *self.user_noise_models)
 
     def noise_model(self, cost: str) -> NoiseModel:
-        """The noise model of ``cost`` (one of ``NOISE_FIELDS``)."""
-        if cost not in NOISE_FIELDS:
-            raise ValueError(f"unknown cost {cost!r}; costs are {NOISE_FIELDS}")
-        return getattr(self, cost)
+        """The noise model of ``cost``: one of ``NOISE_FIELDS`` or a user factor's name."""
+        if cost in NOISE_FIELDS:
+            return getattr(self, cost)
+        if cost in self.user_noise_models:
+            return self.user_noise_models[cost]
+        raise ValueError(f"unknown cost {cost!r}; costs are {self.costs}")
+
+    def with_factor(self, kind: FactorKind, noise_model: NoiseModel) -> "Params":
+        """A copy with the user factor kind ``kind`` (a :class:`jaxpush.costs.FactorKind`, e.g.
+        from :meth:`FactorKind.from_residual <jaxpush.costs.FactorKind.from_residual>`) and its
+        ``noise_model`` (a 3 × 3 :class:`jaxpush.NoiseModel`, whitening the kind's residual
+        rows) added. ``ValueError`` when the name is a built-in cost's or an added factor's.
+
+        The smoothers (:func:`jaxpush.smooth`, :class:`jaxpush.WindowEstimator`), the EKF's
+        update and :func:`jaxpush.costs.total_cost` include it; ``jax.grad`` reaches its noise
+        model. The GTSAM twin and :meth:`save` refuse parameters with user factors, and
+        calibration fits the built-in noise models only (the user's is kept as given).
+        """
+        return self.replace(user_factors=(*self.user_factors, kind),
+                            user_noise_models={**self.user_noise_models, getattr(kind, "name", None): noise_model})
+
+    def without_user_factors(self) -> "Params":
+        """A copy with no user factors: the built-in graph (what :meth:`save` can store)."""
+        return self.replace(user_factors=(), user_noise_models={})
 
     @classmethod
     def default(cls, shape=None, *, motion_form: str = "paper", finger_radius: float = 3.125 * MM,

@@ -95,7 +95,14 @@ def to_dict(params, *, method: str | None = None, logs=(), shape: str | None = N
     """The file's content (a JSON-serialisable dict) for concrete ``params`` (a
     :class:`jaxpush.Params`); with
     ``pressure_constants`` ({shape name: c (m)}) and ``pressure_multiplier`` the ``shapes``
-    section, and ``report`` (JSON-serialisable) under ``provenance.report``."""
+    section, and ``report`` (JSON-serialisable) under ``provenance.report``. ``ValueError`` for
+    parameters with user factors (:meth:`jaxpush.Params.with_factor`): their functions are
+    code, which a parameter file cannot hold."""
+    if params.user_factors:
+        names = [kind.name for kind in params.user_factors]
+        raise ValueError(f"parameters with user factors ({', '.join(map(repr, names))}) cannot be saved: a factor's "
+                         f"functions are code, not data. Save params.without_user_factors() and add the factors "
+                         f"again with Params.with_factor after loading")
     models = {}
     for cost in NOISE_FIELDS:
         model = params.noise_model(cost)

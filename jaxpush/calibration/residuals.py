@@ -3,6 +3,9 @@
 Runs are grouped by shape and padded to a common length (:func:`jaxpush.evaluation.stack`),
 so that the residuals of many logs of different lengths come from one compiled, ``vmap``-ped
 evaluation per shape and length bucket; padding is masked out.
+
+The statistics cover the built-in factor kinds (:data:`jaxpush.costs.factors.FACTORS`)
+only: a user factor (:meth:`jaxpush.Params.with_factor`) keeps the noise model it was given.
 """
 
 from __future__ import annotations

@@ -25,15 +25,25 @@ it has one factor per finger, and three functions of ``(poses, tick, shape, para
 - ``active``: ``active(residuals, poses, tick, shape, params) -> (G,) bool``, the
   factors present (a tag arrived, a finger touches and passes the gate, ...).
 
-Every estimator and tool iterates this list: the smoothers' graph
-(:mod:`jaxpush.solvers.pushing_graph`), the EKF's update and prediction, the GTSAM twin
-(:mod:`jaxpush.peers.gtsam_graph`), the residual statistics of calibration, and
-:func:`total_cost`, the reference form of eq. 1. Adding a cost is one entry here, one
-residual function and one noise model in ``Params``.
+Every estimator and tool iterates :func:`kinds`, this list followed by the user factors of
+the :class:`jaxpush.Params` at hand: the smoothers' graph
+(:mod:`jaxpush.solvers.pushing_graph`), the EKF's update, and :func:`total_cost`, the
+reference form of eq. 1. Three consumers take the built-in kinds only: the EKF's prediction
+(the ``"process"`` kind of this list; it refuses user kinds of that role), the GTSAM twin
+(:mod:`jaxpush.peers.gtsam_graph`, which refuses parameters with user factors: it has NumPy
+twins of the built-in kinds only) and the residual statistics of calibration
+(:mod:`jaxpush.calibration.residuals`; a user factor's noise model is not fitted).
+
+A user adds a factor without editing jaxpush: build a :class:`FactorKind`, by hand or with
+:meth:`FactorKind.from_residual` (Jacobians by ``jax.jacfwd``, present at every tick by
+default), and attach it with its noise model, ``params.with_factor(kind, noise_model)``
+(:meth:`jaxpush.Params.with_factor`). The factor must touch one pose or two neighbouring
+poses (``connects``), so that the normal equations stay block tridiagonal.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Callable, NamedTuple
 
 import jax
@@ -45,8 +55,16 @@ from jaxpush.costs.prior import _stationary_linearized, pose_prior_residual, sta
 from jaxpush.costs.vision import _vision_linearized, vision_residual
 
 
+CONNECTS = ("pose", "link")  # the slots a factor kind connects: x_t alone, or x_{t−1} and x_t
+ROLES = ("measurement", "process")
+
+
 class FactorKind(NamedTuple):
-    """One kind of factor of the pushing graph; see the module docstring."""
+    """One kind of factor of the pushing graph; see the module docstring.
+
+    A NamedTuple of hashable entries (its functions hash by identity), so a tuple of kinds
+    can be a static field of :class:`jaxpush.Params`.
+    """
 
     name: str
     connects: str  # "pose" or "link"
@@ -55,6 +73,58 @@ class FactorKind(NamedTuple):
     residual: Callable
     linearize: Callable
     active: Callable
+
+    @classmethod
+    def from_residual(cls, name: str, connects: str, residual: Callable, active: Callable | None = None, *,
+                      role: str = "measurement", per_finger: bool = False) -> "FactorKind":
+        """A kind from its ``residual(poses, tick, shape, params) -> (G, 3)`` alone.
+
+        ``poses`` is ``(x_t,)`` for ``connects="pose"`` or ``(x_{t−1}, x_t)`` for ``"link"``
+        (each (3,): m, m, rad), ``tick`` one tick of :class:`jaxpush.Measurements`, ``shape``
+        the :class:`jaxpush.Shape` and ``params`` the :class:`jaxpush.Params`; G = 1 factor
+        per tick, or one per finger (``per_finger``). ``linearize`` is ``jax.jacfwd`` of
+        ``residual`` w.r.t. each pose ((G, 3, 3) each); ``active`` defaults to every factor
+        present at every tick (``active(residuals, poses, tick, shape, params) -> (G,) bool``).
+        ``residual`` must be a JAX function, differentiable in the poses.
+        """
+        kind = cls(name, connects, role, per_finger, residual, _Jacobians(residual),
+                   _always if active is None else active)
+        check_kind(kind, "FactorKind.from_residual")
+        return kind
+
+
+@dataclasses.dataclass(frozen=True)
+class _Jacobians:
+    """``linearize`` of a residual function: ``(residuals (G, 3), (G, 3, 3) per pose)`` by
+    ``jax.jacfwd``; equal (and hashing equal) for the same ``residual``, so that a kind rebuilt
+    from the same function leaves ``jit``'s cache valid."""
+
+    residual: Callable
+
+    def __call__(self, poses, tick, shape, params):
+        def rows(p):
+            r = self.residual(p, tick, shape, params)
+            return r, r
+        jacobians, r = jax.jacfwd(rows, has_aux=True)(tuple(poses))
+        return r, jacobians
+
+
+def check_kind(kind, where: str) -> None:
+    """``ValueError`` naming ``where`` unless ``kind`` is a :class:`FactorKind` with a string
+    name, ``connects`` in :data:`CONNECTS`, ``role`` in :data:`ROLES` and callable functions."""
+    if not isinstance(kind, FactorKind):
+        raise ValueError(f"{where}: a factor kind must be a jaxpush.costs.FactorKind (FactorKind.from_residual "
+                         f"builds one); got {type(kind).__name__}")
+    if not isinstance(kind.name, str) or not kind.name:
+        raise ValueError(f"{where}: a factor kind's name must be a non-empty string; got {kind.name!r}")
+    if kind.connects not in CONNECTS:
+        raise ValueError(f"{where}: factor {kind.name!r}: connects must be one of {CONNECTS}; got {kind.connects!r}")
+    if kind.role not in ROLES:
+        raise ValueError(f"{where}: factor {kind.name!r}: role must be one of {ROLES}; got {kind.role!r}")
+    for field in ("residual", "linearize", "active"):
+        if not callable(getattr(kind, field)):
+            raise ValueError(f"{where}: factor {kind.name!r}: {field} must be callable; "
+                             f"got {type(getattr(kind, field)).__name__}")
 
 
 # --------------------------------------------------------------------------- vision
@@ -169,20 +239,25 @@ FACTORS: tuple[FactorKind, ...] = (
 )
 
 
-def kinds(connects: str | None = None, role: str | None = None) -> tuple[FactorKind, ...]:
+def kinds(connects: str | None = None, role: str | None = None, params=None) -> tuple[FactorKind, ...]:
     """The factor kinds that connect ``connects`` (``"pose"`` or ``"link"``) and have ``role``
-    (``"measurement"`` or ``"process"``); None matches any. In :data:`FACTORS` order."""
-    return tuple(k for k in FACTORS if connects in (None, k.connects) and role in (None, k.role))
+    (``"measurement"`` or ``"process"``); None matches any. :data:`FACTORS` in order, then,
+    with ``params`` (a :class:`jaxpush.Params`), its user factors (``params.user_factors``)
+    in the order they were added. The tuple is static: known at trace time."""
+    every = FACTORS if params is None else (*FACTORS, *params.user_factors)
+    return tuple(k for k in every if connects in (None, k.connects) and role in (None, k.role))
 
 
-def names() -> tuple[str, ...]:
-    """The names of the factor kinds (each also a :class:`jaxpush.Params` noise-model field)."""
-    return tuple(k.name for k in FACTORS)
+def names(params=None) -> tuple[str, ...]:
+    """The names of the factor kinds, as :func:`kinds` (each names its noise model,
+    ``params.noise_model(name)``)."""
+    return tuple(k.name for k in kinds(params=params))
 
 
 # --------------------------------------------------------------------------- eq. 1, reference form
 def evaluate(poses, meas, shape, params, names=None) -> dict:
-    """Every factor kind's (or the kinds ``names``') reference residuals over a log, at ``poses`` (T, 3).
+    """Every factor kind's (:func:`kinds` of ``params``: the built-in ones and ``params``' user
+    factors), or the kinds ``names``', reference residuals over a log, at ``poses`` (T, 3).
 
     ``meas``: T ticks with contact flags filled in (``meas.with_contact(threshold)``).
     Returns ``{name: (residuals, active)}``: for a pose kind residuals (T, G, 3) and active
@@ -190,7 +265,7 @@ def evaluate(poses, meas, shape, params, names=None) -> dict:
     between poses t − 1 and t (with tick t's data).
     """
     out = {}
-    for kind in FACTORS:
+    for kind in kinds(params=params):
         if names is not None and kind.name not in names:
             continue
         if kind.connects == "pose":
@@ -208,7 +283,8 @@ def evaluate(poses, meas, shape, params, names=None) -> dict:
 
 def total_cost(poses, meas, shape, params, prior_mean) -> jax.Array:
     """Eq. 1 (reference form): the robust cost () of the trajectory ``poses`` (T, 3) on ``meas``
-    (T ticks, contact flags filled in, masked tag poses finite), plus the Gaussian prior
+    (T ticks, contact flags filled in, masked tag poses finite), over every kind of
+    :func:`evaluate` (``params``' user factors included), plus the Gaussian prior
     ``params.initial`` centred at ``prior_mean`` (3,) on the first pose."""
     cost = params.initial.loss(pose_prior_residual(poses[0], prior_mean))
     for name, (residuals, active) in evaluate(poses, meas, shape, params).items():

@@ -6,7 +6,9 @@ independent NumPy residual (not a call into jaxpush, so that an agreement of the
 checks both); each becomes a ``gtsam.CustomFactor`` on ``Pose2`` keys, whitened by the same
 square-root information matrices, with the same Huber thresholds (``noiseModel.Robust``
 with ``mEstimator.Huber`` on a unit noise model: GTSAM's Huber loss ``½s²`` / ``k·s − ½k²``
-on the whitened norm is jaxpush's). A factor kind without a twin raises ``KeyError``.
+on the whitened norm is jaxpush's). A factor kind without a twin raises ``KeyError``;
+parameters with user factors (:meth:`jaxpush.Params.with_factor`) are refused with a
+``ValueError`` by :meth:`Weights.from_params <jaxpush.peers.numpy_factors.Weights.from_params>`.
 
 Parameterisation: jaxpush optimises (x, y, θ) additively; GTSAM retracts a ``Pose2`` by a
 body-frame increment ξ, ``(t + R(θ)ξ_xy, θ + ξ_θ)`` to first order. The cost functions are

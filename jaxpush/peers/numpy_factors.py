@@ -220,6 +220,10 @@ class Weights:
     def from_params(cls, params) -> "Weights":
         from jaxpush.params import NOISE_FIELDS
 
+        if params.user_factors:
+            names = ", ".join(repr(kind.name) for kind in params.user_factors)
+            raise ValueError(f"the NumPy/GTSAM twin has twins of the built-in factor kinds only; these parameters "
+                             f"have user factors ({names}) (use params.without_user_factors())")
         if params.motion_model is not None:
             raise ValueError(f"the NumPy twin implements the ellipsoidal limit surface only; these parameters "
                              f"have motion_model {type(params.motion_model).__name__} (use Params.motion_model=None)")

@@ -3,8 +3,10 @@
 Random-walk prediction: the covariance grows by the covariance of the factor kind whose
 role is ``"process"`` (the stationary prior), rotated into the world frame. Then one update
 with the same whitened residuals as the smoother, from every kind whose role is
-``"measurement"`` (:data:`jaxpush.costs.factors.FACTORS`: vision, contact per finger, and
-motion against the previous estimate). Huber factors are reweighted at the predicted mean.
+``"measurement"`` (:func:`jaxpush.costs.factors.kinds`: vision, contact per finger, motion
+against the previous estimate, and the parameters' user factors of that role). The
+prediction is the built-in process kind's alone: parameters with a user factor of role
+``"process"`` are refused. Huber factors are reweighted at the predicted mean.
 Joseph-form covariance update.
 """
 
@@ -29,7 +31,7 @@ def _measurement(pose, previous, tick, has_previous, const):
     (G, 3, 3) w.r.t. ``pose``, from every measurement kind: those on one pose at ``pose``,
     those on a link between ``previous`` and ``pose`` (weighted by ``has_previous``)."""
     parts = []
-    for kind in kinds(role="measurement"):
+    for kind in kinds(role="measurement", params=const.params):
         if kind.connects == "pose":
             r, k, (J,) = whitened_rows(kind, (pose,), tick, const, jnp.asarray(1.0))
         else:
@@ -64,7 +66,7 @@ def _ekf(meas, shape, params, pose0):
     meas, _ = prepare(meas, params)  # faults masked (documented in ekf)
     const = GraphConstants(params, shape, pose0, params.initial.sqrt_info)
     cov0 = params.initial.covariance
-    (process,) = kinds(role="process")
+    (process,) = kinds(role="process")  # the built-in one: ekf_with_covariance refuses the user's
     Q = params.noise_model(process.name).covariance
     return jax.lax.scan(lambda c, t: _ekf_tick(c, t, const, Q), (pose0, cov0, jnp.asarray(0.0)), meas)[1]
 
@@ -86,5 +88,9 @@ def ekf_with_covariance(meas: Measurements, shape, params: Params, *, pose0=None
     """The EKF's poses (T, 3) and each tick's posterior covariance (T, 3, 3) (after
     the update, before the prediction; m², m·rad, rad²), linearised at the estimate."""
     check_log_arguments("ekf", meas, params)
+    process = [kind.name for kind in params.user_factors if kind.role == "process"]
+    if process:
+        raise ValueError(f"ekf: the EKF predicts with the built-in stationary prior only; the user factor(s) "
+                         f"{process} have role 'process' (give them role 'measurement', or use a smoother)")
     pose0 = held_tag_poses(meas, params.camera_correction)[0] if pose0 is None else as_pose(pose0, "pose0", "ekf")
     return _ekf(meas, shape, params, pose0)

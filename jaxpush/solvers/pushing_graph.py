@@ -1,10 +1,12 @@
-"""The pushing factor graph (:data:`jaxpush.costs.factors.FACTORS`) as a :class:`PoseChain`.
+"""The pushing factor graph (:data:`jaxpush.costs.factors.FACTORS`, then the parameters' user
+factors: :func:`jaxpush.costs.factors.kinds`) as a :class:`PoseChain`.
 
 Per slot k (unary, 3 rows each): the factor kinds that connect one pose (vision, contact
-for each finger); and two quadratic factors given directly as normal-equation terms
+for each finger, a user's unary kinds); and two quadratic factors given directly as normal-equation terms
 (:func:`unary_quadratic`): the Gaussian pose prior (initial or from marginalisation; active
 on one slot) and an anchor that holds empty window slots in place. Per link (k−1, k)
-(binary): the kinds that connect two poses (the stationary prior, the motion cost). Each
+(binary): the kinds that connect two poses (the stationary prior, the motion cost, a user's
+binary kinds). Each
 kind's fused kernel gives its residuals and Jacobians, its mask and noise model whiten
 them; masks are multiplied into the rows, so a log of any content has the same shapes.
 """
@@ -91,8 +93,9 @@ def _concatenated(kinds_, poses, tick, const, weight):
 def unary_linearized(pose, slot: SlotData, const: GraphConstants):
     """Whitened unary residuals (G, 3), Huber thresholds (G,) and closed-form Jacobians
     (G, 3, 3) w.r.t. the pose, at one slot: every kind that connects one pose, in
-    :data:`jaxpush.costs.factors.FACTORS` order (vision, then contact per finger)."""
-    rows, thresholds, (J,) = _concatenated(kinds("pose"), (pose,), slot.tick, const, slot.filled)
+    :func:`jaxpush.costs.factors.kinds` order (vision, contact per finger, then the user's)."""
+    rows, thresholds, (J,) = _concatenated(kinds("pose", params=const.params), (pose,), slot.tick, const,
+                                           slot.filled)
     return rows, thresholds, J
 
 
@@ -114,10 +117,10 @@ def unary_quadratic(pose, slot: SlotData, const: GraphConstants):
 
 
 def binary_linearized(previous, current, link: LinkData, const: GraphConstants):
-    """Whitened binary residuals (G, 3) (the stationary prior, motion), Huber thresholds (G,)
-    and closed-form Jacobians (G, 3, 3) w.r.t. the previous and the current pose."""
-    rows, thresholds, (J_prev, J_cur) = _concatenated(kinds("link"), (previous, current), link.tick, const,
-                                                      link.active)
+    """Whitened binary residuals (G, 3) (the stationary prior, motion, then the user's), Huber
+    thresholds (G,) and Jacobians (G, 3, 3) w.r.t. the previous and the current pose."""
+    rows, thresholds, (J_prev, J_cur) = _concatenated(kinds("link", params=const.params), (previous, current),
+                                                      link.tick, const, link.active)
     return rows, thresholds, J_prev, J_cur
 
 
