@@ -10,8 +10,9 @@ Departures: the paper's ``‖e‖²_Σ`` has no ½ (the minimiser is the same), 
 prior on the first pose (the ``initial`` noise model, or in the window smoother the prior
 left by marginalisation) makes the problem well posed from the first tick.
 
-:data:`FACTORS` lists the kinds. Each :class:`FactorKind` gives its ``name`` (also the
-:class:`jaxpush.Params` field holding its noise model), the slots it ``connects``
+:data:`FACTORS` lists the kinds. Each :class:`FactorKind` gives its ``name`` (also its
+noise model's, ``params.noise_model(name)``: a :class:`jaxpush.Params` field for the
+built-in kinds), the slots it ``connects``
 (``"pose"``: x_t alone; ``"link"``: x_{t−1} and x_t, with tick t's data), its ``role``
 (``"measurement"``, or ``"process"``: the EKF's prediction instead of an update), whether
 it has one factor per finger, and three functions of ``(poses, tick, shape, params)`` with
@@ -25,14 +26,14 @@ it has one factor per finger, and three functions of ``(poses, tick, shape, para
 - ``active``: ``active(residuals, poses, tick, shape, params) -> (G,) bool``, the
   factors present (a tag arrived, a finger touches and passes the gate, ...).
 
-Every estimator and tool iterates :func:`kinds`, this list followed by the user factors of
-the :class:`jaxpush.Params` at hand: the smoothers' graph
-(:mod:`jaxpush.solvers.pushing_graph`), the EKF's update, and :func:`total_cost`, the
-reference form of eq. 1. Three consumers take the built-in kinds only: the EKF's prediction
-(the ``"process"`` kind of this list; it refuses user kinds of that role), the GTSAM twin
-(:mod:`jaxpush.peers.gtsam_graph`, which refuses parameters with user factors: it has NumPy
-twins of the built-in kinds only) and the residual statistics of calibration
-(:mod:`jaxpush.calibration.residuals`; a user factor's noise model is not fitted).
+The estimators iterate :func:`kinds`, this list followed by the user factors of the
+:class:`jaxpush.Params` at hand: the smoothers' graph (:mod:`jaxpush.solvers.pushing_graph`),
+the EKF's update, and :func:`total_cost`, the reference form of eq. 1. Three consumers
+iterate the built-in kinds alone: the EKF's prediction (the ``"process"`` kind of this list;
+it refuses user kinds of that role), the GTSAM twin (:mod:`jaxpush.peers.gtsam_graph`, which
+refuses parameters with user factors: it has NumPy twins of the built-in kinds only) and the
+residual statistics of calibration (:mod:`jaxpush.calibration.residuals`; a user factor's
+noise model is not fitted).
 
 A user adds a factor without editing jaxpush: build a :class:`FactorKind`, by hand or with
 :meth:`FactorKind.from_residual` (Jacobians by ``jax.jacfwd``, present at every tick by
