@@ -51,6 +51,7 @@ nav:
       - Health: guide/health.md
       - Bad input: guide/bad-input.md
       - Calibration: guide/calibration.md
+      - Learning through the smoother: guide/learning.md
       - Simulated and recorded logs: guide/logs.md
       - Your own robot's logs: guide/mcap.md
       - A camera instead of tag poses: guide/camera.md
