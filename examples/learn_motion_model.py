@@ -28,7 +28,7 @@ The pipeline, top to bottom:
 
 Run it (from the repository root)::
 
-    python examples/learn_motion_model.py              # about 6 training logs, 25 steps
+    python examples/learn_motion_model.py              # 4 training and 2 held-out logs, 20 steps
     python examples/learn_motion_model.py --tiny       # the smallest run, what the test uses
     python examples/learn_motion_model.py --steps 50 --out /tmp/learn
 
@@ -65,10 +65,10 @@ SIM_SETTINGS = dict(c_scale=C_SCALE, start_distance=0.07, dwell_start=0.2, dwell
                     retreat_distance=0.01, tag_camera_sigmas=(0.0, 0.0, 0.0))
 
 SIZES = {  # logs, pushes per log, the MLP's size, Adam's steps
-    "default": dict(train=6, held_out=3, pushes=2, width=16, depth=2, steps=25),
+    "default": dict(train=4, held_out=2, pushes=2, width=16, depth=2, steps=20),
     "tiny": dict(train=2, held_out=1, pushes=1, width=4, depth=1, steps=3),
 }
-LEARNING_RATE = 2e-2  # Adam's step on the MLP's weights (dimensionless: they act on unit vectors)
+LEARNING_RATE = 1e-2  # Adam's step on the MLP's weights (dimensionless: they act on unit vectors)
 
 
 # ---------------------------------------------------------------------------- data
@@ -128,37 +128,52 @@ def make_loss_and_grad(shape, static):
 
 
 def mean_loss_and_grad(loss_and_grad, arrays, params, logs):
-    """The mean loss () over ``logs`` and its gradient (a pytree like ``arrays``): a Python
-    loop over the logs, each one call of the compiled single-log function (vmap over the logs
-    also works, since they are padded alike, but compiles far longer on a CPU)."""
-    total, grad = 0.0, jax.tree.map(jnp.zeros_like, arrays)
+    """``(loss, grad, skipped)``: the mean loss () over ``logs``, the mean gradient (a pytree
+    like ``arrays``) over the logs whose gradient is finite, and how many were not.
+
+    A Python loop over the logs, one call of the compiled single-log function each (vmap over
+    the logs also works, since they are padded alike, but compiles far longer on a CPU). A
+    step can move the MLP to where a log's smoother stalls and its gradient is NaN; one such
+    log must not turn every weight into NaN, so its gradient is left out (its loss is not)."""
+    losses, grads = [], []
     for meas, truth, valid in logs:
         (value, _), g = loss_and_grad(arrays, params, meas, truth, valid)
-        total, grad = total + value, jax.tree.map(jnp.add, grad, g)
-    return total / len(logs), jax.tree.map(lambda g: g / len(logs), grad)
+        losses.append(float(value))
+        if all(bool(jnp.all(jnp.isfinite(leaf))) for leaf in jax.tree.leaves(g)):
+            grads.append(g)
+    if grads:
+        grad = jax.tree.map(lambda *g: sum(g) / len(g), *grads)
+    else:
+        grad = jax.tree.map(jnp.zeros_like, arrays)
+    return float(np.mean(losses)), grad, len(logs) - len(grads)
 
 
 # ---------------------------------------------------------------------------- training
 def train(loss_and_grad, arrays, params, train_logs, held_out_logs, steps: int):
     """Adam on the training logs' mean loss for ``steps`` steps, scoring the held-out logs at
-    every step. Returns ``(best arrays, history)``: the arrays at the lowest held-out loss (early
-    stopping) and one dict per evaluation (``step``, ``train``, ``held_out``, ``grad_norm``)."""
+    every step. Returns ``(best arrays, best step, history)``: the arrays at the lowest held-out
+    loss (early stopping) and one dict per evaluation (``step``, ``train``, ``held_out``,
+    ``grad_norm``, ``skipped``: training logs without a finite gradient, ``seconds`` since
+    the start, the first step's including the compilation)."""
     optimiser = optax.adam(LEARNING_RATE)
     state = optimiser.init(arrays)
-    history, best, best_loss = [], arrays, np.inf
+    history, best, best_step, best_loss = [], arrays, 0, np.inf
+    start = time.perf_counter()
     for step in range(steps + 1):  # step 0 scores the starting model
-        train_loss, grad = mean_loss_and_grad(loss_and_grad, arrays, params, train_logs)
-        held_out, _ = mean_loss_and_grad(loss_and_grad, arrays, params, held_out_logs)  # its gradient is unused
+        train_loss, grad, skipped = mean_loss_and_grad(loss_and_grad, arrays, params, train_logs)
+        held_out, _, _ = mean_loss_and_grad(loss_and_grad, arrays, params, held_out_logs)  # gradient unused
         grad_norm = float(optax.global_norm(grad))
-        history.append(dict(step=step, train=float(train_loss), held_out=float(held_out), grad_norm=grad_norm))
-        print(f"step {step:3d}  train {float(train_loss):8.2f}  held-out {float(held_out):8.2f}  "
-              f"|grad| {grad_norm:.3g}", flush=True)
-        if held_out < best_loss:
-            best, best_loss = arrays, float(held_out)
+        history.append(dict(step=step, train=train_loss, held_out=held_out, grad_norm=grad_norm, skipped=skipped,
+                            seconds=time.perf_counter() - start))
+        print(f"step {step:3d}  train {train_loss:8.2f}  held-out {held_out:8.2f}  |grad| {grad_norm:8.3g}"
+              + (f"  ({skipped} log(s) without a finite gradient)" if skipped else "")
+              + f"  {history[-1]['seconds']:5.1f} s", flush=True)
+        if held_out < best_loss:  # False for NaN: a failed evaluation is never the best
+            best, best_step, best_loss = arrays, step, held_out
         if step < steps:
             updates, state = optimiser.update(grad, state, arrays)
             arrays = optax.apply_updates(arrays, updates)
-    return best, history
+    return best, best_step, history
 
 
 def plot_curve(history, path: Path):
@@ -170,7 +185,7 @@ def plot_curve(history, path: Path):
 
     steps = [h["step"] for h in history]
     held_out = [h["held_out"] for h in history]
-    best = int(np.argmin(held_out))
+    best = int(np.nanargmin(held_out))
     fig, ax = plt.subplots(figsize=(6, 3.5))
     ax.plot(steps, [h["train"] for h in history], "o-", ms=3, label="training logs")
     ax.plot(steps, held_out, "s-", ms=3, label="held-out logs")
@@ -200,7 +215,7 @@ def main(argv=None) -> dict:
     """Run the pipeline; returns what it printed, as numbers (the test reads them)."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--tiny", "--quick", action="store_true", help="the smallest run (2 + 1 logs, 3 steps)")
-    parser.add_argument("--steps", type=int, help="Adam steps (default 25, tiny 3)")
+    parser.add_argument("--steps", type=int, help="Adam steps (default 20, tiny 3)")
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "out",
                         help="folder for the curve and the parameter file (default examples/out, git-ignored)")
     parser.add_argument("--data", help="a folder of MIT pushing .h5 files (e.g. $JAXPUSH_DATA/mit-push/abs) "
@@ -233,8 +248,7 @@ def main(argv=None) -> dict:
     loss_and_grad = make_loss_and_grad(shape, static)
 
     # 3.-5. train; the first call compiles the smoother and its gradient
-    best_arrays, history = train(loss_and_grad, arrays, params, train_logs, held_out_logs, steps)
-    best_step = int(np.argmin([h["held_out"] for h in history]))
+    best_arrays, best_step, history = train(loss_and_grad, arrays, params, train_logs, held_out_logs, steps)
     print(f"held-out loss {history[0]['held_out']:.2f} at the start, {history[-1]['held_out']:.2f} at the end, "
           f"best {history[best_step]['held_out']:.2f} at step {best_step} (mm² + deg² per tick)")
     curve = plot_curve(history, args.out / "learning_curve.png")
