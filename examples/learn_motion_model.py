@@ -28,7 +28,7 @@ The pipeline, top to bottom:
 
 Run it (from the repository root)::
 
-    python examples/learn_motion_model.py              # 4 training and 2 held-out logs, 20 steps
+    python examples/learn_motion_model.py              # 5 training and 2 held-out logs, 20 steps
     python examples/learn_motion_model.py --tiny       # the smallest run, what the test uses
     python examples/learn_motion_model.py --steps 50 --out /tmp/learn
 
@@ -53,6 +53,7 @@ import jaxpush
 from jaxpush.costs.motion_models import Residual
 from jaxpush.geometry import pose_difference
 from jaxpush.params import DEG, MM
+from jaxpush.solvers.lm import REASONS
 
 C_SCALE = 2.0  # the simulated object's true c is this times the polygon's uniform-pressure c
 SHAPE = "rect1"
@@ -65,7 +66,7 @@ SIM_SETTINGS = dict(c_scale=C_SCALE, start_distance=0.07, dwell_start=0.2, dwell
                     retreat_distance=0.01, tag_camera_sigmas=(0.0, 0.0, 0.0))
 
 SIZES = {  # logs, pushes per log, the MLP's size, Adam's steps
-    "default": dict(train=4, held_out=2, pushes=2, width=16, depth=2, steps=20),
+    "default": dict(train=5, held_out=2, pushes=2, width=16, depth=2, steps=20),
     "tiny": dict(train=2, held_out=1, pushes=1, width=4, depth=1, steps=3),
 }
 LEARNING_RATE = 1e-2  # Adam's step on the MLP's weights (dimensionless: they act on unit vectors)
@@ -108,7 +109,9 @@ def pose_loss(poses, truth, valid) -> jax.Array:
 
 
 def make_loss_and_grad(shape, static):
-    """The compiled ``f(arrays, params, meas, truth, valid) -> ((loss, poses), grad)`` of one log.
+    """The compiled ``f(arrays, params, meas, truth, valid) -> ((loss, (poses, reason)), grad)``
+    of one log: the loss (), the smoothed poses (L, 3), why the smoother stopped (an index into
+    ``jaxpush.solvers.lm.REASONS``, 0 for converged) and the gradient (a pytree like ``arrays``).
 
     ``arrays`` and ``static`` are the two halves of ``eqx.partition(model, eqx.is_array)``:
     the gradient is taken with respect to the arrays only. ``params`` is an argument (not a
@@ -122,24 +125,41 @@ def make_loss_and_grad(shape, static):
         # A log whose smoother did not converge keeps its loss but gives no gradient: the
         # implicit gradient is only exact at a minimum.
         value = jnp.where(result.converged, value, jax.lax.stop_gradient(value))
-        return value, result.poses
+        return value, (result.poses, result.reason)
 
     return jax.jit(jax.value_and_grad(loss, has_aux=True))
 
 
+def solvable(loss_and_grad, arrays, params, logs, names):
+    """The ``logs`` whose smoother converges with the starting model; the others are reported
+    and left out: a log the smoother cannot solve gives no gradient, and its loss, which no
+    step of the model lowers, would only blur the curves. (This first call compiles.)"""
+    kept = []
+    for log, name in zip(logs, names):
+        (_, (_, reason)), _ = loss_and_grad(arrays, params, *log)
+        if int(reason) == 0:
+            kept.append(log)
+        else:
+            print(f"left out {name}: the smoother stops with {REASONS[int(reason)]!r}")
+    if not kept:
+        raise SystemExit("no log is solvable with the starting parameters")
+    return kept
+
+
 def mean_loss_and_grad(loss_and_grad, arrays, params, logs):
-    """``(loss, grad, skipped)``: the mean loss () over ``logs``, the mean gradient (a pytree
-    like ``arrays``) over the logs whose gradient is finite, and how many were not.
+    """``(loss, grad, failed)``: the mean loss () over ``logs``, the mean gradient (a pytree
+    like ``arrays``) over the logs whose smoother converged with a finite gradient, and how
+    many did not.
 
     A Python loop over the logs, one call of the compiled single-log function each (vmap over
     the logs also works, since they are padded alike, but compiles far longer on a CPU). A
-    step can move the MLP to where a log's smoother stalls and its gradient is NaN; one such
+    step can move the MLP to where a log's smoother stalls, its gradient zero or NaN; one such
     log must not turn every weight into NaN, so its gradient is left out (its loss is not)."""
     losses, grads = [], []
     for meas, truth, valid in logs:
-        (value, _), g = loss_and_grad(arrays, params, meas, truth, valid)
+        (value, (_, reason)), g = loss_and_grad(arrays, params, meas, truth, valid)
         losses.append(float(value))
-        if all(bool(jnp.all(jnp.isfinite(leaf))) for leaf in jax.tree.leaves(g)):
+        if int(reason) == 0 and all(bool(jnp.all(jnp.isfinite(leaf))) for leaf in jax.tree.leaves(g)):
             grads.append(g)
     if grads:
         grad = jax.tree.map(lambda *g: sum(g) / len(g), *grads)
@@ -152,23 +172,25 @@ def mean_loss_and_grad(loss_and_grad, arrays, params, logs):
 def train(loss_and_grad, arrays, params, train_logs, held_out_logs, steps: int):
     """Adam on the training logs' mean loss for ``steps`` steps, scoring the held-out logs at
     every step. Returns ``(best arrays, best step, history)``: the arrays at the lowest held-out
-    loss (early stopping) and one dict per evaluation (``step``, ``train``, ``held_out``,
-    ``grad_norm``, ``skipped``: training logs without a finite gradient, ``seconds`` since
-    the start, the first step's including the compilation)."""
+    loss among the steps where every log's smoother converged (early stopping: a model under
+    which the smoother fails on a log is not one to deploy), and one dict per evaluation
+    (``step``, ``train``, ``held_out`` (mm² + deg² per tick), ``grad_norm``, ``failed``: logs,
+    training and held-out, whose smoother did not converge, ``seconds`` since the start)."""
     optimiser = optax.adam(LEARNING_RATE)
     state = optimiser.init(arrays)
     history, best, best_step, best_loss = [], arrays, 0, np.inf
     start = time.perf_counter()
     for step in range(steps + 1):  # step 0 scores the starting model
-        train_loss, grad, skipped = mean_loss_and_grad(loss_and_grad, arrays, params, train_logs)
-        held_out, _, _ = mean_loss_and_grad(loss_and_grad, arrays, params, held_out_logs)  # gradient unused
-        grad_norm = float(optax.global_norm(grad))
-        history.append(dict(step=step, train=train_loss, held_out=held_out, grad_norm=grad_norm, skipped=skipped,
+        train_loss, grad, failed = mean_loss_and_grad(loss_and_grad, arrays, params, train_logs)
+        held_out, _, failed_held_out = mean_loss_and_grad(loss_and_grad, arrays, params, held_out_logs)
+        failed += failed_held_out  # (the held-out gradient is computed, and unused)
+        grad_norm = float(jnp.sqrt(sum(jnp.sum(g**2) for g in jax.tree.leaves(grad))))
+        history.append(dict(step=step, train=train_loss, held_out=held_out, grad_norm=grad_norm, failed=failed,
                             seconds=time.perf_counter() - start))
         print(f"step {step:3d}  train {train_loss:8.2f}  held-out {held_out:8.2f}  |grad| {grad_norm:8.3g}"
-              + (f"  ({skipped} log(s) without a finite gradient)" if skipped else "")
-              + f"  {history[-1]['seconds']:5.1f} s", flush=True)
-        if held_out < best_loss:  # False for NaN: a failed evaluation is never the best
+              f"  {history[-1]['seconds']:5.1f} s" + (f"  ({failed} log(s) not converged)" if failed else ""),
+              flush=True)
+        if failed == 0 and held_out < best_loss:
             best, best_step, best_loss = arrays, step, held_out
         if step < steps:
             updates, state = optimiser.update(grad, state, arrays)
@@ -176,7 +198,7 @@ def train(loss_and_grad, arrays, params, train_logs, held_out_logs, steps: int):
     return best, best_step, history
 
 
-def plot_curve(history, path: Path):
+def plot_curve(history, best: int, path: Path):
     """The training and held-out loss per step, the best held-out step marked, to ``path`` (PNG)."""
     import matplotlib
 
@@ -185,13 +207,17 @@ def plot_curve(history, path: Path):
 
     steps = [h["step"] for h in history]
     held_out = [h["held_out"] for h in history]
-    best = int(np.nanargmin(held_out))
     fig, ax = plt.subplots(figsize=(6, 3.5))
     ax.plot(steps, [h["train"] for h in history], "o-", ms=3, label="training logs")
     ax.plot(steps, held_out, "s-", ms=3, label="held-out logs")
+    failed = [h["step"] for h in history if h["failed"]]
+    if failed:  # the steps where some log's smoother did not converge (not candidates for the best)
+        ax.plot(failed, [history[s]["train"] for s in failed], "rx", label="a smoother failed")
     ax.axvline(steps[best], color="grey", ls=":", label=f"best held-out (step {steps[best]})")
     ax.set_xlabel("Adam step")
     ax.set_ylabel("loss (mm² + deg² per tick)")
+    ax.set_yscale("log")  # a step where a smoother fails can spike the loss by an order of magnitude
+    ax.xaxis.get_major_locator().set_params(integer=True)
     ax.set_title("Residual motion model learnt through jaxpush.smooth")
     ax.legend()
     fig.tight_layout()
@@ -218,8 +244,9 @@ def main(argv=None) -> dict:
     parser.add_argument("--steps", type=int, help="Adam steps (default 20, tiny 3)")
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "out",
                         help="folder for the curve and the parameter file (default examples/out, git-ignored)")
-    parser.add_argument("--data", help="a folder of MIT pushing .h5 files (e.g. $JAXPUSH_DATA/mit-push/abs) "
-                                       "instead of simulated logs")
+    parser.add_argument("--data", nargs="?", const=str(jaxpush.io.mitpush_dir("abs")),
+                        help="MIT pushing .h5 files (hexagon) from this folder instead of simulated logs; "
+                             "alone: jaxpush.io.mitpush_dir('abs'), under $JAXPUSH_DATA")
     parser.add_argument("--ticks", type=int, default=600, help="with --data: ticks kept of each file")
     parser.add_argument("--window", type=int, default=100, help="the live window's size (ticks)")
     args = parser.parse_args(argv)
@@ -238,20 +265,24 @@ def main(argv=None) -> dict:
     shape = train_runs[0].shape
     params = train_runs[0].default_params()  # the estimator's defaults: c of the polygon, uniform pressure
     logs = padded(train_runs + held_out_runs, params)
-    train_logs, held_out_logs = logs[:len(train_runs)], logs[len(train_runs):]
-    print(f"{len(train_logs)} training and {len(held_out_logs)} held-out logs of {shape.name}, "
+    print(f"{len(train_runs)} training and {len(held_out_runs)} held-out logs of {shape.name}, "
           f"padded to {logs[0][1].shape[0]} ticks ({time.perf_counter() - start:.1f} s)")
 
     # 2. the model, split into what is learnt (arrays) and what is not (its structure)
     model = Residual.create(width=size["width"], depth=size["depth"], key=0)
     arrays, static = eqx.partition(model, eqx.is_array)
     loss_and_grad = make_loss_and_grad(shape, static)
+    names = [f"{r.name} (seed {r.settings['seed']})" if "seed" in r.settings else r.name
+             for r in train_runs + held_out_runs]
+    train_logs = solvable(loss_and_grad, arrays, params, logs[:len(train_runs)], names[:len(train_runs)])
+    held_out_logs = solvable(loss_and_grad, arrays, params, logs[len(train_runs):], names[len(train_runs):])
+    print(f"compiled and checked in {time.perf_counter() - start:.1f} s")
 
-    # 3.-5. train; the first call compiles the smoother and its gradient
+    # 3.-5. train
     best_arrays, best_step, history = train(loss_and_grad, arrays, params, train_logs, held_out_logs, steps)
     print(f"held-out loss {history[0]['held_out']:.2f} at the start, {history[-1]['held_out']:.2f} at the end, "
           f"best {history[best_step]['held_out']:.2f} at step {best_step} (mm² + deg² per tick)")
-    curve = plot_curve(history, args.out / "learning_curve.png")
+    curve = plot_curve(history, best_step, args.out / "learning_curve.png")
 
     # 6. save the best parameters, load them back, check the round trip
     learnt = params.replace(motion_model=eqx.combine(best_arrays, static))
@@ -262,8 +293,8 @@ def main(argv=None) -> dict:
                        zip(jax.tree.leaves(learnt.motion_model), jax.tree.leaves(loaded.motion_model)))
     loaded_arrays = eqx.partition(loaded.motion_model, eqx.is_array)[0]
     meas, truth, valid = held_out_logs[0]
-    (_, poses_learnt), _ = loss_and_grad(best_arrays, params, meas, truth, valid)
-    (_, poses_loaded), _ = loss_and_grad(loaded_arrays, loaded.replace(motion_model=None), meas, truth, valid)
+    (_, (poses_learnt, _)), _ = loss_and_grad(best_arrays, params, meas, truth, valid)
+    (_, (poses_loaded, _)), _ = loss_and_grad(loaded_arrays, loaded.replace(motion_model=None), meas, truth, valid)
     same_poses = bool(np.array_equal(poses_learnt, poses_loaded))
     print(f"saved {path}; loaded back: MLP weights identical {same_weights}, smoothed poses identical {same_poses}")
 

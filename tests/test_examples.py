@@ -33,7 +33,9 @@ def test_learn_motion_model_trains_saves_and_runs_live(tmp_path, capsys):
     # Adam on the training logs lowers their loss (zero correction at the start: the default model)
     assert history[-1]["train"] < history[0]["train"]
     assert all(np.isfinite(h["held_out"]) for h in history)
-    assert out["best_step"] == int(np.nanargmin([h["held_out"] for h in history]))
+    # early stopping: the best step has the lowest held-out loss of the steps where every smoother converged
+    clean = [h["held_out"] for h in history if h["failed"] == 0]
+    assert history[out["best_step"]]["failed"] == 0 and history[out["best_step"]]["held_out"] == min(clean)
     # the parameter file holds the learnt MLP and round-trips exactly
     assert out["same_weights"] and out["same_poses"]
     saved = json.loads(Path(out["params_path"]).read_text())
