@@ -28,7 +28,7 @@ The pipeline, top to bottom:
 
 Run it (from the repository root)::
 
-    python examples/learn_motion_model.py              # 5 training and 2 held-out logs, 20 steps
+    python examples/learn_motion_model.py              # 5 training and 2 held-out logs, 15 steps
     python examples/learn_motion_model.py --tiny       # the smallest run, what the test uses
     python examples/learn_motion_model.py --steps 50 --out /tmp/learn
 
@@ -66,7 +66,7 @@ SIM_SETTINGS = dict(c_scale=C_SCALE, start_distance=0.07, dwell_start=0.2, dwell
                     retreat_distance=0.01, tag_camera_sigmas=(0.0, 0.0, 0.0))
 
 SIZES = {  # logs, pushes per log, the MLP's size, Adam's steps
-    "default": dict(train=5, held_out=2, pushes=2, width=16, depth=2, steps=20),
+    "default": dict(train=5, held_out=2, pushes=2, width=16, depth=2, steps=15),
     "tiny": dict(train=2, held_out=1, pushes=1, width=4, depth=1, steps=3),
 }
 LEARNING_RATE = 1e-2  # Adam's step on the MLP's weights (dimensionless: they act on unit vectors)
@@ -79,9 +79,9 @@ def simulated_logs(count: int, pushes: int, first_seed: int) -> list[jaxpush.Run
             for i in range(count)]
 
 
-def mitpush_logs(folder: str, count: int, ticks: int) -> list[jaxpush.Run]:
-    """The first ``count`` MIT pushing files of the hexagon under ``folder``, cut to ``ticks``
-    ticks each (the files hold thousands; a shorter cut keeps a step fast)."""
+def mitpush_logs(folder: str, count: int, ticks: int | None = None) -> list[jaxpush.Run]:
+    """The first ``count`` MIT pushing files of the hexagon under ``folder`` (one push each,
+    about 100 ticks), cut to at most ``ticks`` ticks (None: whole)."""
     files = jaxpush.io.mitpush_files(folder, ("hex",))[:count]
     if len(files) < count:
         raise SystemExit(f"{folder}: {len(files)} hex files, {count} needed")
@@ -169,14 +169,14 @@ def mean_loss_and_grad(loss_and_grad, arrays, params, logs):
 
 
 # ---------------------------------------------------------------------------- training
-def train(loss_and_grad, arrays, params, train_logs, held_out_logs, steps: int):
+def train(loss_and_grad, arrays, params, train_logs, held_out_logs, steps: int, learning_rate: float = LEARNING_RATE):
     """Adam on the training logs' mean loss for ``steps`` steps, scoring the held-out logs at
     every step. Returns ``(best arrays, best step, history)``: the arrays at the lowest held-out
     loss among the steps where every log's smoother converged (early stopping: a model under
     which the smoother fails on a log is not one to deploy), and one dict per evaluation
     (``step``, ``train``, ``held_out`` (mm² + deg² per tick), ``grad_norm``, ``failed``: logs,
     training and held-out, whose smoother did not converge, ``seconds`` since the start)."""
-    optimiser = optax.adam(LEARNING_RATE)
+    optimiser = optax.adam(learning_rate)
     state = optimiser.init(arrays)
     history, best, best_step, best_loss = [], arrays, 0, np.inf
     start = time.perf_counter()
@@ -202,8 +202,9 @@ def plot_curve(history, best: int, path: Path):
     """The training and held-out loss per step, the best held-out step marked, to ``path`` (PNG)."""
     import matplotlib
 
-    matplotlib.use("Agg")
+    matplotlib.use("Agg")  # no display needed
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     steps = [h["step"] for h in history]
     held_out = [h["held_out"] for h in history]
@@ -216,7 +217,9 @@ def plot_curve(history, best: int, path: Path):
     ax.axvline(steps[best], color="grey", ls=":", label=f"best held-out (step {steps[best]})")
     ax.set_xlabel("Adam step")
     ax.set_ylabel("loss (mm² + deg² per tick)")
-    ax.set_yscale("log")  # a step where a smoother fails can spike the loss by an order of magnitude
+    ax.set_yscale("log")  # a step that sends one log's smoother astray can raise its loss tenfold
+    for axis in (ax.yaxis.set_major_formatter, ax.yaxis.set_minor_formatter):
+        axis(matplotlib.ticker.FormatStrFormatter("%g"))  # 20, 30, not 2×10¹
     ax.xaxis.get_major_locator().set_params(integer=True)
     ax.set_title("Residual motion model learnt through jaxpush.smooth")
     ax.legend()
@@ -241,13 +244,14 @@ def main(argv=None) -> dict:
     """Run the pipeline; returns what it printed, as numbers (the test reads them)."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--tiny", "--quick", action="store_true", help="the smallest run (2 + 1 logs, 3 steps)")
-    parser.add_argument("--steps", type=int, help="Adam steps (default 20, tiny 3)")
+    parser.add_argument("--steps", type=int, help="Adam steps (default 15, tiny 3)")
+    parser.add_argument("--lr", type=float, default=LEARNING_RATE, help=f"Adam's learning rate ({LEARNING_RATE})")
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "out",
                         help="folder for the curve and the parameter file (default examples/out, git-ignored)")
     parser.add_argument("--data", nargs="?", const=str(jaxpush.io.mitpush_dir("abs")),
                         help="MIT pushing .h5 files (hexagon) from this folder instead of simulated logs; "
                              "alone: jaxpush.io.mitpush_dir('abs'), under $JAXPUSH_DATA")
-    parser.add_argument("--ticks", type=int, default=600, help="with --data: ticks kept of each file")
+    parser.add_argument("--ticks", type=int, help="with --data: at most this many ticks of each file")
     parser.add_argument("--window", type=int, default=100, help="the live window's size (ticks)")
     args = parser.parse_args(argv)
     size = SIZES["tiny" if args.tiny else "default"]
@@ -279,7 +283,7 @@ def main(argv=None) -> dict:
     print(f"compiled and checked in {time.perf_counter() - start:.1f} s")
 
     # 3.-5. train
-    best_arrays, best_step, history = train(loss_and_grad, arrays, params, train_logs, held_out_logs, steps)
+    best_arrays, best_step, history = train(loss_and_grad, arrays, params, train_logs, held_out_logs, steps, args.lr)
     print(f"held-out loss {history[0]['held_out']:.2f} at the start, {history[-1]['held_out']:.2f} at the end, "
           f"best {history[best_step]['held_out']:.2f} at step {best_step} (mm² + deg² per tick)")
     curve = plot_curve(history, best_step, args.out / "learning_curve.png")
