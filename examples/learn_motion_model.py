@@ -204,7 +204,6 @@ def plot_curve(history, best: int, path: Path):
 
     matplotlib.use("Agg")  # no display needed
     import matplotlib.pyplot as plt
-    import matplotlib.ticker
 
     steps = [h["step"] for h in history]
     held_out = [h["held_out"] for h in history]
@@ -217,9 +216,6 @@ def plot_curve(history, best: int, path: Path):
     ax.axvline(steps[best], color="grey", ls=":", label=f"best held-out (step {steps[best]})")
     ax.set_xlabel("Adam step")
     ax.set_ylabel("loss (mm² + deg² per tick)")
-    ax.set_yscale("log")  # a step that sends one log's smoother astray can raise its loss tenfold
-    for axis in (ax.yaxis.set_major_formatter, ax.yaxis.set_minor_formatter):
-        axis(matplotlib.ticker.FormatStrFormatter("%g"))  # 20, 30, not 2×10¹
     ax.xaxis.get_major_locator().set_params(integer=True)
     ax.set_title("Residual motion model learnt through jaxpush.smooth")
     ax.legend()
