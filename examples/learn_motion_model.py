@@ -7,8 +7,9 @@ The pipeline, top to bottom:
    which is what the estimator assumes: its ellipsoidal limit surface is wrong, so a learnt
    motion model has something to correct. The logs are split into training and held-out logs
    and padded to one length (``jaxpush.evaluation.stack``), so one compiled function serves
-   every log. ``--data FOLDER`` reads real MIT pushing files (``jaxpush.io.read_mitpush``)
-   instead.
+   every log; a log whose smoother does not converge with the starting model is named and
+   left out (it would give no gradient). ``--data [FOLDER]`` reads real MIT pushing files
+   (``jaxpush.io.read_mitpush``) instead.
 2. **Model.** ``jaxpush.costs.motion_models.Residual``: a small MLP that corrects the
    ellipsoid's twist direction from the contact geometry; its last layer starts at zero, so
    at step 0 the estimator is exactly the default one. It goes into the parameters with
@@ -19,9 +20,9 @@ The pipeline, top to bottom:
    (``eqx.partition(model, eqx.is_array)``), through the smoother: ``jaxpush.smooth`` is
    differentiable by the implicit function theorem at its solution (no solver iteration is
    unrolled, so the gradient costs about one more linear solve).
-5. **Step.** ``optax.adam`` on the summed gradient of the training logs; the held-out loss is
-   printed every step, the parameters of the best held-out step kept (early stopping) and
-   the curve plotted to ``OUT/learning_curve.png``.
+5. **Step.** ``optax.adam`` on the mean gradient of the training logs; the held-out loss is
+   printed every step, the parameters of the best held-out step (among the steps where every
+   smoother converged) kept: early stopping. The curves are plotted to ``OUT/learning_curve.png``.
 6. **Deploy.** The best parameters are saved (``params.save``), loaded back
    (``jaxpush.Params.load``: the MLP weights round-trip exactly) and run through the live
    fixed-window smoother (``jaxpush.WindowEstimator``) unchanged.
