@@ -242,6 +242,7 @@ def crash_scenario(seconds: float) -> dict:
         server = subprocess.Popen([sys.executable, "-m", "jaxpush.cli", "serve", "--shape", "rect1", "--sensors",
                                    "tcp://127.0.0.1:0", "--estimates", "tcp://127.0.0.1:0", "--record", str(target)],
                                   stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        sender = None
         try:
             endpoint = server.stdout.readline().split("sensors on ")[1].split(",")[0]
             sender = threading.Thread(target=_sender, args=(endpoint, plan, 0.0, (), seconds + 5.0))
@@ -251,11 +252,13 @@ def crash_scenario(seconds: float) -> dict:
             server.send_signal(signal.SIGKILL)
             sent = time.monotonic() - start
             server.wait(30)
-            sender.join(30)
         finally:
             if server.poll() is None:
                 server.kill()
                 server.wait()
+            server.stdout.close()
+            if sender is not None:
+                sender.join(30)  # the sender stops by itself within its time limit
         (partial,) = Path(tmp).glob("killed.mcap.*.partial")
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", mcap.IncompleteLogWarning)

@@ -19,7 +19,7 @@ other ``pressure_multiplier`` × its polygon's uniform-pressure c; without a sha
 without the section, c is ``constants.pressure_constant``.
 
 ``contact_form`` and ``constants.friction_coefficient`` are optional on reading: a file
-without them (written before the friction form existed) loads as the paper's contact form
+without them loads as the paper's contact form
 with the default μ.
 
 ``sqrt_info`` and the constants are what is read back; floats are written with Python's
@@ -62,7 +62,7 @@ RESIDUAL_UNITS = {
 CAMERA_UNITS = ("m", "m", "rad")
 CONSTANT_UNITS = {"pressure_constant": "m", "finger_radius": "m", "contact_threshold": "N",
                   "contact_gate": "m", "max_force": "N", "friction_coefficient": "1"}
-OPTIONAL_CONSTANTS = {"friction_coefficient"}  # absent in files before the friction contact form
+OPTIONAL_CONSTANTS = {"friction_coefficient"}  # may be absent: the default is used
 
 
 def _number(x: float):

@@ -306,6 +306,12 @@ def _polygons() -> dict:
     return json.loads(text)["polygons"]
 
 
+def same_vertices(a, b, atol: float = 1e-9) -> bool:
+    """Whether two vertex lists ``a``, ``b`` (E, 2) (m) are the same polygon, in order, to ``atol`` (m)."""
+    va, vb = np.asarray(a), np.asarray(b)
+    return va.shape == vb.shape and bool(np.allclose(va, vb, rtol=0.0, atol=atol))
+
+
 def names() -> tuple[str, ...]:
     """Names of the built-in shapes, sorted."""
     return tuple(sorted(_polygons()))

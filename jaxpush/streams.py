@@ -676,6 +676,11 @@ class TickAssembler:
         self._frames = frames
         return forgotten
 
+    def restart_window(self) -> None:
+        """Live: forget every tick but the newest, so that frames captured before it count as
+        too old (a window restarted at that tick holds no earlier pose)."""
+        self._live_times = collections.deque(list(self._live_times)[-1:], maxlen=self._live_times.maxlen)
+
     def newest_finger_time(self, finger: int) -> float | None:
         """The newest sample time (s) held for ``finger`` (either field), or None."""
         times = [held.t[-1] for (i, _), held in self._fields.items() if i == finger and held.t]

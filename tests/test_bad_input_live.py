@@ -53,7 +53,7 @@ def _run_live(shape, params, meas, pose0, tag_poses, valid, delay=DELAY, ticks=T
 @pytest.mark.parametrize("frames", [1, 4])
 def test_late_outlier_frames_are_gated_like_dropped_frames(log, offset, frames):
     """One to four wild tag frames in a row, arriving three ticks late, leave the estimate
-    exactly as if they had been dropped (they were placed unchecked before), and are counted."""
+    exactly as if they had been dropped, and are counted."""
     shape, params, meas, _, pose0 = log
     valid = np.asarray(meas.vision_valid)
     chosen = np.nonzero(valid)[0][8:8 + frames]
@@ -110,6 +110,29 @@ def test_ticks_that_stop_restart_the_window_and_never_pass_off_a_stale_pose(log)
     assert all(out[k].health["fresh"] for k in range(first_frame, T))
     # (within 3 cm, not 8: the fingers' samples, not moved, pull against the moved frames)
     assert np.linalg.norm(out[T - 1].pose[:2] - (truth[-1, :2] + [0.08, 0.0])) < 0.03
+
+
+def test_a_frame_captured_before_a_stall_does_not_restart_the_window(log):
+    """A frame captured before the stall (the object not yet moved 8 cm) that arrives after
+    it is too old for the restarted window: the estimates stay stale, not at that frame."""
+    shape, params, meas, _, pose0 = log
+    live = LiveEstimator(shape, params, num_fingers=meas.num_fingers, size=SIZE, pose0=pose0)
+    valid = np.asarray(meas.vision_valid)
+    t = 0.01 * np.arange(T) + 0.5 * (np.arange(T) >= 45)
+    out = {}
+    for k in range(T):
+        for f in range(meas.num_fingers):
+            live.push_finger(t[k], f, np.asarray(meas.finger_pos[k, f]), np.asarray(meas.finger_force[k, f]))
+        if valid[k] and k < 40:
+            live.push_tag(t[k], np.asarray(meas.vision_pose[k]))
+        if k in (60, 62):  # captured at 0.42 s and 0.43 s, before the stall, arriving after it
+            assert live.push_tag(t[k - 18], np.asarray(meas.vision_pose[k - 20]))
+        if not 45 <= k < 60:
+            out[k] = live.tick(t[k])
+    assert out[60].health["tick_stalls"] == 1
+    assert not any(out[k].health["fresh"] for k in range(60, T))
+    assert out[T - 1].health["tag_frames_started"] == 0
+    assert out[62].health["tag_frames_too_old"] - out[59 - 15].health["tag_frames_too_old"] == 2
 
 
 def test_samples_during_a_long_stall_are_kept_bounded_and_the_resumed_tick_holds_the_newest(log):

@@ -2,6 +2,7 @@
 window's: test_gradients_window.py; vmap against loops: test_vmap.py)."""
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -72,3 +73,21 @@ def test_smooth_gradient_matches_finite_differences(setup):
                                ("finger_force", lambda m: m.finger_force, (t + 5, 0, 1))]:
         g, fd = _entry_gradient_and_fd(lambda m: f(params, m), meas, grad_m, field, index, 1e-5)
         np.testing.assert_allclose(g, fd, rtol=2e-3, atol=1e-8, err_msg=name)
+
+
+def test_a_held_out_solve_gives_a_zero_gradient_even_where_the_hessian_is_singular():
+    """A loss held out by ``stop_gradient`` (calibration's unconverged logs) sends a zero
+    cotangent into the implicit solve: its gradient is 0, not 0·NaN, also where the Hessian
+    cannot be factored (no cost but the initial prior: singular); the same loss not held out
+    gives the non-finite gradient of that singular problem."""
+    shape, log = short_log(num_pushes=1, push_ticks=20, gap_ticks=5)
+    meas = log.measurements[:30]
+    params = jaxpush.Params.default(shape).without("vision", "stationary", "motion", "contact")
+
+    def loss(p, held):
+        total = jnp.sum(jaxpush.smooth(meas, shape, p, init=meas.vision_pose[0]).poses ** 2)
+        return jnp.where(held, jax.lax.stop_gradient(total), total)
+
+    held = jax.tree.leaves(jax.grad(loss)(params, True))
+    assert all(np.array_equal(np.asarray(g), np.zeros_like(g)) for g in held)
+    assert not all(np.all(np.isfinite(np.asarray(g))) for g in jax.tree.leaves(jax.grad(loss)(params, False)))

@@ -15,15 +15,19 @@ between :func:`jaxpush.smooth` and the truth. The unknowns θ (:class:`Refinemen
   (``R ← R diag(exp s)``, so the covariance becomes ``diag(e⁻ˢ) Σ diag(e⁻ˢ)``: the fitted
   correlations kept, each axis's σ divided by ``exp s``), bounded to ``|s| ≤ log SCALE_RANGE``;
 - one log multiplier of every shape's c (and of the shared multiplier), bounded the same;
-- a small change of the camera correction, in mm, mm and 0.1° (added to it).
+- a small change of the camera correction, in mm, mm and 0.1° (added to it);
+- with a motion model in the base (:mod:`jaxpush.costs.motion_models`), a change of its
+  arrays (added to them).
 
 The runs are grouped by shape and padded to a common length (:func:`jaxpush.evaluation.stack`;
 padding adds only zero-residual stationary links and is masked out of L), one ``vmap``-ped
 smoother per group. The gradient of each log's smoother is exact at its minimum
 (:func:`jaxpush.solvers.implicit.solve_implicit`: no LM iteration is unrolled); a log
 whose smoother did not converge keeps its loss in L but gives no gradient (counted in
-the history). L is minimised with optimistix's BFGS, stepped one step at a time so that
-the loss curve (and the held-out loss, when held-out runs are given) is recorded.
+the history). L is minimised with optimistix's BFGS (:func:`refine`), stepped one step at
+a time so that the loss curve (and the held-out loss, when held-out runs are given) is
+recorded; a model with many arrays (an MLP) is trained by Adam instead (:func:`refine_adam`,
+optax), with early stopping on the held-out loss.
 """
 
 from __future__ import annotations

@@ -25,6 +25,12 @@ def add_commands(sub) -> None:
                                 "refined end to end, the batch smoother's error against the truth minimised")
     calibrate.add_argument("--steps", type=int_at_least(1), default=MAX_STEPS,
                            help="e2e: the most BFGS steps (default: %(default)s)")
+    calibrate.add_argument("--contact", choices=("paper", "friction"), default="paper",
+                           help="the contact form fitted and estimated with (default: the paper's)")
+    calibrate.add_argument("--motion", choices=("ellipsoid", "quartic", "residual"), default="ellipsoid",
+                           help="the motion model: the ellipsoid (default), or a learnt convex quartic or residual "
+                                "MLP model, trained on the one-step objective and, with --method e2e, through the "
+                                "smoother (residual: needs optax, pip install jaxpush[learn])")
     calibrate.add_argument("--out", required=True, help="the parameter file to write (JSON)")
     calibrate.add_argument("--costs", default=",".join(MLE_COSTS),
                            help="the costs to fit, comma-separated; the others keep the defaults "
@@ -114,11 +120,15 @@ def _calibrate(args) -> int:
     print(f"fitting on {len(train)} log(s) ({', '.join(shapes)}), {sum(len(r) for r in train)} ticks; "
           f"{len(test)} held out")
     start = time.perf_counter()
-    fitted = calibration.fit(train, method="mle", costs=args.cost_list)
+    fitted = calibration.fit(train, method="mle", costs=args.cost_list, contact=args.contact)
     print(f"mle fit in {time.perf_counter() - start:.1f} s")
     _print_fit(fitted)
-    sets = {"default": lambda shape: base.replace(pressure_constant=float(shape.pressure_constant)),
-            "mle": fitted.params}
+    if args.motion != "ellipsoid":
+        start = time.perf_counter()
+        fitted = calibration.calibrate.with_motion_model(fitted, calibration.calibrate.start_model(args.motion),
+                                                         train, test)
+        _print_motion_model(fitted.report["motion_model"], time.perf_counter() - start)
+    sets = {"default": calibration.calibrate.base_params(base), "mle": fitted.params}
     history = None
     if args.method == "e2e":
         start = time.perf_counter()
@@ -157,6 +167,17 @@ def _calibrate(args) -> int:
     print(f"\nfigure (residuals{', loss curve' if history else ''}): {figure}")
     _print_held_out(fitted.report["held_out"], args.method, args.window)
     return 0
+
+
+def _print_motion_model(entry: dict, seconds: float) -> None:
+    """The one-step fit of the motion model: its direction loss and rotation error before and after."""
+    print(f"\n{entry['type']} motion model, one-step fit in {seconds:.1f} s ({entry['one_step_steps']} Adam steps):")
+    for split in ("train", "held_out"):
+        if split in entry["start"]:
+            before, after = entry["start"][split], entry["one_step"][split]
+            print(f"  {split.replace('_', ' '):<9} direction loss (mean sin²) {before['direction_loss']:.4f} → "
+                  f"{after['direction_loss']:.4f}; rotation-prediction error {before['rotation_error_deg']:.1f}° → "
+                  f"{after['rotation_error_deg']:.1f}°")
 
 
 def _scored(fitted, test, base, window: int):

@@ -96,7 +96,7 @@ class Ellipsoid(MotionModel):
 
 
 def _icosahedron_axes() -> np.ndarray:
-    """(6, 3) unit vectors along the icosahedron's six vertex axes, a spherical 5-design."""
+    """(6, 3) unit vectors along the icosahedron's six vertex axes (with their opposites a spherical 5-design; the six axes give the 4-design the quartic needs)."""
     phi = (1.0 + np.sqrt(5.0)) / 2.0
     axes = np.array([[0, 1, phi], [0, 1, -phi], [1, phi, 0], [1, -phi, 0], [phi, 0, 1], [-phi, 0, 1]], float)
     return axes / np.linalg.norm(axes, axis=1, keepdims=True)

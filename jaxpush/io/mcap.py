@@ -692,19 +692,13 @@ def _recorded_shape(reader: _Reader, recording: dict) -> _shapes.Shape:
     if stored is None and builtin is None:
         raise reader.error(f"metadata {_RECORDING!r}: field 'shape' = {name!r} is not a built-in shape and the field "
                            f"'shape_vertices' is missing; pass shape=")
-    if stored is None or (builtin is not None and _same_vertices(stored, builtin)):
+    if stored is None or (builtin is not None and _shapes.same_vertices(stored.vertices, builtin.vertices)):
         return builtin
     if builtin is not None:
         warnings.warn(f"{reader.path}: metadata {_RECORDING!r}: the log's shape_vertices of {name!r} "
                       f"({len(stored.vertices)} vertices) differ from the built-in shape {name!r} "
                       f"({len(builtin.vertices)} vertices); reading with the log's vertices", UserWarning, stacklevel=4)
     return stored
-
-
-def _same_vertices(a: _shapes.Shape, b: _shapes.Shape, atol: float = 1e-9) -> bool:
-    """Whether two shapes have the same vertices, in order, to ``atol`` (m)."""
-    va, vb = np.asarray(a.vertices), np.asarray(b.vertices)
-    return va.shape == vb.shape and np.allclose(va, vb, rtol=0.0, atol=atol)
 
 
 def _recording_description(reader: _Reader, recording: dict, shape, finger_radius):

@@ -27,13 +27,15 @@ puts every frame on the first tick after it arrived instead (no compensation).
 
 **Bad input never stops the loop.** A sample with a finger index out of range, values that
 are not finite or of the wrong shape, or a timestamp that is not finite, goes backwards on
-its stream or lies far ahead of the last tick, is dropped and counted in
+its stream or lies far ahead of the newest time seen (tick, finger sample or tag capture),
+is dropped and counted in
 :attr:`LiveEstimator.counts` (also in every estimate's ``health``); the tick goes on with
 what it has. Times are seconds on the caller's clock (``time.monotonic`` for the loop).
 
 **Ticks that stop.** A tick more than :data:`STALL_S` after the previous one (the caller
 stopped ticking while the object may have moved further than one tick's motion model can
-bridge) restarts the window from the next tag frame, this tick's or a late one: the
+bridge) restarts the window from the next tag frame captured at or after that tick, this
+tick's or a late one (frames captured before it count in ``tag_frames_too_old``): the
 estimates are stale (``fresh`` false) until then; counted in ``tick_stalls`` and the health
 record's ``resets``.
 """
@@ -285,12 +287,15 @@ class LiveEstimator:
             t = math.nan
         if not math.isfinite(t):
             return None, "bad_timestamps"
-        last = self._ticks.last_tick_time
-        newest = max((s for s in (last, *self._last_finger_t) if s is not None), default=None)
+        newest = max((s for s in (self._ticks.last_tick_time, self._newest_finger_t()) if s is not None), default=None)
         newest = self._last_tag_capture if newest is None else max(newest, self._last_tag_capture)
         if newest is not None and newest > -math.inf and t > newest + MAX_AHEAD_S:
             return None, "too_far_ahead"
         return t, None
+
+    def _newest_finger_t(self) -> float | None:
+        """The newest finger sample time (s) of any finger, or None before any sample."""
+        return max((t for t in self._last_finger_t if t is not None), default=None)
 
     # -- ticking -----------------------------------------------------------------------
 
@@ -309,7 +314,7 @@ class LiveEstimator:
         if self.journal is not None:
             self.journal.tick(now)
         last = self._ticks.last_tick_time
-        newest = max((t for t in self._last_finger_t if t is not None), default=None)
+        newest = self._newest_finger_t()
         try:
             now = float(now)
         except (TypeError, ValueError):
@@ -325,6 +330,10 @@ class LiveEstimator:
             # the object moved unseen by the motion model: start again from the next tag frame
             self._state, self._started = self.window.restart(self._state), False
             self.counts["tick_stalls"] += 1
+            # frames captured before the stall are of a pose the restarted window no longer holds
+            self._ticks.restart_window()
+            self.counts["tag_frames_too_old"] += len(built.late)
+            built.late.clear()
         if built is None:  # some finger has not reported yet (silent_fingers says which)
             self.counts["ticks_waiting_for_fingers"] += newest is not None
             return None
@@ -354,7 +363,7 @@ class LiveEstimator:
     def _drop_ahead_of(self, limit: float) -> None:
         """Drop, as :meth:`_time` would have with this tick in place, the samples kept before
         it that lie after ``limit`` (s): a stream's first samples stamped on a wild clock
-        (before the first tick nothing is too far ahead) would otherwise hold every later
+        (judged before the first tick only against each other) would otherwise hold every later
         sample of it out of order."""
         self.counts["too_far_ahead"] += self._ticks.drop_after(limit)
         self._last_finger_t = [self._ticks.newest_finger_time(f) if t is not None and t > limit else t

@@ -216,9 +216,16 @@ class Recorder:
                 return
             try:
                 self._writer.finish()
-                self._file.close()
             except OSError as error:
                 self._failed(error)
+                return
+            finally:  # the file is closed whether or not the last write went through
+                try:
+                    self._file.close()
+                except OSError as error:
+                    if self.error is None:
+                        self._failed(error)
+            if self.error is not None:
                 return
             mask = os.umask(0)
             os.umask(mask)
@@ -244,7 +251,7 @@ def rerun(path) -> tuple[list[Estimate], list[dict]]:
     recording, live = metadata["jaxpush.recording"], metadata["jaxpush.live"]
     name = recording["shape"]
     vertices = np.asarray(json.loads(recording["shape_vertices"]), np.float64)
-    built_in = name in _shapes.names() and np.array_equal(np.asarray(_shapes.get(name).vertices), vertices)
+    built_in = name in _shapes.names() and _shapes.same_vertices(_shapes.get(name).vertices, vertices)
     shape = _shapes.get(name) if built_in else _shapes.polygon(vertices, name)  # the recorded vertices win
     params = Params.from_dict(json.loads(live["params"]), str(path), shape=shape)
     pose0 = json.loads(live["pose0"])

@@ -65,7 +65,9 @@ def _bwd(poses, grad_result, perturbed, chain, poses0, solver):
     if poses_bar is None:
         return jax.tree.map(lambda _: None, diff)
     D, B = hessian_blocks(chain.cost, poses)
-    u = blocktri.solve(D, B, poses_bar)
+    # a zero cotangent has a zero product, also where H cannot be factored (a solve that did
+    # not converge, its loss held out of a gradient by stop_gradient): no 0·NaN
+    u = jnp.where(jnp.any(poses_bar != 0), blocktri.solve(D, B, poses_bar), 0.0)
 
     def directional_gradient(diff):
         return jax.jvp(eqx.combine(diff, static).cost, (poses,), (u,))[1]

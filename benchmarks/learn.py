@@ -1,0 +1,218 @@
+"""Learning the physics: the ablation of contact forms and motion models fitted through the
+smoother (``jaxpush.calibration.fit``), held out, on the real pushes and on simulation.
+
+Rows (each a ``fit`` on the training runs, scored on held-out runs):
+
+- ``defaults``: ``Params.default`` with the polygon's c;
+- ``mle``: maximum likelihood (``method="mle"``);
+- ``e2e``: the paper's contact and the ellipsoid, refined end to end;
+- ``e2e + friction``: the friction contact form;
+- ``e2e + friction + quartic``: and the convex quartic limit surface;
+- ``e2e + friction + residual``: and the residual MLP model (Adam, held-out early stopping);
+- ``one-step residual``: the residual model trained on the one-step objective only (no
+  smoother in its training; the noise models refined end to end with it fixed).
+
+Columns: the window (200) and batch smoothers' translation (mm) and rotation (deg) RMSE,
+mean over the held-out runs, beside the tag's and the tag corrected by the learnt camera
+correction; and the one-step rotation-prediction error (``docs/findings.md`` section 3,
+:func:`jaxpush.calibration.one_step.rotation_error`) of each row's motion model at the
+held-out Vicon poses, beside the ellipsoid with the polygon's c.
+
+Splits of the MIT hex, ellip1 and ellip3 files (abs), tag synthesised from motion capture
+(``--draws`` tag draws): (a) fitted on the even-position files of every shape, tested on
+the odd ones; (b) fitted on two shapes, tested on the third. A quarter of the training
+files is set aside as the validation runs of the early stopping (every row trains on the
+same files). (c) Simulation (rect1/plywood standard procedure), where the ellipsoid is the
+truth: no learnt model should be worse than the ellipsoid.
+
+Usage: ``python benchmarks/learn.py [--quick] [--draws N] [--steps N] [--splits a,b,c]``;
+writes ``benchmarks/results/learn.json`` (``--quick``: ``learn_quick.json``: one file per
+shape for training and testing, two steps, split (a) only) and ``learn.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+import warnings
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+
+import jaxpush
+import jaxpush.io as jio
+from jaxpush.calibration import fit, one_step
+from jaxpush.calibration.calibrate import base_params
+from jaxpush.calibration.scoring import window_errors
+from jaxpush.costs import Residual
+from jaxpush.geometry import compose, pose_difference
+from study import write_result
+
+RESULTS = Path(__file__).parent / "results"
+SHAPES = ("hex", "ellip1", "ellip3")
+ROWS = {
+    "mle": {"method": "mle"},
+    "e2e": {"method": "e2e"},
+    "e2e + friction": {"method": "e2e", "contact": "friction"},
+    "e2e + friction + quartic": {"method": "e2e", "contact": "friction", "motion": "quartic"},
+    "e2e + friction + residual": {"method": "e2e", "contact": "friction", "motion": "residual"},
+    "one-step residual": {"method": "e2e", "contact": "friction", "motion": "residual",
+                          "motion_objective": "one_step"},
+}
+
+
+def tag_errors(runs, correction) -> np.ndarray:
+    """(B, 2) per run: the tag's translation (mm) and rotation (deg) RMSE against the truth,
+    after ``compose(correction, tag)`` (``correction`` (3,), zeros: the raw tag)."""
+    out = []
+    for run in runs:
+        valid = np.asarray(run.measurements.vision_valid)
+        tag = compose(jnp.asarray(correction), jnp.asarray(run.measurements.vision_pose)[valid])
+        e = np.asarray(pose_difference(tag, jnp.asarray(run.truth)[valid]))
+        out.append([1e3 * np.sqrt(np.mean(np.sum(e[:, :2] ** 2, 1))), np.degrees(np.sqrt(np.mean(e[:, 2] ** 2)))])
+    return np.asarray(out)
+
+
+def _mean(e) -> dict:
+    return {"translation_mm": float(np.mean(e[:, 0])), "rotation_deg": float(np.mean(e[:, 1]))}
+
+
+def split_validation(train):
+    """``(fit_runs, validation_runs)``: every fourth training run set aside for early stopping."""
+    return [r for i, r in enumerate(train) if i % 4 != 3], [r for i, r in enumerate(train) if i % 4 == 3]
+
+
+def ablation(train, test, steps: int, label: str, rows=ROWS) -> dict:
+    """Every row fitted on ``train`` (less the validation quarter) and scored on ``test``."""
+    fit_runs, validation = split_validation(train) if len(train) >= 4 else (train, [])
+    base = train[0].default_params()
+    sets, out = {"defaults": base_params(base)}, {"rows": {}, "fit_s": {}, "one_step": {}}
+    test_links = one_step.links_of(test, base_params(base))
+    identity = Residual.create()  # the ellipsoid with c = ℓ
+    out["one_step"]["ellipsoid, polygon c"] = one_step.rotation_error(identity, test_links)
+    corrections = {}
+    for name, kwargs in rows.items():
+        start = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # the held-out comparison is this benchmark's own
+            cal = fit(fit_runs, held_out=validation, max_steps=steps, **kwargs)
+        out["fit_s"][name] = time.perf_counter() - start
+        sets[name] = cal.params
+        corrections[name] = np.asarray(cal.base.camera_correction)
+        model = cal.base.motion_model if cal.base.motion_model is not None else identity
+        out["one_step"][name] = one_step.rotation_error(model, one_step.links_of(test, cal.params))
+        print(f"  {label}: {name} fitted in {out['fit_s'][name]:.0f} s; one-step rotation error "
+              f"{out['one_step'][name]:.1f} deg", flush=True)
+    errors = window_errors(test, sets, batch=True)
+    out["rows"]["tag"] = _mean(errors["tag"])
+    out["rows"]["tag, corrected"] = _mean(tag_errors(test, corrections["e2e"]))
+    for name in sets:
+        out["rows"][name] = {"window": _mean(errors[name]), "batch": _mean(errors[f"{name}, batch"])}
+    print(f"  {label}: {len(fit_runs)} training, {len(validation)} validation, {len(test)} test runs")
+    print(f"    {'':<28} {'window mm':>9} {'deg':>6} {'batch mm':>9} {'deg':>6} {'one-step deg':>12}")
+    for name, row in out["rows"].items():
+        if "window" in row:
+            print(f"    {name:<28} {row['window']['translation_mm']:9.2f} {row['window']['rotation_deg']:6.2f} "
+                  f"{row['batch']['translation_mm']:9.2f} {row['batch']['rotation_deg']:6.2f} "
+                  f"{out['one_step'].get(name, out['one_step']['ellipsoid, polygon c']):12.1f}")
+        else:
+            print(f"    {name:<28} {row['translation_mm']:9.2f} {row['rotation_deg']:6.2f}")
+    return out
+
+
+def real(draws: int, steps: int, splits: str, per_shape: int | None) -> dict:
+    files = {s: jio.mitpush_files(jio.mitpush_dir("abs"), [s])[:per_shape] for s in SHAPES}
+    out = {"a": {}, "b": {}}
+    for draw in range(draws):
+        if "a" in splits:
+            train = [jio.read_mitpush(f, vision_seed=1000 * draw + i)
+                     for i, f in enumerate(f for s in SHAPES for f in files[s][0::2])]
+            test = [jio.read_mitpush(f, vision_seed=1000 * draw + 500 + i)
+                    for i, f in enumerate(f for s in SHAPES for f in files[s][1::2])]
+            out["a"][draw] = ablation(train, test, steps, f"(a) draw {draw}")
+        if "b" in splits:
+            for held in SHAPES:
+                others = [s for s in SHAPES if s != held]
+                train = [jio.read_mitpush(f, vision_seed=1000 * draw + i)
+                         for i, f in enumerate(f for s in others for f in files[s])]
+                test = [jio.read_mitpush(f, vision_seed=1000 * draw + 500 + i) for i, f in enumerate(files[held])]
+                out["b"].setdefault(held, {})[draw] = ablation(train, test, steps, f"(b) {held}, draw {draw}")
+    return out
+
+
+def simulation(train: int, test: int, steps: int) -> dict:
+    runs = [jaxpush.sim.standard_procedure("rect1", "plywood", seed=s) for s in range(train)]
+    held = [jaxpush.sim.standard_procedure("rect1", "plywood", seed=1000 + s) for s in range(test)]
+    rows = {"e2e": ROWS["e2e"], "e2e + quartic": {"method": "e2e", "motion": "quartic"},
+            "e2e + residual": {"method": "e2e", "motion": "residual"}}  # the simulator's contact is the paper's
+    return ablation(runs, held, steps, "(c) simulation", rows)
+
+
+def targets(result: dict) -> dict:
+    """The issue's held-out targets, per cell: window rotation / tag rotation, window
+    translation / tag translation ((a)) or / corrected tag translation ((b))."""
+    out = {}
+    for split, cells in (("a", result["real"].get("a", {}).items()),
+                         ("b", [(f"{s} {d}", v) for s, ds in result["real"].get("b", {}).items() for d, v in ds.items()])):
+        for cell, entry in cells:
+            rows = entry["rows"]
+            tag, corrected = rows["tag"], rows["tag, corrected"]
+            reference = tag if split == "a" else corrected
+            out[f"{split} {cell}"] = {name: {
+                "rotation_ratio": row["window"]["rotation_deg"] / tag["rotation_deg"],
+                "translation_ratio": row["window"]["translation_mm"] / reference["translation_mm"]}
+                for name, row in rows.items() if "window" in row}
+    return out
+
+
+def figure(result: dict, quick: bool) -> Path:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cells = [(f"(a) {d}", v) for d, v in result["real"].get("a", {}).items()]
+    cells += [(f"(b) {s} {d}", v) for s, ds in result["real"].get("b", {}).items() for d, v in ds.items()]
+    names = [n for n in cells[0][1]["rows"] if "window" in cells[0][1]["rows"][n]] if cells else []
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for ax, key, unit in ((axes[0], "rotation_deg", "deg"), (axes[1], "translation_mm", "mm")):
+        width = 0.8 / max(len(cells), 1)
+        for i, (label, entry) in enumerate(cells):
+            values = [entry["rows"][n]["window"][key] for n in names]
+            ax.bar(np.arange(len(names)) + i * width, values, width, label=label)
+            ax.axhline(entry["rows"]["tag"][key], color=f"C{i}", ls="--", lw=0.8)
+        ax.set_xticks(np.arange(len(names)) + 0.4 - width / 2, names, rotation=35, ha="right", fontsize=8)
+        ax.set_ylabel(f"window 200, held-out RMSE ({unit})")
+        ax.grid(axis="y", alpha=0.3)
+    axes[0].set_title("rotation (dashed: the tag)", fontsize=10)
+    axes[1].set_title("translation (dashed: the tag)", fontsize=10)
+    axes[1].legend(fontsize=7)
+    fig.tight_layout()
+    path = RESULTS / ("learn_quick.png" if quick else "learn.png")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="one file per shape to fit and to test, 2 steps, (a) only")
+    ap.add_argument("--draws", type=int, default=3, help="tag draws of the real splits")
+    ap.add_argument("--steps", type=int, default=20, help="end-to-end steps per fit")
+    ap.add_argument("--splits", default="a,b,c", help="which of (a), (b), (c) to run")
+    args = ap.parse_args(argv)
+    start = time.perf_counter()
+    draws, steps = (1, 2) if args.quick else (args.draws, args.steps)
+    splits = "a" if args.quick else args.splits
+    result = {"quick": args.quick, "draws": draws, "steps": steps, "splits": splits,
+              "note": "MIT tag channel synthesised from motion capture"}
+    result["real"] = real(draws, steps, splits, 2 if args.quick else None)
+    if "c" in splits:
+        result["simulation"] = simulation(8, 4, steps)
+    result["targets"] = targets(result)
+    path = write_result(RESULTS, "learn", args.quick, result, start)
+    print(f"results in {path}; figure {figure(result, args.quick)}")
+
+
+if __name__ == "__main__":
+    main()
