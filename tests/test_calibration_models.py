@@ -117,3 +117,23 @@ def test_adam_refinement_of_a_residual_model_lowers_the_loss_and_stops_early(run
         assert scores[-1] >= scores[best] and len(history) <= 7
     assert result.theta.model is not None
     assert any(float(jnp.abs(w).max()) > 0 for w, _ in result.theta.model.layers[-1:])
+
+
+def test_calibrate_command_learns_a_quartic_on_the_friction_form(runs, tmp_path, capsys):
+    """``jaxpush calibrate --contact friction --motion quartic`` (mle): the file holds the
+    friction form and the one-step-fitted quartic, and the command prints its scores."""
+    from jaxpush import cli
+    from jaxpush.io import mcap
+
+    files = [str(mcap.write(tmp_path / f"push{i}.mcap", run)) for i, run in enumerate(runs)]
+    out = tmp_path / "params.json"
+    assert cli.main(["calibrate", *files, "--hold-out", "2", "--out", str(out), "--window", "20",
+                     "--contact", "friction", "--motion", "quartic"]) == 0
+    printed = capsys.readouterr().out
+    assert "Quartic motion model, one-step fit" in printed and "held out  direction loss" in printed
+    saved = Calibration.load(out)
+    assert saved.base.contact_form == "friction" and isinstance(saved.base.motion_model, Quartic)
+    entry = saved.report["motion_model"]
+    assert entry["one_step"]["train"]["direction_loss"] <= entry["start"]["train"]["direction_loss"]
+    loaded = jaxpush.Params.load(out, runs[0].shape)
+    np.testing.assert_array_equal(np.asarray(loaded.motion_model.forms), np.asarray(saved.base.motion_model.forms))
