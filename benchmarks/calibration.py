@@ -45,7 +45,7 @@ from jaxpush.calibration import Calibration, Refinement, fit, residual_statistic
 from jaxpush.calibration.calibrate import refined
 from jaxpush.calibration.end_to_end import groups_of, mean_loss
 from jaxpush.calibration.scoring import window_errors
-from study import write_result
+from study import timed_calls, write_result
 from jaxpush.sim.objects import ModelSettings
 from jaxpush.geometry import compose
 from jaxpush.sim.sensors import TagSettings, camera_error
@@ -192,17 +192,8 @@ def throughput(logs: int, repeats: int) -> dict:
     forward = jax.jit(lambda t: mean_loss(t, start.base, groups)[0])
     gradient = jax.jit(jax.value_and_grad(lambda t: mean_loss(t, start.base, groups)[0]))
 
-    def median_s(f):
-        jax.block_until_ready(f(theta))  # compile
-        times = []
-        for _ in range(repeats):
-            t = time.perf_counter()
-            jax.block_until_ready(f(theta))
-            times.append(time.perf_counter() - t)
-        return float(np.median(times)), times
-
-    forward_s, forward_all = median_s(forward)
-    gradient_s, gradient_all = median_s(gradient)
+    forward_s, forward_all = timed_calls(forward, theta, repeats)
+    gradient_s, gradient_all = timed_calls(gradient, theta, repeats)
     ticks = sum(len(r) for r in runs)
     out = {"logs": logs, "log_ticks": ticks, "padded_ticks": int(groups[0].truth.shape[0] * groups[0].truth.shape[1]),
            "device": str(jax.devices()[0]), "forward_median_s": forward_s, "gradient_median_s": gradient_s,

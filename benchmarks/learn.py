@@ -47,7 +47,7 @@ from jaxpush.calibration.calibrate import base_params
 from jaxpush.calibration.scoring import window_errors
 from jaxpush.costs import Residual
 from jaxpush.geometry import compose, pose_difference
-from study import write_result
+from study import timed_calls, write_result
 
 RESULTS = Path(__file__).parent / "results"
 SHAPES = ("hex", "ellip1", "ellip3")
@@ -149,6 +149,32 @@ def simulation(train: int, test: int, steps: int) -> dict:
     return ablation(runs, held, steps, "(c) simulation", rows)
 
 
+def gradient_cost(logs: int, repeats: int) -> dict:
+    """The end-to-end loss's gradient time against its forward time (target: ≤ 2), per motion
+    model, on ``logs`` simulated rect1 logs (one vmapped group); medians of ``repeats`` calls."""
+    import jax
+
+    from jaxpush.calibration import Calibration, Refinement
+    from jaxpush.calibration.end_to_end import groups_of, mean_loss
+    from jaxpush.costs import Quartic
+
+    runs = [jaxpush.sim.standard_procedure("rect1", "plywood", seed=s) for s in range(logs)]
+    shape = runs[0].shape
+    out = {}
+    for name, model in (("ellipsoid", None), ("quartic", Quartic.from_ellipsoid()),
+                        ("residual", Residual.create())):
+        base = runs[0].default_params().replace(motion_model=model)
+        start = Calibration(base, {shape.name: float(shape.pressure_constant)}, 1.0, "default")
+        groups = groups_of(runs, start, 200)
+        theta = Refinement.zeros(model=model)
+        forward = jax.jit(lambda t: mean_loss(t, base, groups)[0])
+        gradient = jax.jit(jax.value_and_grad(lambda t: mean_loss(t, base, groups)[0]))
+        f, g = timed_calls(forward, theta, repeats)[0], timed_calls(gradient, theta, repeats)[0]
+        out[name] = {"forward_median_s": f, "gradient_median_s": g, "gradient_to_forward": g / f}
+        print(f"  gradient cost, {name}: forward {f:.3f} s, with the gradient {g:.3f} s ({g / f:.2f}x)", flush=True)
+    return out
+
+
 def targets(result: dict) -> dict:
     """The issue's held-out targets, per cell: window rotation / tag rotation, window
     translation / tag translation ((a)) or / corrected tag translation ((b))."""
@@ -206,6 +232,7 @@ def main(argv=None):
     splits = "a" if args.quick else args.splits
     result = {"quick": args.quick, "draws": draws, "steps": steps, "splits": splits,
               "note": "MIT tag channel synthesised from motion capture"}
+    result["gradient_cost"] = gradient_cost(2 if args.quick else 4, 3 if args.quick else 5)
     result["real"] = real(draws, steps, splits, 2 if args.quick else None)
     if "c" in splits:
         result["simulation"] = simulation(8, 4, steps)

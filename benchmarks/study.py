@@ -13,6 +13,8 @@ import json
 import time
 from pathlib import Path
 
+import numpy as np
+
 
 def study_arguments(doc: str, quick_help: str, argv=None, *, seeds: int = 5, quick_seeds: int = 1):
     """The command line of a study on simulated standard-procedure logs: ``--quick``,
@@ -43,3 +45,17 @@ def write_result(folder, stem: str, quick: bool, result: dict, start: float) -> 
     path.write_text(json.dumps(result, indent=1))
     print(f"\ntotal {result['runtime_s']:.0f} s; wrote {path}")
     return path
+
+
+def timed_calls(f, argument, repeats: int) -> tuple[float, list]:
+    """``f(argument)`` called once to compile, then ``repeats`` times: the median wall time
+    (s) and every call's, each waited for with ``jax.block_until_ready``."""
+    import jax
+
+    jax.block_until_ready(f(argument))
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(f(argument))
+        times.append(time.perf_counter() - t)
+    return float(np.median(times)), times
