@@ -25,7 +25,7 @@ files is set aside as the validation runs of the early stopping (every row train
 same files). (c) Simulation (rect1/plywood standard procedure), where the ellipsoid is the
 truth: no learnt model should be worse than the ellipsoid.
 
-Usage: ``python benchmarks/learn.py [--quick] [--draws N] [--steps N] [--splits a,b,c]``;
+Usage: ``python benchmarks/learn.py [--quick] [--draws N] [--steps N] [--splits a,b,c] [--files N]``;
 writes ``benchmarks/results/learn.json`` (``--quick``: ``learn_quick.json``: one file per
 shape for training and testing, two steps, split (a) only) and ``learn.png``.
 """
@@ -226,14 +226,16 @@ def main(argv=None):
     ap.add_argument("--draws", type=int, default=3, help="tag draws of the real splits")
     ap.add_argument("--steps", type=int, default=20, help="end-to-end steps per fit")
     ap.add_argument("--splits", default="a,b,c", help="which of (a), (b), (c) to run")
+    ap.add_argument("--files", type=int, default=None, help="at most this many files per shape (default: all)")
     args = ap.parse_args(argv)
     start = time.perf_counter()
     draws, steps = (1, 2) if args.quick else (args.draws, args.steps)
     splits = "a" if args.quick else args.splits
-    result = {"quick": args.quick, "draws": draws, "steps": steps, "splits": splits,
+    files = 2 if args.quick else args.files
+    result = {"quick": args.quick, "draws": draws, "steps": steps, "splits": splits, "files_per_shape": files,
               "note": "MIT tag channel synthesised from motion capture"}
     result["gradient_cost"] = gradient_cost(2 if args.quick else 4, 3 if args.quick else 5)
-    result["real"] = real(draws, steps, splits, 2 if args.quick else None)
+    result["real"] = real(draws, steps, splits, files)
     if "c" in splits:
         result["simulation"] = simulation(8, 4, steps)
     result["targets"] = targets(result)
