@@ -206,14 +206,20 @@ def with_motion_model(calibration: Calibration, model, runs, held_out=()) -> Cal
     """``calibration`` with ``model`` trained on the one-step direction objective over
     ``runs`` (``held_out`` runs as validation), each shape's fitted c as ℓ; its report
     gains ``"motion_model"`` (see :func:`fit`)."""
-    train = one_step.links_of(runs, calibration.params)
-    test = one_step.links_of(held_out, calibration.params) if len(held_out) else []
+    train, test = _links(calibration, runs, held_out)
     result = one_step.fit_directions(model, train, validation=test)
     entry = {"type": type(model).__name__, "one_step_steps": result.steps,
              "start": _model_scores(model, train, test)}
     calibration = dataclasses.replace(calibration, base=calibration.base.replace(motion_model=result.model))
     entry["one_step"] = _model_scores(result.model, train, test)
     return dataclasses.replace(calibration, report={**calibration.report, "motion_model": entry})
+
+
+def _links(calibration: Calibration, runs, held_out) -> tuple[list, list]:
+    """The one-step links (:func:`jaxpush.calibration.one_step.links_of`) of ``runs`` and
+    ``held_out`` with ``calibration``'s c per shape as ℓ."""
+    test = one_step.links_of(held_out, calibration.params) if len(held_out) else []
+    return one_step.links_of(runs, calibration.params), test
 
 
 def _model_scores(model, train, test) -> dict:
@@ -228,8 +234,7 @@ def _model_scores(model, train, test) -> dict:
 
 def _score_model(calibration: Calibration, runs, held_out, objective: str) -> Calibration:
     """The report's ``"motion_model"`` with the final model's one-step scores and the objective."""
-    train = one_step.links_of(runs, calibration.params)
-    test = one_step.links_of(held_out, calibration.params) if len(held_out) else []
+    train, test = _links(calibration, runs, held_out)
     entry = {**calibration.report["motion_model"], "objective": objective,
              "final": _model_scores(calibration.base.motion_model, train, test)}
     return dataclasses.replace(calibration, report={**calibration.report, "motion_model": entry})
