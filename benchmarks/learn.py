@@ -25,14 +25,18 @@ files is set aside as the validation runs of the early stopping (every row train
 same files). (c) Simulation (rect1/plywood standard procedure), where the ellipsoid is the
 truth: no learnt model should be worse than the ellipsoid.
 
-Usage: ``python benchmarks/learn.py [--quick] [--draws N] [--steps N] [--splits a,b,c] [--files N]``;
-writes ``benchmarks/results/learn.json`` (``--quick``: ``learn_quick.json``: one file per
-shape for training and testing, two steps, split (a) only) and ``learn.png``.
+Usage: ``python benchmarks/learn.py [--quick] [--draws N] [--steps N] [--splits a,b,c,g]
+[--held SHAPES] [--files N] [--stem NAME]``; ``g`` is the gradient-cost section, ``--held``
+the shapes that (b) holds out in turn. Writes ``benchmarks/results/learn.json`` (``--stem``:
+another name, so that parts can run side by side; ``--quick``: ``learn_quick.json``) and
+``learn.png``. ``--combine A.json B.json ...`` merges the parts' results into ``learn.json``
+and redraws the figure.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import time
 import warnings
 from pathlib import Path
@@ -121,7 +125,7 @@ def ablation(train, test, steps: int, label: str, rows=ROWS) -> dict:
     return out
 
 
-def real(draws: int, steps: int, splits: str, per_shape: int | None) -> dict:
+def real(draws: int, steps: int, splits: str, per_shape: int | None, held_out=SHAPES) -> dict:
     files = {s: jio.mitpush_files(jio.mitpush_dir("abs"), [s])[:per_shape] for s in SHAPES}
     out = {"a": {}, "b": {}}
     for draw in range(draws):
@@ -132,7 +136,7 @@ def real(draws: int, steps: int, splits: str, per_shape: int | None) -> dict:
                     for i, f in enumerate(f for s in SHAPES for f in files[s][1::2])]
             out["a"][draw] = ablation(train, test, steps, f"(a) draw {draw}")
         if "b" in splits:
-            for held in SHAPES:
+            for held in held_out:
                 others = [s for s in SHAPES if s != held]
                 train = [jio.read_mitpush(f, vision_seed=1000 * draw + i)
                          for i, f in enumerate(f for s in others for f in files[s])]
@@ -192,6 +196,25 @@ def targets(result: dict) -> dict:
     return out
 
 
+def combine(paths) -> dict:
+    """One result from the parts' JSON files: their real splits, simulation and gradient cost
+    merged, the targets recomputed, the run times summed."""
+    result = {"parts": [str(p) for p in paths], "real": {"a": {}, "b": {}}, "runtime_s": 0.0}
+    for path in paths:
+        part = json.loads(Path(path).read_text())
+        for key in ("quick", "draws", "steps", "files_per_shape", "note"):
+            result.setdefault(key, part.get(key))
+        result["real"]["a"].update(part.get("real", {}).get("a", {}))
+        for shape, draws in part.get("real", {}).get("b", {}).items():
+            result["real"]["b"].setdefault(shape, {}).update(draws)
+        for key in ("simulation", "gradient_cost"):
+            if key in part:
+                result[key] = part[key]
+        result["runtime_s"] += part.get("runtime_s", 0.0)
+    result["targets"] = targets(result)
+    return result
+
+
 def figure(result: dict, quick: bool) -> Path:
     import matplotlib
     matplotlib.use("Agg")
@@ -225,21 +248,31 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="one file per shape to fit and to test, 2 steps, (a) only")
     ap.add_argument("--draws", type=int, default=3, help="tag draws of the real splits")
     ap.add_argument("--steps", type=int, default=20, help="end-to-end steps per fit")
-    ap.add_argument("--splits", default="a,b,c", help="which of (a), (b), (c) to run")
+    ap.add_argument("--splits", default="a,b,c,g", help="which of (a), (b), (c) and the gradient cost (g) to run")
+    ap.add_argument("--held", default=",".join(SHAPES), help="the shapes (b) holds out, one at a time")
     ap.add_argument("--files", type=int, default=None, help="at most this many files per shape (default: all)")
+    ap.add_argument("--stem", default="learn", help="the result file's name (parts run side by side)")
+    ap.add_argument("--combine", nargs="+", metavar="JSON", help="merge these parts into learn.json and exit")
     args = ap.parse_args(argv)
     start = time.perf_counter()
+    if args.combine:
+        result = combine(args.combine)
+        path = RESULTS / "learn.json"
+        path.write_text(json.dumps(result, indent=1))
+        print(f"wrote {path}; figure {figure(result, False)}")
+        return
     draws, steps = (1, 2) if args.quick else (args.draws, args.steps)
     splits = "a" if args.quick else args.splits
     files = 2 if args.quick else args.files
     result = {"quick": args.quick, "draws": draws, "steps": steps, "splits": splits, "files_per_shape": files,
               "note": "MIT tag channel synthesised from motion capture"}
-    result["gradient_cost"] = gradient_cost(2 if args.quick else 4, 3 if args.quick else 5)
-    result["real"] = real(draws, steps, splits, files)
+    if "g" in splits or args.quick:
+        result["gradient_cost"] = gradient_cost(2 if args.quick else 4, 3 if args.quick else 5)
+    result["real"] = real(draws, steps, splits, files, tuple(args.held.split(",")))
     if "c" in splits:
         result["simulation"] = simulation(8, 4, steps)
     result["targets"] = targets(result)
-    path = write_result(RESULTS, "learn", args.quick, result, start)
+    path = write_result(RESULTS, args.stem, args.quick, result, start)
     print(f"results in {path}; figure {figure(result, args.quick)}")
 
 
