@@ -23,13 +23,16 @@ Splits of the MIT hex, ellip1 and ellip3 files (abs), tag synthesised from motio
 the odd ones; (b) fitted on two shapes, tested on the third. A quarter of the training
 files is set aside as the validation runs of the early stopping (every row trains on the
 same files). (c) Simulation (rect1/plywood standard procedure), where the ellipsoid is the
-truth: no learnt model should be worse than the ellipsoid.
+truth: no learnt model should be worse than the ellipsoid. (o) The one-step-only fits: each
+motion model trained on the one-step objective alone (no smoother, no tag) on the training
+files of (a) and of each (b) split, scored on their test files, with either contact form.
 
 Usage: ``python benchmarks/learn.py [--quick] [--draws N] [--steps N] [--splits a,b,c,g]
 [--held SHAPES] [--files N] [--stem NAME]``; ``g`` is the gradient-cost section, ``--held``
 the shapes that (b) holds out in turn. Writes ``benchmarks/results/learn.json`` (``--stem``:
-another name, so that parts can run side by side; ``--quick``: ``learn_quick.json``) and
-``learn.png``. ``--combine A.json B.json ...`` merges the parts' results into ``learn.json``
+another name, so that parts can run side by side; ``--quick``: ``learn_quick.json``, split
+(a) on one file per shape to fit and one to test, one step, the rows ``mle`` and ``e2e +
+friction``, the one-step-only fits and the ellipsoid's gradient cost) and ``learn.png``. ``--combine A.json B.json ...`` merges the parts' results into ``learn.json``
 and redraws the figure.
 """
 
@@ -64,6 +67,7 @@ ROWS = {
     "one-step residual": {"method": "e2e", "contact": "friction", "motion": "residual",
                           "motion_objective": "one_step"},
 }
+QUICK_ROWS = ("mle", "e2e + friction")  # --quick: the learnt models only in the one-step-only part (o)
 
 
 def tag_errors(runs, correction) -> np.ndarray:
@@ -98,9 +102,14 @@ def ablation(train, test, steps: int, label: str, rows=ROWS) -> dict:
     corrections = {}
     for name, kwargs in rows.items():
         start = time.perf_counter()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)  # the held-out comparison is this benchmark's own
-            cal = fit(fit_runs, held_out=validation, max_steps=steps, **kwargs)
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)  # the held-out comparison is this benchmark's own
+                cal = fit(fit_runs, held_out=validation, max_steps=steps, **kwargs)
+        except (FloatingPointError, ValueError) as error:  # a row that fails is reported, the others still run
+            out.setdefault("errors", {})[name] = f"{type(error).__name__}: {error}"
+            print(f"  {label}: {name} FAILED: {error}", flush=True)
+            continue
         out["fit_s"][name] = time.perf_counter() - start
         sets[name] = cal.params
         corrections[name] = np.asarray(cal.base.camera_correction)
@@ -110,7 +119,7 @@ def ablation(train, test, steps: int, label: str, rows=ROWS) -> dict:
               f"{out['one_step'][name]:.1f} deg", flush=True)
     errors = window_errors(test, sets, batch=True)
     out["rows"]["tag"] = _mean(errors["tag"])
-    out["rows"]["tag, corrected"] = _mean(tag_errors(test, corrections["e2e"]))
+    out["rows"]["tag, corrected"] = _mean(tag_errors(test, corrections.get("e2e", corrections[list(corrections)[-1]])))
     for name in sets:
         out["rows"][name] = {"window": _mean(errors[name]), "batch": _mean(errors[f"{name}, batch"])}
     print(f"  {label}: {len(fit_runs)} training, {len(validation)} validation, {len(test)} test runs")
@@ -125,7 +134,45 @@ def ablation(train, test, steps: int, label: str, rows=ROWS) -> dict:
     return out
 
 
-def real(draws: int, steps: int, splits: str, per_shape: int | None, held_out=SHAPES) -> dict:
+def one_step_models(train, test, contact: str) -> dict:
+    """The motion models trained on the one-step objective alone (no smoother, no tag), c the
+    polygon's: the one-step rotation-prediction error (deg) and direction loss on the
+    ``train`` runs (less the validation quarter, as :func:`ablation`) and the ``test`` runs."""
+    from jaxpush.calibration.calibrate import start_model
+
+    fit_runs, validation = split_validation(train) if len(train) >= 4 else (train, [])
+    params = base_params(train[0].default_params().replace(contact_form=contact))
+    links = {name: one_step.links_of(runs, params) for name, runs in
+             (("train", fit_runs), ("validation", validation), ("test", test))}
+    out = {}
+    for name in ("ellipsoid", "quartic", "residual"):
+        model = start_model(name) or Residual.create()  # the ellipsoid with c = ℓ
+        steps = 0
+        if name != "ellipsoid":
+            result = one_step.fit_directions(model, links["train"], validation=links["validation"])
+            model, steps = result.model, result.steps
+        out[name] = {"steps": steps, **{f"{part}_{key}": value for part in ("train", "test") for key, value in (
+            ("rotation_error_deg", one_step.rotation_error(model, links[part])),
+            ("direction_loss", float(one_step.direction_loss(model, links[part]))))}}
+        print(f"  one-step only, {contact} contact, {name}: rotation error {out[name]['test_rotation_error_deg']:.1f} deg "
+              f"held out ({out[name]['train_rotation_error_deg']:.1f} training), {steps} Adam steps", flush=True)
+    return out
+
+
+def one_step_section(per_shape: int | None, held_out=SHAPES) -> dict:
+    """:func:`one_step_models` on split (a) and on each (b) split, both contact forms."""
+    files = {s: jio.mitpush_files(jio.mitpush_dir("abs"), [s])[:per_shape] for s in SHAPES}
+    splits = {"a": ([f for s in SHAPES for f in files[s][0::2]], [f for s in SHAPES for f in files[s][1::2]])}
+    for held in held_out:
+        splits[f"b {held}"] = ([f for s in SHAPES if s != held for f in files[s]], files[held])
+    out = {}
+    for split, (train, test) in splits.items():
+        train, test = [jio.read_mitpush(f) for f in train], [jio.read_mitpush(f) for f in test]
+        out[split] = {contact: one_step_models(train, test, contact) for contact in ("paper", "friction")}
+    return out
+
+
+def real(draws: int, steps: int, splits: str, per_shape: int | None, held_out=SHAPES, rows=ROWS) -> dict:
     files = {s: jio.mitpush_files(jio.mitpush_dir("abs"), [s])[:per_shape] for s in SHAPES}
     out = {"a": {}, "b": {}}
     for draw in range(draws):
@@ -134,14 +181,14 @@ def real(draws: int, steps: int, splits: str, per_shape: int | None, held_out=SH
                      for i, f in enumerate(f for s in SHAPES for f in files[s][0::2])]
             test = [jio.read_mitpush(f, vision_seed=1000 * draw + 500 + i)
                     for i, f in enumerate(f for s in SHAPES for f in files[s][1::2])]
-            out["a"][draw] = ablation(train, test, steps, f"(a) draw {draw}")
+            out["a"][draw] = ablation(train, test, steps, f"(a) draw {draw}", rows)
         if "b" in splits:
             for held in held_out:
                 others = [s for s in SHAPES if s != held]
                 train = [jio.read_mitpush(f, vision_seed=1000 * draw + i)
                          for i, f in enumerate(f for s in others for f in files[s])]
                 test = [jio.read_mitpush(f, vision_seed=1000 * draw + 500 + i) for i, f in enumerate(files[held])]
-                out["b"].setdefault(held, {})[draw] = ablation(train, test, steps, f"(b) {held}, draw {draw}")
+                out["b"].setdefault(held, {})[draw] = ablation(train, test, steps, f"(b) {held}, draw {draw}", rows)
     return out
 
 
@@ -153,7 +200,7 @@ def simulation(train: int, test: int, steps: int) -> dict:
     return ablation(runs, held, steps, "(c) simulation", rows)
 
 
-def gradient_cost(logs: int, repeats: int) -> dict:
+def gradient_cost(logs: int, repeats: int, models=("ellipsoid", "quartic", "residual")) -> dict:
     """The end-to-end loss's gradient time against its forward time (target: ≤ 2), per motion
     model, on ``logs`` simulated rect1 logs (one vmapped group); medians of ``repeats`` calls."""
     import jax
@@ -165,8 +212,8 @@ def gradient_cost(logs: int, repeats: int) -> dict:
     runs = [jaxpush.sim.standard_procedure("rect1", "plywood", seed=s) for s in range(logs)]
     shape = runs[0].shape
     out = {}
-    for name, model in (("ellipsoid", None), ("quartic", Quartic.from_ellipsoid()),
-                        ("residual", Residual.create())):
+    choices = {"ellipsoid": None, "quartic": Quartic.from_ellipsoid(), "residual": Residual.create()}
+    for name, model in ((m, choices[m]) for m in models):
         base = runs[0].default_params().replace(motion_model=model)
         start = Calibration(base, {shape.name: float(shape.pressure_constant)}, 1.0, "default")
         groups = groups_of(runs, start, 200)
@@ -199,15 +246,16 @@ def targets(result: dict) -> dict:
 def combine(paths) -> dict:
     """One result from the parts' JSON files: their real splits, simulation and gradient cost
     merged, the targets recomputed, the run times summed."""
-    result = {"parts": [str(p) for p in paths], "real": {"a": {}, "b": {}}, "runtime_s": 0.0}
+    result = {"parts": [], "real": {"a": {}, "b": {}}, "runtime_s": 0.0}
     for path in paths:
         part = json.loads(Path(path).read_text())
-        for key in ("quick", "draws", "steps", "files_per_shape", "note"):
-            result.setdefault(key, part.get(key))
+        result["parts"].append({"file": Path(path).name, **{key: part.get(key) for key in (
+            "splits", "draws", "steps", "files_per_shape", "runtime_s")}})
+        result.setdefault("note", part.get("note"))
         result["real"]["a"].update(part.get("real", {}).get("a", {}))
         for shape, draws in part.get("real", {}).get("b", {}).items():
             result["real"]["b"].setdefault(shape, {}).update(draws)
-        for key in ("simulation", "gradient_cost"):
+        for key in ("simulation", "gradient_cost", "one_step_only"):
             if key in part:
                 result[key] = part[key]
         result["runtime_s"] += part.get("runtime_s", 0.0)
@@ -227,7 +275,7 @@ def figure(result: dict, quick: bool) -> Path:
     for ax, key, unit in ((axes[0], "rotation_deg", "deg"), (axes[1], "translation_mm", "mm")):
         width = 0.8 / max(len(cells), 1)
         for i, (label, entry) in enumerate(cells):
-            values = [entry["rows"][n]["window"][key] for n in names]
+            values = [entry["rows"].get(n, {}).get("window", {}).get(key, np.nan) for n in names]  # nan: row failed
             ax.bar(np.arange(len(names)) + i * width, values, width, label=label)
             ax.axhline(entry["rows"]["tag"][key], color=f"C{i}", ls="--", lw=0.8)
         ax.set_xticks(np.arange(len(names)) + 0.4 - width / 2, names, rotation=35, ha="right", fontsize=8)
@@ -245,10 +293,12 @@ def figure(result: dict, quick: bool) -> Path:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--quick", action="store_true", help="one file per shape to fit and to test, 2 steps, (a) only")
+    ap.add_argument("--quick", action="store_true", help="(a) and (o) only: one file per shape to fit and one to test, one step, "
+                    "the rows mle and e2e + friction; the gradient cost of the ellipsoid")
     ap.add_argument("--draws", type=int, default=3, help="tag draws of the real splits")
     ap.add_argument("--steps", type=int, default=20, help="end-to-end steps per fit")
-    ap.add_argument("--splits", default="a,b,c,g", help="which of (a), (b), (c) and the gradient cost (g) to run")
+    ap.add_argument("--splits", default="a,b,c,g,o",
+                    help="which of (a), (b), (c), the gradient cost (g) and the one-step-only fits (o) to run")
     ap.add_argument("--held", default=",".join(SHAPES), help="the shapes (b) holds out, one at a time")
     ap.add_argument("--files", type=int, default=None, help="at most this many files per shape (default: all)")
     ap.add_argument("--stem", default="learn", help="the result file's name (parts run side by side)")
@@ -261,14 +311,17 @@ def main(argv=None):
         path.write_text(json.dumps(result, indent=1))
         print(f"wrote {path}; figure {figure(result, False)}")
         return
-    draws, steps = (1, 2) if args.quick else (args.draws, args.steps)
+    draws, steps = (1, 1) if args.quick else (args.draws, args.steps)
     splits = "a" if args.quick else args.splits
     files = 2 if args.quick else args.files
     result = {"quick": args.quick, "draws": draws, "steps": steps, "splits": splits, "files_per_shape": files,
               "note": "MIT tag channel synthesised from motion capture"}
     if "g" in splits or args.quick:
-        result["gradient_cost"] = gradient_cost(2 if args.quick else 4, 3 if args.quick else 5)
-    result["real"] = real(draws, steps, splits, files, tuple(args.held.split(",")))
+        result["gradient_cost"] = (gradient_cost(2, 3, ("ellipsoid",)) if args.quick else gradient_cost(4, 5))
+    rows = {name: ROWS[name] for name in QUICK_ROWS} if args.quick else ROWS
+    result["real"] = real(draws, steps, splits, files, tuple(args.held.split(",")), rows)
+    if "o" in splits or args.quick:
+        result["one_step_only"] = one_step_section(files, tuple(args.held.split(",")) if not args.quick else ())
     if "c" in splits:
         result["simulation"] = simulation(8, 4, steps)
     result["targets"] = targets(result)

@@ -5,6 +5,7 @@ model saved, loaded and run by the smoothers."""
 
 import warnings
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -137,3 +138,32 @@ def test_calibrate_command_learns_a_quartic_on_the_friction_form(runs, tmp_path,
     assert entry["one_step"]["train"]["direction_loss"] <= entry["start"]["train"]["direction_loss"]
     loaded = jaxpush.Params.load(out, runs[0].shape)
     np.testing.assert_array_equal(np.asarray(loaded.motion_model.forms), np.asarray(saved.base.motion_model.forms))
+
+
+def test_adam_refinement_stops_at_the_best_step_when_the_smoother_fails(runs, monkeypatch):
+    """A step after which the loss is not finite ends the refinement at the best step before
+    it, with a warning; a non-finite loss at the start is an error. The smoother's loss is
+    replaced by (u − 1)² of the pressure unknown u, not finite from the ``fail_at``-th call."""
+    import jaxpush.calibration.end_to_end as e2e
+
+    seen, fail_at = [], [3]
+
+    def loss_and_gradient(theta, base, groups):
+        seen.append(theta)
+        u = theta.pressure
+        value = jnp.where(len(seen) > fail_at[0], jnp.nan, (u - 1.0) ** 2)
+        grad = jax.tree.map(jnp.zeros_like, theta)
+        return (value, 0), eqx.tree_at(lambda t: t.pressure, grad, 2.0 * (u - 1.0))
+
+    monkeypatch.setattr(e2e, "_loss_and_gradient", loss_and_gradient)
+    monkeypatch.setattr(e2e, "groups_of", lambda *a, **k: None)
+    cal = Calibration(runs[0].default_params(), {}, 1.0, "default")
+    with pytest.warns(UserWarning, match="keeping the best step"):
+        result = refine_adam(runs[:2], cal, max_steps=10)
+    losses = [e["loss_mm_deg"] for e in result.history]
+    assert len(losses) == fail_at[0] and np.all(np.diff(losses) < 0)  # every step before the failure improved
+    assert float(result.theta.pressure) == float(seen[fail_at[0] - 1].pressure) > 0.0
+    seen.clear()
+    fail_at[0] = 0
+    with pytest.raises(FloatingPointError, match="at step 0"):
+        refine_adam(runs[:2], cal, max_steps=10)

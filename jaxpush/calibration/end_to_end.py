@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from typing import NamedTuple
 
 import equinox as eqx
@@ -301,7 +302,10 @@ def refine_adam(runs, calibration, *, held_out=(), max_steps: int = MAX_STEPS, b
     MLP): θ starts at zero (the calibration unchanged), each step uses the gradient of L over
     every training log; the result is θ at the lowest held-out loss (the training loss
     without held-out runs), and the run stops after ``patience`` steps without a better one
-    (``converged`` True then) or after ``max_steps``."""
+    (``converged`` True then) or after ``max_steps``. A step after which the loss is not
+    finite (the batch smoother fails on some log with the new θ) ends the run at the best θ
+    so far, with a ``UserWarning``; a non-finite loss at the start is a
+    ``FloatingPointError``."""
     import optax
 
     runs = check_labelled(runs, "refine")
@@ -318,8 +322,12 @@ def refine_adam(runs, calibration, *, held_out=(), max_steps: int = MAX_STEPS, b
         (loss, not_converged), grad = _loss_and_gradient(theta, base, train)
         compile_s = time.perf_counter() - start if compile_s is None else compile_s
         loss = float(loss)
-        if not np.isfinite(loss):
+        if not np.isfinite(loss) and k == 0:
             raise FloatingPointError(f"refine: the loss is {loss} at step {k}; the batch smoother fails on these logs")
+        if not np.isfinite(loss):
+            warnings.warn(f"refine_adam: the loss is {loss} after step {k} (the batch smoother fails on some "
+                          f"log); keeping the best step so far", UserWarning, stacklevel=2)
+            break
         loss0 = loss if loss0 is None else loss0
         score = float(mean_loss(theta, base, test)[0]) if test else None
         entry = {"step": k, "loss": loss / loss0, "loss_mm_deg": loss, "not_converged": int(not_converged),
