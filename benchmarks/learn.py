@@ -28,7 +28,7 @@ motion model trained on the one-step objective alone (no smoother, no tag) on th
 files of (a) and of each (b) split, scored on their test files, with either contact form.
 
 Usage: ``python benchmarks/learn.py [--quick] [--draws N] [--steps N] [--splits a,b,c,g]
-[--held SHAPES] [--files N] [--stem NAME]``; ``g`` is the gradient-cost section, ``--held``
+[--held SHAPES] [--files N] [--simulated TRAIN,TEST] [--stem NAME]``; ``g`` is the gradient-cost section, ``--held``
 the shapes that (b) holds out in turn. Writes ``benchmarks/results/learn.json`` (``--stem``:
 another name, so that parts can run side by side; ``--quick``: ``learn_quick.json``, split
 (a) on one file per shape to fit and one to test, one step, the rows ``mle`` and ``e2e +
@@ -67,6 +67,7 @@ ROWS = {
     "one-step residual": {"method": "e2e", "contact": "friction", "motion": "residual",
                           "motion_objective": "one_step"},
 }
+ROWS_AND_DEFAULTS = {"defaults": {}, **ROWS}
 QUICK_ROWS = ("mle", "e2e + friction")  # --quick: the learnt models only in the one-step-only part (o)
 
 
@@ -243,6 +244,46 @@ def targets(result: dict) -> dict:
     return out
 
 
+LIMITS = {"a": (0.7, 0.25), "b": (0.85, 0.6)}  # window / tag: rotation, translation (b: / the corrected tag)
+
+
+def target_checks(result: dict) -> list[dict]:
+    """The issue's targets as ``[{"target", "pass", "detail"}]``: per fitted row, its worst
+    held-out cell of (a) and of (b) against :data:`LIMITS`; per motion model, the one-step
+    rotation error against half the ellipsoid's (polygon c) in every cell; on simulation,
+    every learnt model within 5 % of the ellipsoid's e2e row; the gradient cost ≤ 2×."""
+    checks, ratios = [], result["targets"]
+    for split, (rotation, translation) in LIMITS.items():
+        cells = {cell: rows for cell, rows in ratios.items() if cell.startswith(f"{split} ")}
+        names = sorted({name for rows in cells.values() for name in rows}, key=list(ROWS_AND_DEFAULTS).index)
+        for name in names:
+            found = [rows[name] for rows in cells.values() if name in rows]
+            worst_r, worst_t = max(r["rotation_ratio"] for r in found), max(r["translation_ratio"] for r in found)
+            checks.append({"target": f"({split}) {name}: window rotation <= {rotation} x the tag's, translation <= "
+                                     f"{translation} x the {'tag' if split == 'a' else 'corrected tag'}'s, every cell",
+                           "pass": bool(worst_r <= rotation and worst_t <= translation and len(found) == len(cells)),
+                           "detail": f"worst cell {worst_r:.2f}, {worst_t:.2f}; {len(found)} of {len(cells)} cells"})
+    one_step_cells = [e["one_step"] for e in result["real"].get("a", {}).values()]
+    one_step_cells += [e["one_step"] for ds in result["real"].get("b", {}).values() for e in ds.values()]
+    for name in ("e2e + friction + quartic", "e2e + friction + residual", "one-step residual"):
+        found = [c[name] / c["ellipsoid, polygon c"] for c in one_step_cells if name in c]
+        if found:
+            checks.append({"target": f"{name}: one-step rotation error <= 0.5 x the ellipsoid's (polygon c)",
+                           "pass": bool(max(found) <= 0.5), "detail": f"worst ratio {max(found):.2f}"})
+    simulation = result.get("simulation", {}).get("rows", {})
+    if "e2e" in simulation:
+        reference = simulation["e2e"]["window"]
+        for name, row in simulation.items():
+            if name.startswith("e2e + "):
+                worst = max(row["window"][k] / reference[k] for k in ("translation_mm", "rotation_deg"))
+                checks.append({"target": f"simulation, {name}: window within 5 % of the ellipsoid's e2e",
+                               "pass": bool(worst <= 1.05), "detail": f"worst ratio {worst:.3f}"})
+    for name, cost in result.get("gradient_cost", {}).items():
+        checks.append({"target": f"gradient cost, {name}: <= 2 x the forward time", "pass":
+                       bool(cost["gradient_to_forward"] <= 2.0), "detail": f"{cost['gradient_to_forward']:.2f} x"})
+    return checks
+
+
 def combine(paths) -> dict:
     """One result from the parts' JSON files: their real splits, simulation and gradient cost
     merged, the targets recomputed, the run times summed."""
@@ -260,6 +301,7 @@ def combine(paths) -> dict:
                 result[key] = part[key]
         result["runtime_s"] += part.get("runtime_s", 0.0)
     result["targets"] = targets(result)
+    result["target_checks"] = target_checks(result)
     return result
 
 
@@ -301,6 +343,8 @@ def main(argv=None):
                     help="which of (a), (b), (c), the gradient cost (g) and the one-step-only fits (o) to run")
     ap.add_argument("--held", default=",".join(SHAPES), help="the shapes (b) holds out, one at a time")
     ap.add_argument("--files", type=int, default=None, help="at most this many files per shape (default: all)")
+    ap.add_argument("--simulated", default="8,4", metavar="TRAIN,TEST",
+                    help="(c): simulated standard procedures to fit on and to test on (default: %(default)s)")
     ap.add_argument("--stem", default="learn", help="the result file's name (parts run side by side)")
     ap.add_argument("--combine", nargs="+", metavar="JSON", help="merge these parts into learn.json and exit")
     args = ap.parse_args(argv)
@@ -323,8 +367,9 @@ def main(argv=None):
     if "o" in splits or args.quick:
         result["one_step_only"] = one_step_section(files, tuple(args.held.split(",")) if not args.quick else ())
     if "c" in splits:
-        result["simulation"] = simulation(8, 4, steps)
+        result["simulation"] = simulation(*(int(n) for n in args.simulated.split(",")), steps)
     result["targets"] = targets(result)
+    result["target_checks"] = target_checks(result)
     path = write_result(RESULTS, args.stem, args.quick, result, start)
     print(f"results in {path}; figure {figure(result, args.quick)}")
 

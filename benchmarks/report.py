@@ -433,6 +433,47 @@ def calibration(d: dict) -> list[str]:
             figure("benchmarks/results/calibration_loss.png", "loss curves")]
 
 
+def learn(d: dict) -> list[str]:
+    """The physics ablation (``learn.json``, merged from its parts by ``learn.py --combine``)."""
+    parts = "; ".join(f"`{p['file']}`: splits {p['splits']}, {p['draws']} draw(s), {p['steps']} steps, "
+                      f"{fmt(p['files_per_shape'])} files per shape" for p in d["parts"])
+    cells = [(f"(a) draw {draw}", e) for draw, e in d["real"].get("a", {}).items()]
+    cells += [(f"(b) {shape} held out, draw {draw}", e) for shape, ds in d["real"].get("b", {}).items()
+              for draw, e in ds.items()]
+    if "simulation" in d:
+        cells.append(("(c) simulation", d["simulation"]))
+    rows = []
+    for label, entry in cells:
+        for name, row in entry["rows"].items():
+            if "window" in row:
+                rows.append([label, name, row["window"]["translation_mm"], row["window"]["rotation_deg"],
+                             row["batch"]["translation_mm"], row["batch"]["rotation_deg"],
+                             entry["one_step"].get(name, entry["one_step"]["ellipsoid, polygon c"]),
+                             entry["fit_s"].get(name)])
+            else:
+                rows.append([label, name, row["translation_mm"], row["rotation_deg"], "", "", "", ""])
+    failed = [f"- {label}, {name}: failed ({error})" for label, entry in cells
+              for name, error in entry.get("errors", {}).items()]
+    one_step = [[split, contact, model, r["test_rotation_error_deg"], r["train_rotation_error_deg"],
+                 r["test_direction_loss"], r["steps"]]
+                for split, contacts in d.get("one_step_only", {}).items() for contact, models in contacts.items()
+                for model, r in models.items()]
+    gradient = [[name, c["forward_median_s"], c["gradient_median_s"], c["gradient_to_forward"]]
+                for name, c in d.get("gradient_cost", {}).items()]
+    return [f"{d['note']}. Parts: {parts}. Held-out mean over runs of each run's RMSE; \"one-step\": the "
+            "rotation-prediction error of the row's motion model at the held-out Vicon poses (findings, section 3).",
+            table(["split", "row", "window mm", "window deg", "batch mm", "batch deg", "one-step deg", "fit (s)"],
+                  rows),
+            *(["Rows that failed:\n" + "\n".join(failed)] if failed else []),
+            "**Motion models trained on the one-step objective alone** (no smoother, no tag; c the polygon's):",
+            table(["split", "contact", "model", "held-out one-step deg", "training one-step deg",
+                   "held-out direction loss", "Adam steps"], one_step),
+            "**Gradient cost** of the end-to-end loss:",
+            table(["model", "forward (s)", "with the gradient (s)", "ratio"], gradient),
+            "**Targets:**", targets_list(d["target_checks"]),
+            figure("benchmarks/results/learn.png", "held-out window error per row")]
+
+
 def gtsam_peer(d: dict) -> list[str]:
     optimum = [[o["seed"], o["motion_form"], o["ticks"], o["cost_jaxpush"], o["cost_gtsam"], o["cost_rel_diff"],
                 o["max_trans_diff_m"], o["max_rot_diff_rad"], o["jaxpush_status"]] for o in d["optimum"]]
@@ -513,6 +554,8 @@ SECTIONS = (
     ("Robustness", "python benchmarks/robustness.py", ("robustness",), single(robustness)),
     ("MIT pushes", "python benchmarks/real.py [--seeds K]", ("real",), single(real)),
     ("Calibration", "python benchmarks/calibration.py", ("calibration",), single(calibration)),
+    ("Learning the physics", "python benchmarks/learn.py --combine learn_a.json learn_b.json learn_c.json",
+     ("learn",), single(learn)),
     ("Camera front end", "python benchmarks/vision.py", ("vision",), single(vision)),
     ("Live", "python benchmarks/live.py", ("live",), single(live)),
     ("MCAP logs", "python benchmarks/logs.py", ("logs",), single(logs)),
