@@ -44,6 +44,7 @@ import time
 import warnings
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -112,6 +113,7 @@ def ablation(train, test, steps: int, label: str, rows=ROWS) -> dict:
             print(f"  {label}: {name} FAILED: {error}", flush=True)
             continue
         out["fit_s"][name] = time.perf_counter() - start
+        jax.clear_caches()  # each fit compiles its own programs: free them (a process has a limited number of maps)
         sets[name] = cal.params
         corrections[name] = np.asarray(cal.base.camera_correction)
         model = cal.base.motion_model if cal.base.motion_model is not None else identity
@@ -204,8 +206,6 @@ def simulation(train: int, test: int, steps: int) -> dict:
 def gradient_cost(logs: int, repeats: int, models=("ellipsoid", "quartic", "residual")) -> dict:
     """The end-to-end loss's gradient time against its forward time (target: ≤ 2), per motion
     model, on ``logs`` simulated rect1 logs (one vmapped group); medians of ``repeats`` calls."""
-    import jax
-
     from jaxpush.calibration import Calibration, Refinement
     from jaxpush.calibration.end_to_end import groups_of, mean_loss
     from jaxpush.costs import Quartic
