@@ -16,6 +16,7 @@ import jaxpush
 from jaxpush import cli
 from jaxpush.cli import calibrate as calibrate_command
 from jaxpush.calibration import Calibration, Refinement, fit
+from jaxpush.calibration.calibrate import E2E_CONTACT, E2E_MOTION
 from jaxpush.calibration.end_to_end import (CAMERA_UNITS, SCALE_RANGE, _init, _step, groups_of, mean_loss,
                                             per_log_losses, refine)
 from jaxpush.calibration.residuals import residuals_by_cost
@@ -60,6 +61,9 @@ def test_refinement_lowers_the_training_loss_and_is_a_calibration(runs, tmp_path
     start = cal.report["e2e"]["start_pressure_constants"]  # the maximum-likelihood fit's
     assert cal.method == "e2e" and cal.pressure_constants["rect1"] == pytest.approx(start["rect1"] * factor)
     assert cal.report["vision"]["count"] > 0 and "camera_correction" in cal.report["vision"]  # mle's report kept
+    # no contact= or motion=: the ablation's winning combination
+    assert cal.base.contact_form == E2E_CONTACT
+    assert (cal.base.motion_model is None) == (E2E_MOTION == "ellipsoid")
     loaded = Calibration.load(cal.save(tmp_path / "e2e.json"))
     assert loaded.method == "e2e" and loaded.pressure_constants == cal.pressure_constants
     np.testing.assert_array_equal(loaded.params(runs[0].shape).stationary.sqrt_info,
@@ -89,6 +93,7 @@ def test_calibrate_command_writes_the_refined_fit_of_the_training_files(runs, tm
     saved = Calibration.load(out)
     e2e = saved.report["e2e"]
     assert saved.method == "e2e" and saved.logs == tuple(r.name for r in train) and len(e2e["history"]) >= 1
+    assert saved.base.contact_form == E2E_CONTACT  # no --contact or --motion: the ablation's winners
     camera_mle = np.asarray(saved.base.camera_correction) - np.asarray(e2e["camera_change"])
     default = train[0].default_params()
     raw = residuals_by_cost(train, default.replace(camera_correction=camera_mle))["vision"]

@@ -90,6 +90,22 @@ def start_model(motion):
     return motion
 
 
+# What fit(method="e2e") and `jaxpush calibrate --method e2e` fit when neither contact= nor
+# motion= is given: the combination with the lowest held-out window error in the ablation
+# of benchmarks/learn.py (docs/findings.md, section 7). Uncalibrated Params.default keeps the
+# paper's models.
+E2E_CONTACT = "paper"
+E2E_MOTION = "ellipsoid"
+
+def chosen_models(method: str, contact: str | None, motion) -> tuple:
+    """``(contact, motion)`` a fit uses: with ``method="e2e"`` and neither given,
+    :data:`E2E_CONTACT` and :data:`E2E_MOTION`; otherwise as given (None: the base's
+    contact form, the ellipsoid)."""
+    if method == "e2e" and contact is None and motion is None:
+        return E2E_CONTACT, E2E_MOTION
+    return contact, motion
+
+
 MOTION_CHOICES = {None: lambda: None, "ellipsoid": lambda: None, "quartic": Quartic.from_ellipsoid,
                   "residual": Residual.create}
 OBJECTIVES = ("smoother", "one_step")
@@ -125,8 +141,9 @@ def fit(runs, method: str = "mle", base: Params | None = None, *, costs=MLE_COST
 
     ``contact``: the contact form to fit and estimate with (``"paper"``, ``"friction"``;
     None: the base's). ``motion``: the motion model (:func:`start_model`; None: the
-    ellipsoid). A model other than the ellipsoid is first trained on the one-step direction
-    objective at the true poses (:func:`jaxpush.calibration.one_step.fit_directions`, the
+    ellipsoid). With ``method="e2e"`` and neither given, they are :data:`E2E_CONTACT` and
+    :data:`E2E_MOTION`, the held-out winners of ``benchmarks/learn.py``. A model other than
+    the ellipsoid is first trained on the one-step direction objective at the true poses (:func:`jaxpush.calibration.one_step.fit_directions`, the
     held-out runs as its validation), with the fitted c of each shape as its ℓ; with
     ``method="e2e"`` and ``motion_objective="smoother"`` (the default) its arrays are then
     refined end to end with the noise models (a :class:`Residual` by Adam,
@@ -166,6 +183,7 @@ def fit(runs, method: str = "mle", base: Params | None = None, *, costs=MLE_COST
         raise ValueError(f"fit: base must be a jaxpush.Params; got {type(base).__name__}")
     if motion_objective not in OBJECTIVES:
         raise ValueError(f"fit: motion_objective must be one of {OBJECTIVES}; got {motion_objective!r}")
+    contact, motion = chosen_models(method, contact, motion)
     model = start_model(motion)
     if contact is not None:
         base = base.replace(contact_form=contact)

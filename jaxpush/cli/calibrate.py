@@ -25,12 +25,14 @@ def add_commands(sub) -> None:
                                 "refined end to end, the batch smoother's error against the truth minimised")
     calibrate.add_argument("--steps", type=int_at_least(1), default=MAX_STEPS,
                            help="e2e: the most BFGS steps (default: %(default)s)")
-    calibrate.add_argument("--contact", choices=("paper", "friction"), default="paper",
-                           help="the contact form fitted and estimated with (default: the paper's)")
-    calibrate.add_argument("--motion", choices=("ellipsoid", "quartic", "residual"), default="ellipsoid",
-                           help="the motion model: the ellipsoid (default), or a learnt convex quartic or residual "
-                                "MLP model, trained on the one-step objective and, with --method e2e, through the "
-                                "smoother (residual: needs optax, pip install jaxpush[learn])")
+    calibrate.add_argument("--contact", choices=("paper", "friction"), default=None,
+                           help="the contact form fitted and estimated with (default: the paper's; with --method "
+                                "e2e and no --motion, the ablation's held-out winner, see docs/findings.md)")
+    calibrate.add_argument("--motion", choices=("ellipsoid", "quartic", "residual"), default=None,
+                           help="the motion model: the ellipsoid (default; with --method e2e and no --contact, the "
+                                "ablation's held-out winner), or a learnt convex quartic or residual MLP model, "
+                                "trained on the one-step objective and, with --method e2e, through the smoother "
+                                "(residual: needs optax, pip install jaxpush[learn])")
     calibrate.add_argument("--out", required=True, help="the parameter file to write (JSON)")
     calibrate.add_argument("--costs", default=",".join(MLE_COSTS),
                            help="the costs to fit, comma-separated; the others keep the defaults "
@@ -120,12 +122,13 @@ def _calibrate(args) -> int:
     print(f"fitting on {len(train)} log(s) ({', '.join(shapes)}), {sum(len(r) for r in train)} ticks; "
           f"{len(test)} held out")
     start = time.perf_counter()
-    fitted = calibration.fit(train, method="mle", costs=args.cost_list, contact=args.contact)
+    contact, motion = calibration.calibrate.chosen_models(args.method, args.contact, args.motion)
+    fitted = calibration.fit(train, method="mle", costs=args.cost_list, contact=contact)
     print(f"mle fit in {time.perf_counter() - start:.1f} s")
     _print_fit(fitted)
-    if args.motion != "ellipsoid":
+    if motion not in (None, "ellipsoid"):
         start = time.perf_counter()
-        fitted = calibration.calibrate.with_motion_model(fitted, calibration.calibrate.start_model(args.motion),
+        fitted = calibration.calibrate.with_motion_model(fitted, calibration.calibrate.start_model(motion),
                                                          train, test)
         _print_motion_model(fitted.report["motion_model"], time.perf_counter() - start)
     sets = {"default": calibration.calibrate.base_params(base), "mle": fitted.params}
