@@ -39,7 +39,10 @@ and redraws the figure.
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
+import os
+import platform
 import time
 import warnings
 from pathlib import Path
@@ -113,6 +116,8 @@ def ablation(train, test, steps: int, label: str, rows=ROWS) -> dict:
             print(f"  {label}: {name} FAILED: {error}", flush=True)
             continue
         out["fit_s"][name] = time.perf_counter() - start
+        if "e2e" in cal.report:  # the refinement's accepted steps (0: it stopped at its start)
+            out.setdefault("e2e_steps", {})[name] = len(cal.report["e2e"]["history"]) - 1
         jax.clear_caches()  # each fit compiles its own programs: free them (a process has a limited number of maps)
         sets[name] = cal.params
         corrections[name] = np.asarray(cal.base.camera_correction)
@@ -244,6 +249,12 @@ def targets(result: dict) -> dict:
     return out
 
 
+def machine() -> dict:
+    """Where and with what a part ran."""
+    return {"backend": jax.default_backend(), "platform": platform.platform(), "python": platform.python_version(),
+            "jax": jax.__version__, "cpus": os.cpu_count()}
+
+
 LIMITS = {"a": (0.7, 0.25), "b": (0.85, 0.6)}  # window / tag: rotation, translation (b: / the corrected tag)
 
 
@@ -293,6 +304,7 @@ def combine(paths) -> dict:
         result["parts"].append({"file": Path(path).name, **{key: part.get(key) for key in (
             "splits", "draws", "steps", "files_per_shape", "runtime_s")}})
         result.setdefault("note", part.get("note"))
+        result.setdefault("machine", part.get("machine"))
         result["real"]["a"].update(part.get("real", {}).get("a", {}))
         for shape, draws in part.get("real", {}).get("b", {}).items():
             result["real"]["b"].setdefault(shape, {}).update(draws)
@@ -300,6 +312,8 @@ def combine(paths) -> dict:
             if key in part:
                 result[key] = part[key]
         result["runtime_s"] += part.get("runtime_s", 0.0)
+    result["machine"] = result["machine"] or machine()  # parts that did not record it ran here
+    result["date"] = datetime.date.today().isoformat()
     result["targets"] = targets(result)
     result["target_checks"] = target_checks(result)
     return result
@@ -359,7 +373,8 @@ def main(argv=None):
     splits = "a" if args.quick else args.splits
     files = 2 if args.quick else args.files
     result = {"quick": args.quick, "draws": draws, "steps": steps, "splits": splits, "files_per_shape": files,
-              "note": "MIT tag channel synthesised from motion capture"}
+              "note": "MIT tag channel synthesised from motion capture", "machine": machine(),
+              "date": datetime.date.today().isoformat()}
     if "g" in splits or args.quick:
         result["gradient_cost"] = (gradient_cost(2, 3, ("ellipsoid",)) if args.quick else gradient_cost(4, 5))
     rows = {name: ROWS[name] for name in QUICK_ROWS} if args.quick else ROWS

@@ -449,9 +449,9 @@ def learn(d: dict) -> list[str]:
                 rows.append([label, name, row["window"]["translation_mm"], row["window"]["rotation_deg"],
                              row["batch"]["translation_mm"], row["batch"]["rotation_deg"],
                              entry["one_step"].get(name, entry["one_step"]["ellipsoid, polygon c"]),
-                             entry["fit_s"].get(name)])
+                             entry["fit_s"].get(name), entry.get("e2e_steps", {}).get(name)])
             else:
-                rows.append([label, name, row["translation_mm"], row["rotation_deg"], "", "", "", ""])
+                rows.append([label, name, row["translation_mm"], row["rotation_deg"], "", "", "", "", ""])
     failed = [f"- {label}, {name}: failed ({error})" for label, entry in cells
               for name, error in entry.get("errors", {}).items()]
     one_step = [[split, contact, model, r["test_rotation_error_deg"], r["train_rotation_error_deg"],
@@ -462,14 +462,14 @@ def learn(d: dict) -> list[str]:
                 for name, c in d.get("gradient_cost", {}).items()]
     return [f"{d['note']}. Parts: {parts}. Held-out mean over runs of each run's RMSE; \"one-step\": the "
             "rotation-prediction error of the row's motion model at the held-out Vicon poses (findings, section 3).",
-            table(["split", "row", "window mm", "window deg", "batch mm", "batch deg", "one-step deg", "fit (s)"],
-                  rows),
+            table(["split", "row", "window mm", "window deg", "batch mm", "batch deg", "one-step deg", "fit (s)",
+                   "e2e steps"], rows),
             *(["Rows that failed:\n" + "\n".join(failed)] if failed else []),
-            "**Motion models trained on the one-step objective alone** (no smoother, no tag; c the polygon's):",
-            table(["split", "contact", "model", "held-out one-step deg", "training one-step deg",
-                   "held-out direction loss", "Adam steps"], one_step),
-            "**Gradient cost** of the end-to-end loss:",
-            table(["model", "forward (s)", "with the gradient (s)", "ratio"], gradient),
+            *(["**Motion models trained on the one-step objective alone** (no smoother, no tag; c the polygon's):",
+               table(["split", "contact", "model", "held-out one-step deg", "training one-step deg",
+                      "held-out direction loss", "Adam steps"], one_step)] if one_step else []),
+            *(["**Gradient cost** of the end-to-end loss:",
+               table(["model", "forward (s)", "with the gradient (s)", "ratio"], gradient)] if gradient else []),
             "**Targets:**", targets_list(d["target_checks"]),
             figure("benchmarks/results/learn.png", "held-out window error per row")]
 
