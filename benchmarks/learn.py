@@ -27,13 +27,15 @@ truth: no learnt model should be worse than the ellipsoid. (o) The one-step-only
 motion model trained on the one-step objective alone (no smoother, no tag) on the training
 files of (a) and of each (b) split, scored on their test files, with either contact form.
 
-Usage: ``python benchmarks/learn.py [--quick] [--draws N] [--steps N] [--splits a,b,c,g]
-[--held SHAPES] [--files N] [--simulated TRAIN,TEST] [--stem NAME]``; ``g`` is the gradient-cost section, ``--held``
-the shapes that (b) holds out in turn. Writes ``benchmarks/results/learn.json`` (``--stem``:
-another name, so that parts can run side by side; ``--quick``: ``learn_quick.json``, split
-(a) on one file per shape to fit and one to test, one step, the rows ``mle`` and ``e2e +
-friction``, the one-step-only fits and the ellipsoid's gradient cost) and ``learn.png``. ``--combine A.json B.json ...`` merges the parts' results into ``learn.json``
-and redraws the figure.
+Usage: ``python benchmarks/learn.py [--quick] [--draws N] [--steps N] [--splits a,b,c,g,o]
+[--held SHAPES] [--files N] [--simulated TRAIN,TEST] [--stem NAME]``; ``g`` is the
+gradient-cost section, ``o`` the one-step-only fits, ``--held`` the shapes that (b) holds
+out in turn. Writes ``benchmarks/results/learn.json`` and ``learn.png`` (``--stem``:
+another name, so that parts can run side by side). ``--quick`` writes ``learn_quick.json``:
+split (a) on one file per shape to fit and one to test with the row ``mle`` only, and the
+one-step-only fits; no end-to-end fit, whose compile alone takes minutes.
+``--combine A.json B.json ...`` merges the parts' results into ``learn.json`` and redraws
+the figure.
 """
 
 from __future__ import annotations
@@ -72,7 +74,9 @@ ROWS = {
                           "motion_objective": "one_step"},
 }
 ROWS_AND_DEFAULTS = {"defaults": {}, **ROWS}
-QUICK_ROWS = ("mle", "e2e + friction")  # --quick: the learnt models only in the one-step-only part (o)
+# --quick: no end-to-end fit (compiling one takes minutes; part g times its gradient); the
+# learnt models are fitted in the one-step-only part (o)
+QUICK_ROWS = ("mle",)
 
 
 def tag_errors(runs, correction) -> np.ndarray:
@@ -273,7 +277,7 @@ def target_checks(result: dict) -> list[dict]:
             checks.append({"target": f"({split}) {name}: window rotation <= {rotation} x the tag's, translation <= "
                                      f"{translation} x the {'tag' if split == 'a' else 'corrected tag'}'s, every cell",
                            "pass": bool(worst_r <= rotation and worst_t <= translation and len(found) == len(cells)),
-                           "detail": f"worst cell {worst_r:.2f}, {worst_t:.2f}; {len(found)} of {len(cells)} cells"})
+                           "detail": f"worst cell {worst_r:.3f}, {worst_t:.3f}; {len(found)} of {len(cells)} cells"})
     one_step_cells = [e["one_step"] for e in result["real"].get("a", {}).values()]
     one_step_cells += [e["one_step"] for ds in result["real"].get("b", {}).values() for e in ds.values()]
     for name in ("e2e + friction + quartic", "e2e + friction + residual", "one-step residual"):
@@ -349,8 +353,8 @@ def figure(result: dict, quick: bool) -> Path:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--quick", action="store_true", help="(a) and (o) only: one file per shape to fit and one to test, one step, "
-                    "the rows mle and e2e + friction; the gradient cost of the ellipsoid")
+    ap.add_argument("--quick", action="store_true",
+                    help="(a) and (o) only: one file per shape to fit and one to test, the row mle")
     ap.add_argument("--draws", type=int, default=3, help="tag draws of the real splits")
     ap.add_argument("--steps", type=int, default=20, help="end-to-end steps per fit")
     ap.add_argument("--splits", default="a,b,c,g,o",
@@ -375,8 +379,8 @@ def main(argv=None):
     result = {"quick": args.quick, "draws": draws, "steps": steps, "splits": splits, "files_per_shape": files,
               "note": "MIT tag channel synthesised from motion capture", "machine": machine(),
               "date": datetime.date.today().isoformat()}
-    if "g" in splits or args.quick:
-        result["gradient_cost"] = (gradient_cost(2, 3, ("ellipsoid",)) if args.quick else gradient_cost(4, 5))
+    if "g" in splits:
+        result["gradient_cost"] = gradient_cost(4, 5)
     rows = {name: ROWS[name] for name in QUICK_ROWS} if args.quick else ROWS
     result["real"] = real(draws, steps, splits, files, tuple(args.held.split(",")), rows)
     if "o" in splits or args.quick:

@@ -554,7 +554,8 @@ SECTIONS = (
     ("Robustness", "python benchmarks/robustness.py", ("robustness",), single(robustness)),
     ("MIT pushes", "python benchmarks/real.py [--seeds K]", ("real",), single(real)),
     ("Calibration", "python benchmarks/calibration.py", ("calibration",), single(calibration)),
-    ("Learning the physics", "python benchmarks/learn.py --combine learn_a.json learn_b.json learn_c.json",
+    ("Learning the physics", "python benchmarks/learn.py --splits a|b|g,o --stem PART, then --combine "
+     "results/learn_a.json results/learn_b.json results/learn_c.json (docs/findings.md, section 7)",
      ("learn",), single(learn)),
     ("Camera front end", "python benchmarks/vision.py", ("vision",), single(vision)),
     ("Live", "python benchmarks/live.py", ("live",), single(live)),
