@@ -73,7 +73,6 @@ ROWS = {
     "one-step residual": {"method": "e2e", "contact": "friction", "motion": "residual",
                           "motion_objective": "one_step"},
 }
-ROWS_AND_DEFAULTS = {"defaults": {}, **ROWS}
 # --quick: no end-to-end fit (compiling one takes minutes; part g times its gradient); the
 # learnt models are fitted in the one-step-only part (o)
 QUICK_ROWS = ("mle",)
@@ -171,36 +170,39 @@ def one_step_models(train, test, contact: str) -> dict:
     return out
 
 
+def split_files(per_shape: int | None, held_out=SHAPES) -> dict:
+    """``{"a": (train, test), held shape: (train, test), ...}``: the file paths of split (a)
+    (even- and odd-position files of every shape) and of each (b) split (the other shapes'
+    files, the held shape's), at most ``per_shape`` files per shape."""
+    files = {s: jio.mitpush_files(jio.mitpush_dir("abs"), [s])[:per_shape] for s in SHAPES}
+    out = {"a": ([f for s in SHAPES for f in files[s][0::2]], [f for s in SHAPES for f in files[s][1::2]])}
+    for held in held_out:
+        out[held] = ([f for s in SHAPES if s != held for f in files[s]], files[held])
+    return out
+
+
 def one_step_section(per_shape: int | None, held_out=SHAPES) -> dict:
     """:func:`one_step_models` on split (a) and on each (b) split, both contact forms."""
-    files = {s: jio.mitpush_files(jio.mitpush_dir("abs"), [s])[:per_shape] for s in SHAPES}
-    splits = {"a": ([f for s in SHAPES for f in files[s][0::2]], [f for s in SHAPES for f in files[s][1::2]])}
-    for held in held_out:
-        splits[f"b {held}"] = ([f for s in SHAPES if s != held for f in files[s]], files[held])
     out = {}
-    for split, (train, test) in splits.items():
+    for split, (train, test) in split_files(per_shape, held_out).items():
         train, test = [jio.read_mitpush(f) for f in train], [jio.read_mitpush(f) for f in test]
-        out[split] = {contact: one_step_models(train, test, contact) for contact in ("paper", "friction")}
+        out[split if split == "a" else f"b {split}"] = {
+            contact: one_step_models(train, test, contact) for contact in ("paper", "friction")}
     return out
 
 
 def real(draws: int, steps: int, splits: str, per_shape: int | None, held_out=SHAPES, rows=ROWS) -> dict:
-    files = {s: jio.mitpush_files(jio.mitpush_dir("abs"), [s])[:per_shape] for s in SHAPES}
+    chosen = {name: files for name, files in split_files(per_shape, held_out).items()
+              if (name == "a" and "a" in splits) or (name != "a" and "b" in splits)}
     out = {"a": {}, "b": {}}
     for draw in range(draws):
-        if "a" in splits:
-            train = [jio.read_mitpush(f, vision_seed=1000 * draw + i)
-                     for i, f in enumerate(f for s in SHAPES for f in files[s][0::2])]
-            test = [jio.read_mitpush(f, vision_seed=1000 * draw + 500 + i)
-                    for i, f in enumerate(f for s in SHAPES for f in files[s][1::2])]
-            out["a"][draw] = ablation(train, test, steps, f"(a) draw {draw}", rows)
-        if "b" in splits:
-            for held in held_out:
-                others = [s for s in SHAPES if s != held]
-                train = [jio.read_mitpush(f, vision_seed=1000 * draw + i)
-                         for i, f in enumerate(f for s in others for f in files[s])]
-                test = [jio.read_mitpush(f, vision_seed=1000 * draw + 500 + i) for i, f in enumerate(files[held])]
-                out["b"].setdefault(held, {})[draw] = ablation(train, test, steps, f"(b) {held}, draw {draw}", rows)
+        for name, (train, test) in chosen.items():  # tag seeds: 1000·draw + i (training), + 500 (test)
+            train = [jio.read_mitpush(f, vision_seed=1000 * draw + i) for i, f in enumerate(train)]
+            test = [jio.read_mitpush(f, vision_seed=1000 * draw + 500 + i) for i, f in enumerate(test)]
+            if name == "a":
+                out["a"][draw] = ablation(train, test, steps, f"(a) draw {draw}", rows)
+            else:
+                out["b"].setdefault(name, {})[draw] = ablation(train, test, steps, f"(b) {name}, draw {draw}", rows)
     return out
 
 
@@ -212,7 +214,7 @@ def simulation(train: int, test: int, steps: int) -> dict:
     return ablation(runs, held, steps, "(c) simulation", rows)
 
 
-def gradient_cost(logs: int, repeats: int, models=("ellipsoid", "quartic", "residual")) -> dict:
+def gradient_cost(logs: int, repeats: int) -> dict:
     """The end-to-end loss's gradient time against its forward time (target: ≤ 2), per motion
     model, on ``logs`` simulated rect1 logs (one vmapped group); medians of ``repeats`` calls."""
     from jaxpush.calibration import Calibration, Refinement
@@ -222,8 +224,8 @@ def gradient_cost(logs: int, repeats: int, models=("ellipsoid", "quartic", "resi
     runs = [jaxpush.sim.standard_procedure("rect1", "plywood", seed=s) for s in range(logs)]
     shape = runs[0].shape
     out = {}
-    choices = {"ellipsoid": None, "quartic": Quartic.from_ellipsoid(), "residual": Residual.create()}
-    for name, model in ((m, choices[m]) for m in models):
+    for name, model in (("ellipsoid", None), ("quartic", Quartic.from_ellipsoid()),
+                        ("residual", Residual.create())):
         base = runs[0].default_params().replace(motion_model=model)
         start = Calibration(base, {shape.name: float(shape.pressure_constant)}, 1.0, "default")
         groups = groups_of(runs, start, 200)
@@ -270,7 +272,7 @@ def target_checks(result: dict) -> list[dict]:
     checks, ratios = [], result["targets"]
     for split, (rotation, translation) in LIMITS.items():
         cells = {cell: rows for cell, rows in ratios.items() if cell.startswith(f"{split} ")}
-        names = sorted({name for rows in cells.values() for name in rows}, key=list(ROWS_AND_DEFAULTS).index)
+        names = sorted({name for rows in cells.values() for name in rows}, key=["defaults", *ROWS].index)
         for name in names:
             found = [rows[name] for rows in cells.values() if name in rows]
             worst_r, worst_t = max(r["rotation_ratio"] for r in found), max(r["translation_ratio"] for r in found)
@@ -374,7 +376,8 @@ def main(argv=None):
         print(f"wrote {path}; figure {figure(result, False)}")
         return
     draws, steps = (1, 1) if args.quick else (args.draws, args.steps)
-    splits = "a" if args.quick else args.splits
+    splits = "a,o" if args.quick else args.splits
+    held_out = () if args.quick else tuple(args.held.split(","))
     files = 2 if args.quick else args.files
     result = {"quick": args.quick, "draws": draws, "steps": steps, "splits": splits, "files_per_shape": files,
               "note": "MIT tag channel synthesised from motion capture", "machine": machine(),
@@ -382,9 +385,9 @@ def main(argv=None):
     if "g" in splits:
         result["gradient_cost"] = gradient_cost(4, 5)
     rows = {name: ROWS[name] for name in QUICK_ROWS} if args.quick else ROWS
-    result["real"] = real(draws, steps, splits, files, tuple(args.held.split(",")), rows)
-    if "o" in splits or args.quick:
-        result["one_step_only"] = one_step_section(files, tuple(args.held.split(",")) if not args.quick else ())
+    result["real"] = real(draws, steps, splits, files, held_out, rows)
+    if "o" in splits:
+        result["one_step_only"] = one_step_section(files, held_out)
     if "c" in splits:
         result["simulation"] = simulation(*(int(n) for n in args.simulated.split(",")), steps)
     result["targets"] = targets(result)

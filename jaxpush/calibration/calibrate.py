@@ -97,6 +97,7 @@ def start_model(motion):
 E2E_CONTACT = "paper"
 E2E_MOTION = "ellipsoid"
 
+
 def chosen_models(method: str, contact: str | None, motion) -> tuple:
     """``(contact, motion)`` a fit uses: with ``method="e2e"`` and neither given,
     :data:`E2E_CONTACT` and :data:`E2E_MOTION`; otherwise as given (None: the base's
@@ -143,10 +144,11 @@ def fit(runs, method: str = "mle", base: Params | None = None, *, costs=MLE_COST
     None: the base's). ``motion``: the motion model (:func:`start_model`; None: the
     ellipsoid). With ``method="e2e"`` and neither given, they are :data:`E2E_CONTACT` and
     :data:`E2E_MOTION`, the held-out winners of ``benchmarks/learn.py``. A model other than
-    the ellipsoid is first trained on the one-step direction objective at the true poses (:func:`jaxpush.calibration.one_step.fit_directions`, the
-    held-out runs as its validation), with the fitted c of each shape as its ℓ; with
-    ``method="e2e"`` and ``motion_objective="smoother"`` (the default) its arrays are then
-    refined end to end with the noise models (a :class:`Residual` by Adam,
+    the ellipsoid is first trained on the one-step direction objective at the true poses
+    (:func:`jaxpush.calibration.one_step.fit_directions`, the held-out runs as its
+    validation), with the fitted c of each shape as its ℓ; with ``method="e2e"`` and
+    ``motion_objective="smoother"`` (the default) its arrays are then refined end to end
+    with the noise models (a :class:`Residual` by Adam,
     :func:`jaxpush.calibration.end_to_end.refine_adam`, with held-out early stopping;
     others by BFGS), with ``"one_step"`` they stay at the one-step fit.
     ``report["motion_model"]`` has the type, the objective and the one-step direction loss

@@ -322,9 +322,9 @@ def refine_adam(runs, calibration, *, held_out=(), max_steps: int = MAX_STEPS, b
         (loss, not_converged), grad = _loss_and_gradient(theta, base, train)
         compile_s = time.perf_counter() - start if compile_s is None else compile_s
         loss = float(loss)
-        if not np.isfinite(loss) and k == 0:
-            raise FloatingPointError(f"refine: the loss is {loss} at step {k}; the batch smoother fails on these logs")
         if not np.isfinite(loss):
+            if k == 0:
+                raise FloatingPointError(f"refine: the loss is {loss} at step 0; the batch smoother fails on these logs")
             warnings.warn(f"refine_adam: the loss is {loss} after step {k} (the batch smoother fails on some "
                           f"log); keeping the best step so far", UserWarning, stacklevel=2)
             break

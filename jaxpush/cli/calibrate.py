@@ -126,10 +126,10 @@ def _calibrate(args) -> int:
     fitted = calibration.fit(train, method="mle", costs=args.cost_list, contact=contact)
     print(f"mle fit in {time.perf_counter() - start:.1f} s")
     _print_fit(fitted)
-    if motion not in (None, "ellipsoid"):
+    model = calibration.calibrate.start_model(motion)  # None: the ellipsoid
+    if model is not None:
         start = time.perf_counter()
-        fitted = calibration.calibrate.with_motion_model(fitted, calibration.calibrate.start_model(motion),
-                                                         train, test)
+        fitted = calibration.calibrate.with_motion_model(fitted, model, train, test)
         _print_motion_model(fitted.report["motion_model"], time.perf_counter() - start)
     sets = {"default": calibration.calibrate.base_params(base), "mle": fitted.params}
     history = None
