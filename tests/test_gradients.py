@@ -91,3 +91,42 @@ def test_a_held_out_solve_gives_a_zero_gradient_even_where_the_hessian_is_singul
     held = jax.tree.leaves(jax.grad(loss)(params, True))
     assert all(np.array_equal(np.asarray(g), np.zeros_like(g)) for g in held)
     assert not all(np.all(np.isfinite(np.asarray(g))) for g in jax.tree.leaves(jax.grad(loss)(params, False)))
+
+
+def test_where_the_hessian_is_not_positive_definite_the_gradient_is_the_gauss_newton_one():
+    """At a saddle the implicit function theorem has no minimum to differentiate: the exact
+    Hessian's block solve is not finite, so the implicit gradient falls back to the
+    Gauss–Newton matrix. One pose, residuals (a − x², s·x + b, y, θ) at x = 0: the gradient
+    vanishes there for b = 0 and LM stays put, the exact Hessian in x is s² − 2a < 0 and
+    JᵀJ is s². For the pose's x, ∂x/∂b is −Hₓₓ⁻¹·∂_b(∂cost/∂x) = −s/Hₓₓ: −1/s with JᵀJ
+    (the closed form asserted), s/(2a − s²) with the exact H; for a > s²/2 the exact H is
+    positive definite again and the gradient is its own (central differences)."""
+    from jaxpush.solvers.chain import PoseChain
+    from jaxpush.solvers.implicit import solve_implicit
+    from jaxpush.solvers.lm import ToConvergence
+
+    s = 1.0
+
+    def unary(pose, data, shared):
+        x = pose[0]
+        rows = jnp.stack([jnp.stack([shared["a"] - x**2, s * x + shared["b"], 0.0]),
+                          jnp.stack([pose[1], pose[2], 0.0])])
+        return rows, jnp.full(2, jnp.inf)
+
+    def binary(previous, current, data, shared):
+        return jnp.zeros((1, 3)), jnp.full(1, jnp.inf)
+
+    def x_of(a, b, start):
+        chain = PoseChain(unary, binary, jnp.zeros((1, 1)), jnp.zeros((0, 1)), {"a": a, "b": b})
+        result = solve_implicit(chain, jnp.array([[start, 0.0, 0.0]]), ToConvergence(100))
+        return result.poses[0, 0]
+
+    saddle = jax.grad(x_of, argnums=1)(jnp.asarray(1.0), jnp.asarray(0.0), 0.0)  # s² − 2a = −1
+    assert float(x_of(1.0, 0.0, 0.0)) == 0.0
+    assert np.isfinite(float(saddle)) and float(saddle) == pytest.approx(-1.0 / s, rel=1e-12)
+
+    # a = −1: the minimum x = 0 has H = s² − 2a = 3 > 0, the exact gradient −s/3
+    exact = jax.grad(x_of, argnums=1)(jnp.asarray(-1.0), jnp.asarray(0.0), 0.3)
+    fd = (float(x_of(-1.0, 1e-3, 0.3)) - float(x_of(-1.0, -1e-3, 0.3))) / 2e-3
+    assert float(exact) == pytest.approx(-s / 3.0, rel=1e-8)
+    assert float(exact) == pytest.approx(fd, rel=1e-5)

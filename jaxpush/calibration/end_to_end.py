@@ -22,9 +22,10 @@ between :func:`jaxpush.smooth` and the truth. The unknowns θ (:class:`Refinemen
 The runs are grouped by shape and padded to a common length (:func:`jaxpush.evaluation.stack`;
 padding adds only zero-residual stationary links and is masked out of L), one ``vmap``-ped
 smoother per group. The gradient of each log's smoother is exact at its minimum
-(:func:`jaxpush.solvers.implicit.solve_implicit`: no LM iteration is unrolled); a log
-whose smoother did not converge keeps its loss in L but gives no gradient (counted in
-the history). L is minimised with optimistix's BFGS (:func:`refine`), stepped one step at
+(:func:`jaxpush.solvers.implicit.solve_implicit`: no LM iteration is unrolled; the
+Gauss–Newton one where LM stopped at a kink of the cost, with no positive definite
+Hessian there); a log whose smoother did not converge keeps its loss in L but gives no
+gradient (counted in the history). L is minimised with optimistix's BFGS (:func:`refine`), stepped one step at
 a time so that the loss curve (and the held-out loss, when held-out runs are given) is
 recorded; a model with many arrays (an MLP) is trained by Adam instead (:func:`refine_adam`,
 optax), with early stopping on the held-out loss.

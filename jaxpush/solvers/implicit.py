@@ -5,6 +5,15 @@ vector-Jacobian product is ``θ̄ = −∂_θ[∇ₓcost(x*, θ) · u]`` with ``
 Hessian of the cost at x*. H is block tridiagonal (every factor touches one pose or two
 neighbours); its blocks come from 9 Hessian-vector products with poses coloured mod 3,
 and u from the same block solve as the forward pass. No iteration is unrolled.
+
+Where H is not positive definite at the returned poses (its block solve is not finite),
+the solver stopped at no strict minimum: at a kink of the cost (the closest boundary point
+of a polygon moves at a different rate on an edge than at a vertex, so the contact rows'
+derivative jumps there and Levenberg–Marquardt stalls with its damping high) or at a
+saddle. The implicit function theorem then has nothing to differentiate, and u is solved
+with the Gauss–Newton matrix JᵀJ at those poses instead (positive semi-definite; the
+matrix Levenberg–Marquardt itself stepped with), the usual Gauss–Newton approximation of
+the implicit gradient. Where both are singular the gradient is not finite.
 """
 
 from __future__ import annotations
@@ -55,19 +64,23 @@ def _solve(chain: PoseChain, poses0, solver):
 @_solve.def_fwd
 def _fwd(perturbed, chain, poses0, solver):
     result = solver(chain, poses0)
-    return result, result.poses
+    return result, (result.poses, result.terms)
 
 
 @_solve.def_bwd
-def _bwd(poses, grad_result, perturbed, chain, poses0, solver):
+def _bwd(residuals, grad_result, perturbed, chain, poses0, solver):
+    poses, terms = residuals
     poses_bar = grad_result.poses
     diff, static = eqx.partition(chain, eqx.is_inexact_array)
     if poses_bar is None:
         return jax.tree.map(lambda _: None, diff)
     D, B = hessian_blocks(chain.cost, poses)
+    u = blocktri.solve(D, B, poses_bar)
+    D_gn, B_gn, _, _ = terms.assemble()  # JᵀJ at the returned poses: where H is not positive definite
+    u = jnp.where(jnp.all(jnp.isfinite(u)), u, blocktri.solve(D_gn, B_gn, poses_bar))
     # a zero cotangent has a zero product, also where H cannot be factored (a solve that did
     # not converge, its loss held out of a gradient by stop_gradient): no 0·NaN
-    u = jnp.where(jnp.any(poses_bar != 0), blocktri.solve(D, B, poses_bar), 0.0)
+    u = jnp.where(jnp.any(poses_bar != 0), u, 0.0)
 
     def directional_gradient(diff):
         return jax.jvp(eqx.combine(diff, static).cost, (poses,), (u,))[1]
