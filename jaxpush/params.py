@@ -128,6 +128,13 @@ class Params(eqx.Module):
       before it is used, ``compose(correction, tag)``: it undoes the camera's constant
       extrinsic error, the same for every log recorded with that camera. Zero by default;
       learnt by :func:`jaxpush.calibration.fit`. |x|, |y| ≤ 0.5 m and |θ| ≤ π.
+    - ``camera_offset_prior``: None (the default), or a :class:`NoiseModel` (3 × 3, m, m,
+      rad) that switches on the estimation of the camera's offset from the data themselves
+      (no ground truth): the batch smoother then also solves for a correction δ applied on
+      top of ``camera_correction`` to every tag, with the prior ``½‖R·δ‖²`` (quadratic; its
+      Huber threshold is not used). The learnt offset ``compose(δ, camera_correction)`` is
+      in the convention of ``camera_correction`` (:func:`jaxpush.smooth`'s
+      ``camera_offset``).
 
     User factors (:meth:`with_factor`; both empty by default):
 
@@ -154,6 +161,7 @@ class Params(eqx.Module):
     max_force: jax.Array
     camera_correction: jax.Array
     friction_coefficient: jax.Array
+    camera_offset_prior: NoiseModel | None
     motion_model: eqx.Module | None
     user_noise_models: dict
     motion_form: str = eqx.field(static=True)
@@ -163,7 +171,7 @@ class Params(eqx.Module):
     def __init__(self, *, vision, contact, motion, stationary, initial, pressure_constant, finger_radius,
                  contact_threshold, contact_gate, max_force=MAX_FORCE, camera_correction=(0.0, 0.0, 0.0),
                  motion_form="paper", contact_form="paper", friction_coefficient=FRICTION_COEFFICIENT,
-                 motion_model=None, user_factors=(), user_noise_models=None):
+                 motion_model=None, user_factors=(), user_noise_models=None, camera_offset_prior=None):
         self.user_factors, self.user_noise_models = _user_factors(user_factors, user_noise_models)
         models = (vision, contact, motion, stationary, initial, *self.user_noise_models.values())
         for name, model in zip((*NOISE_FIELDS, *self.user_noise_models), models):
@@ -190,6 +198,11 @@ class Params(eqx.Module):
             if not (np.all(np.isfinite(e)) and np.all(np.abs(e[:2]) <= 0.5) and abs(e[2]) <= np.pi):
                 raise ValueError(f"Params.camera_correction must be finite with |x|, |y| <= 0.5 (m; a length in "
                                  f"mm?) and |theta| <= pi (rad); got {e.tolist()}")
+        if camera_offset_prior is not None and (not isinstance(camera_offset_prior, NoiseModel)
+                                                or camera_offset_prior.sqrt_info.shape != (3, 3)):
+            raise ValueError(f"Params.camera_offset_prior must be None or a 3 x 3 jaxpush.NoiseModel (m, m, rad); "
+                             f"got {camera_offset_prior!r}"[:200])
+        self.camera_offset_prior = camera_offset_prior
         if motion_form not in MOTION_FORMS:
             raise ValueError(f"Params.motion_form must be one of {MOTION_FORMS}; got {motion_form!r}")
         self.motion_form = motion_form

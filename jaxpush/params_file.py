@@ -10,6 +10,7 @@ The file (format ``jaxpush.params``, version 1)::
      "camera_correction": {"value": [0.0, 0.0, 0.0], "unit": ["m", "m", "rad"]},
      "motion_form": "paper", "contact_form": "paper",
      "motion_model": {"type": "Ellipsoid", "parameters": {}},
+     "camera_offset_prior": null,
      "provenance": {"method": ..., "logs": [...], "shape": ..., "date": ..., "jaxpush": ...},
      "shapes": {"pressure_constants": {"rect1": 0.0431, ...}, "pressure_multiplier": 1.13}}
 
@@ -27,6 +28,11 @@ shortest round-tripping repr, so ``Params.load`` gives back exactly the saved va
 (``inf`` is the string ``"inf"``). ``sigmas`` (the square roots of the covariance's
 diagonal, in the residual's units) are written for people; a file whose sigmas disagree
 with its ``sqrt_info`` (a hand edit of one of them) is refused.
+
+``camera_offset_prior`` is null (the estimators take the camera correction as given) or
+a noise model entry like those above (m, m, rad): the prior that switches on the
+estimation of the camera's offset (:class:`jaxpush.Params`); a file without it loads
+with null.
 
 ``motion_model`` names the limit surface (:mod:`jaxpush.costs.motion_models`) by its type
 and holds its parameters: ``{"type": "Ellipsoid", "parameters": {}}`` is the default (its
@@ -103,14 +109,7 @@ def to_dict(params, *, method: str | None = None, logs=(), shape: str | None = N
         raise ValueError(f"parameters with user factors ({', '.join(map(repr, names))}) cannot be saved: a factor's "
                          f"functions are code, not data. Save params.without_user_factors() and add the factors "
                          f"again with Params.with_factor after loading")
-    models = {}
-    for cost in NOISE_FIELDS:
-        model = params.noise_model(cost)
-        models[cost] = {"sqrt_info": [[_number(v) for v in row] for row in np.asarray(model.sqrt_info)],
-                        "huber": _number(model.huber),
-                        "residual_units": _units(cost, params),
-                        "sigmas": [_number(math.sqrt(max(float(v), 0.0)))
-                                   for v in np.diag(np.asarray(model.covariance))]}
+    models = {cost: _noise_entry(params.noise_model(cost), _units(cost, params)) for cost in NOISE_FIELDS}
     try:
         version = metadata.version("jaxpush")
     except metadata.PackageNotFoundError:  # running from a source tree that is not installed
@@ -128,7 +127,10 @@ def to_dict(params, *, method: str | None = None, logs=(), shape: str | None = N
                "camera_correction": {"value": [_number(v) for v in np.asarray(params.camera_correction)],
                                      "unit": list(CAMERA_UNITS)},
                "motion_form": params.motion_form, "contact_form": params.contact_form,
-               "motion_model": _model_entry(params.motion_model), "provenance": provenance}
+               "motion_model": _model_entry(params.motion_model),
+               "camera_offset_prior": None if params.camera_offset_prior is None
+               else _noise_entry(params.camera_offset_prior, list(CAMERA_UNITS)),
+               "provenance": provenance}
     if pressure_constants is not None or pressure_multiplier is not None:
         content["shapes"] = {"pressure_constants": {str(k): _number(v) for k, v in (pressure_constants or {}).items()},
                              "pressure_multiplier": None if pressure_multiplier is None else _number(pressure_multiplier)}
@@ -180,20 +182,10 @@ def fields(content: dict, where: str = "parameters", shape=None) -> dict:
         raise ValueError(f"{where}: unknown field(s) {sorted(unknown)}")
     fields = {}
     for cost in NOISE_FIELDS:
-        entry = models.get(cost)
-        if not isinstance(entry, dict) or "sqrt_info" not in entry or "huber" not in entry:
-            raise ValueError(f"{where}: noise_models.{cost} must have 'sqrt_info' and 'huber'")
-        rows = entry["sqrt_info"]
-        if (not isinstance(rows, list) or len(rows) != RESIDUAL_DIM
-                or any(not isinstance(r, list) or len(r) != RESIDUAL_DIM for r in rows)):
-            raise ValueError(f"{where}: noise_models.{cost}.sqrt_info must be {RESIDUAL_DIM} x {RESIDUAL_DIM}")
-        sqrt_info = [[_read_number(v, f"{where}: noise_models.{cost}.sqrt_info") for v in r] for r in rows]
-        huber = _read_number(entry["huber"], f"{where}: noise_models.{cost}.huber")
-        try:
-            fields[cost] = NoiseModel(np.asarray(sqrt_info), huber, name=cost)
-        except ValueError as e:
-            raise ValueError(f"{where}: {e}") from None
-        _check_sigmas(entry.get("sigmas"), fields[cost], f"{where}: noise_models.{cost}")
+        fields[cost] = _read_noise(models.get(cost), cost, f"{where}: noise_models.{cost}")
+    prior = content.get("camera_offset_prior")  # optional: None (absent) keeps the offset off
+    if prior is not None:
+        fields["camera_offset_prior"] = _read_noise(prior, "camera_offset_prior", f"{where}: camera_offset_prior")
     for name in CONSTANT_UNITS:
         if name in OPTIONAL_CONSTANTS and name not in constants:
             continue
@@ -216,6 +208,31 @@ def fields(content: dict, where: str = "parameters", shape=None) -> dict:
         fields["pressure_constant"] = multiplier * float(shape.pressure_constant)
     return {**fields, "motion_form": content["motion_form"], "contact_form": content.get("contact_form", "paper"),
             "motion_model": _read_model(content, where)}
+
+
+def _noise_entry(model, units) -> dict:
+    """The file's entry of one :class:`NoiseModel` (``units``: its residual's units)."""
+    return {"sqrt_info": [[_number(v) for v in row] for row in np.asarray(model.sqrt_info)],
+            "huber": _number(model.huber), "residual_units": units,
+            "sigmas": [_number(math.sqrt(max(float(v), 0.0))) for v in np.diag(np.asarray(model.covariance))]}
+
+
+def _read_noise(entry, name: str, where: str) -> NoiseModel:
+    """The :class:`NoiseModel` of a file's entry (``ValueError`` naming ``where``)."""
+    if not isinstance(entry, dict) or "sqrt_info" not in entry or "huber" not in entry:
+        raise ValueError(f"{where} must have 'sqrt_info' and 'huber'")
+    rows = entry["sqrt_info"]
+    if (not isinstance(rows, list) or len(rows) != RESIDUAL_DIM
+            or any(not isinstance(r, list) or len(r) != RESIDUAL_DIM for r in rows)):
+        raise ValueError(f"{where}.sqrt_info must be {RESIDUAL_DIM} x {RESIDUAL_DIM}")
+    sqrt_info = [[_read_number(v, f"{where}.sqrt_info") for v in r] for r in rows]
+    huber = _read_number(entry["huber"], f"{where}.huber")
+    try:
+        model = NoiseModel(np.asarray(sqrt_info), huber, name=name)
+    except ValueError as e:
+        raise ValueError(f"{where}: {e}") from None
+    _check_sigmas(entry.get("sigmas"), model, where)
+    return model
 
 
 def _model_entry(model) -> dict:

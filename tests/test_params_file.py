@@ -39,6 +39,9 @@ def _random_residual():
         * (1 + np.random.default_rng(4).normal(size=(6, 3))))),
     # a residual model with random MLP weights on a quartic base
     lambda: jaxpush.Params.default().replace(motion_model=_random_residual()),
+    # the camera offset switched on by a correlated prior
+    lambda: jaxpush.Params.default().replace(camera_offset_prior=jaxpush.NoiseModel.from_sigmas(
+        [0.02 / 3, 0.02, 0.035], {(0, 2): 0.3}, name="camera_offset_prior")),
 ])
 def test_round_trip_is_exact(tmp_path, make):
     params = make()

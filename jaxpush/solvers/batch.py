@@ -8,11 +8,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxpush._tracing import is_concrete
+from jaxpush.geometry import compose
 from jaxpush.measurements import Measurements
 from jaxpush.params import Params
 from jaxpush.solvers.arguments import as_pose, check_log_arguments
 from jaxpush.solvers.baseline import held_tag_poses
 from jaxpush.solvers import blocktri
+from jaxpush.solvers.bordered import BorderedChain
 from jaxpush.solvers.ekf import _ekf
 from jaxpush.solvers.implicit import solve_implicit
 from jaxpush.solvers.lm import CONVERGED, REASONS, ToConvergence
@@ -50,6 +52,9 @@ def _smooth(meas, shape, params, init, pose0, solver):
     meas, masked = prepare(meas, params)
     T = init.shape[0]
     const = GraphConstants(params, shape, pose0, params.initial.sqrt_info)
+    if params.camera_offset_prior is not None:  # the prior on pose 0 is centred on a tag the offset moves: left out
+        chain = build_chain(meas, jnp.ones(T), jnp.zeros(T), init, const)
+        return _smooth_with_offset(chain, params, init, solver, jnp.sum(masked))
     chain = build_chain(meas, jnp.ones(T), jnp.arange(T) == 0, init, const)
     result = solve_implicit(chain, init, solver)
     return Solution(result.poses, converged=result.converged, reason=result.reason, cost=chain.cost(result.poses),
@@ -89,6 +94,26 @@ def smooth(meas: Measurements, shape, params: Params, *, init=None, max_iteratio
         poses = eqx.branched_error_if(result.poses, result.reason != CONVERGED, result.reason, messages)
         result = eqx.tree_at(lambda r: r.poses, result, poses)
     return result
+
+
+def _smooth_with_offset(chain, params, init, solver, masked):
+    """The batch smoother with the camera's offset among the unknowns
+    (``params.camera_offset_prior`` set): LM on the :class:`BorderedChain` of ``chain``, the
+    correction δ starting at zero on top of ``params.camera_correction``. The prior on the
+    first pose is left out: its mean is the first tag pose, which δ moves too, and on a
+    whole log the tags place pose 0 themselves. No implicit rule
+    covers the border, so this path has no gradient (reverse mode through its LM loop is
+    refused by JAX)."""
+    bordered = BorderedChain(chain, jnp.zeros(3), params.camera_offset_prior.sqrt_info)
+    result = solver(bordered, (init, jnp.zeros(3)))
+    poses, delta = result.poses
+    offset = compose(delta, params.camera_correction)
+    to_offset = jax.jacfwd(lambda d: compose(d, params.camera_correction))(delta)  # (3, 3) ∂offset/∂δ
+    covariance = to_offset @ result.terms.offset_covariance() @ to_offset.T
+    return Solution(poses, converged=result.converged, reason=result.reason, cost=bordered.cost(result.poses),
+                    iterations=result.iterations, masked=masked, estimator="batch", camera_offset=offset,
+                    camera_offset_covariance=covariance,
+                    camera_offset_information=result.terms.offset_information())
 
 
 @jax.jit

@@ -28,6 +28,14 @@ import jax
 import jax.numpy as jnp
 
 from jaxpush.noise import huber_loss, huber_sqrt_weight
+from jaxpush.solvers import blocktri
+
+
+def damp(D, damping):
+    """Marquardt-damped diagonal blocks ``D + λ·diag(D)`` (N, 3, 3), with a tiny floor on diag(D)."""
+    diag = jnp.diagonal(D, axis1=-2, axis2=-1)
+    return D + damping * jax.vmap(jnp.diag)(jnp.maximum(diag, 1e-12))
+
 
 
 def _reweighted(residuals, thresholds, *jacobians):
@@ -82,6 +90,12 @@ class ChainTerms(eqx.Module):
     def total_cost(self):
         """The robust cost () these terms were computed at."""
         return jnp.sum(self.cost) + jnp.sum(self.link_cost)
+
+    def damped_step(self, damping):
+        """The Levenberg–Marquardt step (N, 3): the solution of the Marquardt-damped system
+        ``(D + λ·diag(D)) δ = g`` (:func:`damp`) for damping λ ()."""
+        D, B, g, _ = self.assemble()
+        return blocktri.solve(damp(D, damping), B, g)
 
 
 class PoseChain(eqx.Module):

@@ -76,8 +76,12 @@ def _bwd(residuals, grad_result, perturbed, chain, poses0, solver):
         return jax.tree.map(lambda _: None, diff)
     D, B = hessian_blocks(chain.cost, poses)
     u = blocktri.solve(D, B, poses_bar)
-    D_gn, B_gn, _, _ = terms.assemble()  # JᵀJ at the returned poses: where H is not positive definite
-    u = jnp.where(jnp.all(jnp.isfinite(u)), u, blocktri.solve(D_gn, B_gn, poses_bar))
+
+    def gauss_newton(_):  # JᵀJ at the returned poses, where H is not positive definite
+        D_gn, B_gn, _, _ = terms.assemble()
+        return blocktri.solve(D_gn, B_gn, poses_bar)
+
+    u = jax.lax.cond(jnp.all(jnp.isfinite(u)), lambda _: u, gauss_newton, None)
     # a zero cotangent has a zero product, also where H cannot be factored (a solve that did
     # not converge, its loss held out of a gradient by stop_gradient): no 0·NaN
     u = jnp.where(jnp.any(poses_bar != 0), u, 0.0)

@@ -1,5 +1,11 @@
 """Levenberg–Marquardt over a :class:`PoseChain`, with the block-tridiagonal solve.
 
+The same loop serves any problem with the chain's two methods: ``problem.terms(variables)``
+gives the normal-equation terms at the variables (a pytree: the poses (N, 3), or the poses
+and a camera offset for :class:`jaxpush.solvers.bordered.BorderedChain`), and those terms
+give ``total_cost()`` and ``damped_step(damping)``, the damped Gauss–Newton step in the
+variables' structure.
+
 Marquardt damping (``D + λ·diag(D)``) keeps the step well scaled when information weights
 span many orders of magnitude. Each iteration solves the damped system, linearises at the
 candidate (which also yields its cost) and keeps the candidate, with its linearisation,
@@ -15,7 +21,6 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from jaxpush.solvers import blocktri
 from jaxpush.solvers.chain import ChainTerms, PoseChain
 
 MIN_DAMPING = 1e-12
@@ -28,7 +33,8 @@ REASONS = ("converged", "iteration cap", "damping saturated", "non-finite")
 
 
 class LMResult(eqx.Module):
-    """Outcome of a Levenberg–Marquardt run: ``poses`` (N, 3), final ``cost`` (), ``damping``
+    """Outcome of a Levenberg–Marquardt run: ``poses`` (N, 3) (the variables: the problem's
+    pytree), final ``cost`` (), ``damping``
     λ (), ``iterations`` () performed, the :class:`ChainTerms` at the returned poses, and the
     status: ``converged`` () bool and ``reason`` () int32, an index into :data:`REASONS`:
 
@@ -48,12 +54,6 @@ class LMResult(eqx.Module):
     reason: jax.Array
 
 
-def damp(D, damping):
-    """Marquardt-damped diagonal blocks ``D + λ·diag(D)`` (N, 3, 3), with a tiny floor on diag(D)."""
-    diag = jnp.diagonal(D, axis1=-2, axis2=-1)
-    return D + damping * jax.vmap(jnp.diag)(jnp.maximum(diag, 1e-12))
-
-
 class _Carry(eqx.Module):
     poses: jax.Array
     terms: ChainTerms
@@ -64,16 +64,21 @@ class _Carry(eqx.Module):
 
 
 def _iteration(chain: PoseChain, carry: _Carry) -> _Carry:
-    D, B, g, _ = carry.terms.assemble()
-    delta = blocktri.solve(damp(D, carry.damping), B, g)
-    candidate = carry.poses - delta
+    delta = carry.terms.damped_step(carry.damping)
+    candidate = jax.tree.map(jnp.subtract, carry.poses, delta)
     terms = chain.terms(candidate)
     cost = terms.total_cost()
     keep = cost <= carry.cost  # False for NaN: a non-finite step is never taken
     pick = lambda new, old: jax.tree.map(lambda a, b: jnp.where(keep, a, b), new, old)  # noqa: E731
     damping = jnp.clip(jnp.where(keep, carry.damping * 0.1, carry.damping * 10.0), MIN_DAMPING, MAX_DAMPING)
     return _Carry(pick(candidate, carry.poses), pick(terms, carry.terms), pick(cost, carry.cost), damping,
-                  jnp.max(jnp.abs(delta)), keep)
+                  _largest(delta), keep)
+
+
+def _largest(tree) -> jax.Array:
+    """() the largest |entry| of a pytree of arrays."""
+    leaves = jax.tree.leaves(tree)
+    return jnp.max(jnp.abs(leaves[0])) if len(leaves) == 1 else jnp.max(jnp.stack([jnp.max(jnp.abs(a)) for a in leaves]))
 
 
 def _start(chain, poses, damping, terms):
@@ -88,7 +93,7 @@ def _converged(carry: _Carry, xtol) -> jax.Array:
 
 def _result(carry: _Carry, iterations, xtol) -> LMResult:
     cost = carry.cost
-    finite = jnp.isfinite(cost) & jnp.all(jnp.isfinite(carry.poses))
+    finite = jnp.isfinite(cost) & jnp.all(jnp.isfinite(_largest(carry.poses)))
     converged = finite & _converged(carry, xtol)
     reason = jnp.where(~finite, NON_FINITE, jnp.where(
         converged, CONVERGED, jnp.where(carry.damping >= MAX_DAMPING, DAMPING_SATURATED, ITERATION_CAP)))

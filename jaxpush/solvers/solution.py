@@ -30,6 +30,13 @@ class Solution(eqx.Module):
     - ``cost`` (), ``iterations`` (), ``masked`` () or None: the batch smoother's final
       robust cost, its LM iterations, and the measurement entries it left out as sensor
       faults.
+    - ``camera_offset`` (3,), ``camera_offset_covariance`` (3, 3) and
+      ``camera_offset_information`` (3, 3), or None: with ``Params.camera_offset_prior``
+      set, the batch smoother's estimate of the camera's offset (m, m, rad; the convention
+      of ``Params.camera_correction``, ready to be saved as one), its marginal covariance,
+      and the information the log itself holds on it (without the prior; zero along a
+      direction the log does not observe, in the coordinates of the correction applied on
+      top of ``camera_correction``).
     - ``estimator`` (static): ``"window"``, ``"batch"``, ``"ekf"`` or ``"vision"``.
 
     A pytree: it passes through ``jit``, ``vmap`` and ``grad`` (``estimator`` is static).
@@ -44,6 +51,9 @@ class Solution(eqx.Module):
     cost: jax.Array | None = None
     iterations: jax.Array | None = None
     masked: jax.Array | None = None
+    camera_offset: jax.Array | None = None
+    camera_offset_covariance: jax.Array | None = None
+    camera_offset_information: jax.Array | None = None
     estimator: str = eqx.field(static=True, default="batch")
 
     @property
