@@ -43,8 +43,6 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
-import os
-import platform
 import time
 import warnings
 from pathlib import Path
@@ -60,7 +58,7 @@ from jaxpush.calibration.calibrate import base_params
 from jaxpush.calibration.scoring import window_errors
 from jaxpush.costs import Residual
 from jaxpush.geometry import compose, pose_difference
-from study import timed_calls, write_result
+from study import machine, save_figure, timed_calls, write_result
 
 RESULTS = Path(__file__).parent / "results"
 SHAPES = ("hex", "ellip1", "ellip3")
@@ -255,12 +253,6 @@ def targets(result: dict) -> dict:
     return out
 
 
-def machine() -> dict:
-    """Where and with what a part ran."""
-    return {"backend": jax.default_backend(), "platform": platform.platform(), "python": platform.python_version(),
-            "jax": jax.__version__, "cpus": os.cpu_count()}
-
-
 LIMITS = {"a": (0.7, 0.25), "b": (0.85, 0.6)}  # window / tag: rotation, translation (b: / the corrected tag)
 
 
@@ -306,7 +298,8 @@ def combine(paths) -> dict:
     merged, the targets recomputed, the run times summed."""
     result = {"parts": [], "real": {"a": {}, "b": {}}, "runtime_s": 0.0}
     for path in paths:
-        part = json.loads(Path(path).read_text())
+        path = Path(path) if Path(path).exists() else Path(__file__).parent / path  # results/... from the root too
+        part = json.loads(path.read_text())
         result["parts"].append({"file": Path(path).name, **{key: part.get(key) for key in (
             "splits", "draws", "steps", "files_per_shape", "runtime_s")}})
         result.setdefault("note", part.get("note"))
@@ -347,10 +340,7 @@ def figure(result: dict, quick: bool) -> Path:
     axes[1].set_title("translation (dashed: the tag)", fontsize=10)
     axes[1].legend(fontsize=7)
     fig.tight_layout()
-    path = RESULTS / ("learn_quick.png" if quick else "learn.png")
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, RESULTS, "learn", quick, dpi=110)
 
 
 def main(argv=None):

@@ -474,6 +474,29 @@ def learn(d: dict) -> list[str]:
             figure("benchmarks/results/learn.png", "held-out window error per row")]
 
 
+def self_calibration(d: dict) -> list[str]:
+    """The camera's offset learnt without labels (``self_calibration.json``)."""
+    def row(label, summary):
+        return [label, summary["batch_off"]["translation_mm"], summary["batch_off"]["rotation_deg"],
+                summary["batch_on"]["translation_mm"], summary["batch_on"]["rotation_deg"],
+                summary["offset_error_max"]["translation_mm"], summary["offset_error_max"]["rotation_deg"],
+                summary["nees_mean"]]
+
+    rows = [row(f"cameras {', '.join(d['cameras'])}, {d['seeds']} seeds each", d["summary"])]
+    rows += [row(f"camera 0, {label}", entry["summary"]) for label, entry in d.get("sources", {}).items()]
+    perfect = d.get("perfect_camera")
+    return [f"{d['procedure']}, default parameters, no labels; the batch smoother with the offset off and on "
+            f"(prior σ {', '.join(fmt(v) for v in d['prior_sigmas'])} mm, mm, deg). Mean over runs of each run's "
+            "RMSE; the offset's largest error over the runs; its NEES (3 on average if its covariance is right).",
+            table(["runs", "batch off mm", "batch off deg", "batch on mm", "batch on deg", "offset error mm",
+                   "offset error deg", "mean NEES"], rows),
+            *([f"Perfect camera: the offset on gives {fmt(perfect['translation_on_over_off'])}× the translation "
+               "RMSE of the offset off."] if perfect else []),
+            *(["**Targets** (the window smoother does not carry the offset yet; these are the batch's):",
+               targets_list(d["targets"])] if "targets" in d else []),
+            figure("benchmarks/results/self_calibration.png", "the learnt offset's error per run, ±2σ")]
+
+
 def gtsam_peer(d: dict) -> list[str]:
     optimum = [[o["seed"], o["motion_form"], o["ticks"], o["cost_jaxpush"], o["cost_gtsam"], o["cost_rel_diff"],
                 o["max_trans_diff_m"], o["max_rot_diff_rad"], o["jaxpush_status"]] for o in d["optimum"]]
@@ -554,9 +577,12 @@ SECTIONS = (
     ("Robustness", "python benchmarks/robustness.py", ("robustness",), single(robustness)),
     ("MIT pushes", "python benchmarks/real.py [--seeds K]", ("real",), single(real)),
     ("Calibration", "python benchmarks/calibration.py", ("calibration",), single(calibration)),
-    ("Learning the physics", "python benchmarks/learn.py --splits a|b|g,o --stem PART, then --combine "
-     "results/learn_a.json results/learn_b.json results/learn_c.json (docs/findings.md, section 7)",
+    ("Learning the physics", "python benchmarks/learn.py --splits a|b|c|g|o --stem PART, then --combine "
+     "results/learn_a.json results/learn_b.json results/learn_c.json results/learn_g.json results/learn_sim.json "
+     "(docs/findings.md, section 7)",
      ("learn",), single(learn)),
+    ("Camera offset without labels", "python benchmarks/self_calibration.py", ("self_calibration",),
+     single(self_calibration)),
     ("Camera front end", "python benchmarks/vision.py", ("vision",), single(vision)),
     ("Live", "python benchmarks/live.py", ("live",), single(live)),
     ("MCAP logs", "python benchmarks/logs.py", ("logs",), single(logs)),

@@ -37,6 +37,29 @@ def result_path(folder, stem: str, quick: bool, suffix: str = ".json") -> Path:
     return folder / f"{stem}{'_quick' if quick else ''}{suffix}"
 
 
+def machine() -> dict:
+    """Where and with what a benchmark ran: JAX's backend and version, the platform, Python,
+    the CPU count (the results page's source line reads them)."""
+    import os
+    import platform
+
+    import jax
+
+    return {"backend": jax.default_backend(), "platform": platform.platform(), "python": platform.python_version(),
+            "jax": jax.__version__, "cpus": os.cpu_count()}
+
+
+def save_figure(fig, folder, stem: str, quick: bool, dpi: int = 120) -> Path:
+    """Save the matplotlib ``fig`` as ``<stem>.png`` in ``folder`` (``<stem>_quick.png`` for a
+    quick run), close it and return the path."""
+    import matplotlib.pyplot as plt
+
+    path = Path(folder) / (f"{stem}_quick.png" if quick else f"{stem}.png")
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
 def write_result(folder, stem: str, quick: bool, result: dict, start: float) -> Path:
     """Write ``result`` with its ``runtime_s`` (since ``start``, ``time.perf_counter()``) as
     JSON to :func:`result_path`; prints and returns the path."""
