@@ -245,5 +245,8 @@ def test_the_camera_correction_undoes_a_camera_transform(pushing):
                                atol=1e-9)
     np.testing.assert_allclose(jaxpush.ekf(seen, shape, corrected), jaxpush.ekf(meas, shape, params), atol=1e-9)
     est, corrected_est = (jaxpush.WindowEstimator(shape, p, size=16) for p in (params, corrected))
-    np.testing.assert_allclose(corrected_est.run(seen), est.run(meas), atol=1e-9)
+    # the window runs 2 LM iterations per tick, not to convergence, so the corrected tags'
+    # rounding can show: on some CPUs one tick differs by 7e-7 and the next ticks agree to
+    # 1e-9 again. The camera moves the tags by more than 5e-3
+    np.testing.assert_allclose(corrected_est.run(seen), est.run(meas), atol=1e-5)
     np.testing.assert_allclose(jaxpush.vision_baseline(seen, E_inverse), jaxpush.vision_baseline(meas), atol=1e-12)
