@@ -143,3 +143,158 @@ def test_without_contact_the_log_holds_no_information_on_the_offset(offset_log):
     assert 0.0 <= information[2, 2] < 0.05 * prior[2, 2]
     # the correction's translation turns with the offset's small rotation only (under 1 µm)
     np.testing.assert_allclose(np.asarray(result.camera_offset)[:2], correction[:2], atol=1e-6)
+
+
+# ---------------------------------------------------------------- the window smoother with the offset
+from jaxpush.solvers.bordered import last_covariance, observable_projector  # noqa: E402
+from jaxpush.solvers.offset_prior import marginalise_oldest_with_offset, start_prior  # noqa: E402
+from jaxpush.solvers.window import WindowEstimator, insert_tag, TAG_PLACED  # noqa: E402
+
+
+def test_the_last_covariance_of_the_bordered_system_is_the_dense_inverses_block():
+    D, B, E, C, H = _random_system(8, 5)
+    covariance, S = last_covariance(jnp.asarray(D), jnp.asarray(B), jnp.asarray(E), jnp.asarray(C))
+    inverse = np.linalg.inv(H)
+    np.testing.assert_allclose(np.asarray(covariance), inverse[21:24, 21:24], rtol=1e-9)
+    np.testing.assert_allclose(np.linalg.inv(np.asarray(S)), inverse[24:, 24:], rtol=1e-9)
+
+
+def test_the_observability_projector_keeps_observed_directions_and_drops_the_others():
+    """Data information of 4, 0.1 and 2 times the prior's along three directions (in the
+    prior's whitened coordinates, a non-diagonal prior): a step along the two observed ones
+    passes unchanged, along the weakly observed one (0.1 < 0.25) it is removed."""
+    rng = np.random.default_rng(3)
+    L = np.linalg.cholesky(np.array([[3.0, 0.4, 0.1], [0.4, 2.0, -0.3], [0.1, -0.3, 1.5]]))
+    V = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    data = L @ V @ np.diag([4.0, 0.1, 2.0]) @ V.T @ L.T
+    P = np.asarray(observable_projector(jnp.asarray(L @ L.T + data), jnp.asarray(L @ L.T), 0.25))
+    directions = np.linalg.solve(L.T, V)  # c = L⁻ᵀ v: the three directions in c's coordinates
+    np.testing.assert_allclose(P @ directions[:, 0], directions[:, 0], atol=1e-12)
+    np.testing.assert_allclose(P @ directions[:, 2], directions[:, 2], atol=1e-12)
+    np.testing.assert_allclose(P @ directions[:, 1], 0.0, atol=1e-12)
+
+
+def test_marginalising_the_oldest_pose_with_the_offset_equals_the_dense_schur_complement():
+    """A random quadratic in (x0, x1, c): unary rows on (x0, c), link rows on (x0, x1) and a
+    joint prior on (x0, c). The prior that replaces x0 has the dense Schur complement of x0
+    as its information and the joint minimiser's (x1, c) as its mean."""
+    rng = np.random.default_rng(11)
+    Ju, Jl = rng.normal(size=(5, 6)), rng.normal(size=(4, 6))  # columns (x0, c) and (x0, x1)
+    bu, bl = rng.normal(size=5), rng.normal(size=4)
+    R, mu = np.triu(rng.normal(size=(6, 6))) + 3 * np.eye(6), 0.1 * rng.normal(size=6)
+    x0, x1, c = 0.1 * rng.normal(size=3), 0.1 * rng.normal(size=3), 0.1 * rng.normal(size=3)
+    ru, rl = Ju @ np.r_[x0, c] - bu, Jl @ np.r_[x0, x1] - bl  # residuals at the current estimate
+    A0, Ac, La, Lb = Ju[:, :3], Ju[:, 3:], Jl[:, :3], Jl[:, 3:]
+    mean, sqrt_info = marginalise_oldest_with_offset(
+        (A0.T @ A0, A0.T @ ru), (A0.T @ Ac, Ac.T @ Ac, Ac.T @ ru), (La.T @ La, La.T @ Lb, Lb.T @ Lb, La.T @ rl, Lb.T @ rl),
+        (jnp.asarray(mu), jnp.asarray(R)), jnp.asarray(x0), jnp.asarray(x1), jnp.asarray(c), jnp.asarray(True))
+    # the dense problem in v = (x0, x1, c): rows of the unary, the link and the prior
+    J = np.zeros((15, 9))
+    J[:5, 0:3], J[:5, 6:9] = A0, Ac
+    J[5:9, 0:3], J[5:9, 3:6] = La, Lb
+    J[9:, 0:3], J[9:, 6:9] = R[:, :3], R[:, 3:]
+    b = np.r_[bu, bl, R @ mu]
+    H = J.T @ J
+    schur = H[3:, 3:] - H[3:, :3] @ np.linalg.solve(H[:3, :3], H[:3, 3:])
+    np.testing.assert_allclose(np.asarray(sqrt_info.T @ sqrt_info), schur, rtol=1e-9)
+    np.testing.assert_allclose(np.asarray(mean), np.linalg.lstsq(J, b, rcond=None)[0][3:], rtol=1e-9, atol=1e-12)
+
+
+def test_a_window_that_starts_at_a_tag_moves_its_start_pose_with_the_offset():
+    """The start prior from a tag z: its residual is zero at (c∘z, c) for any small c (to
+    first order), so the offset does not fight the start pose."""
+    z = jnp.array([0.3, -0.2, 0.4])
+    mean, R = start_prior(z, 100.0 * jnp.eye(3), jnp.zeros(3), 10.0 * jnp.eye(3), True)
+    c = jnp.array([1 * MM, -2 * MM, 0.2 * DEG])
+    residual = R @ (jnp.concatenate([compose(c, z), c]) - mean)
+    assert float(jnp.max(jnp.abs(residual[:3]))) < 1e-3 * float(jnp.max(jnp.abs(R[:3, :3] @ (compose(c, z) - z))))
+
+
+@pytest.fixture(scope="module")
+def offset_window(offset_log):
+    """The window (30 slots, 2 iterations) over the offset log with the offset on: stepped
+    tick by tick from the true first pose (the final state) and run from the first tag."""
+    shape, meas, truth, params, on, *_ = offset_log
+    estimator = WindowEstimator(shape, on, size=30, iterations=2)
+    state = estimator.init(truth[0], num_fingers=meas.num_fingers)
+    for k in range(truth.shape[0]):
+        state, _ = estimator.step(state, meas[k])
+    return estimator, state, estimator.run(meas)
+
+
+def test_the_window_learns_the_camera_offset_as_the_batch_smoother_does(offset_log, offset_window):
+    """Stepped over the log, the window's offset ends within 0.05 mm / 0.01° of the batch
+    smoother's (the same data: the window's marginalisation keeps what the poses that left
+    told), within its reported covariance of the truth, and its poses are closer to the
+    truth than the window's without the offset (over the whole run, the first ticks before
+    the offset is learnt included)."""
+    shape, meas, truth, params, on, batch, _ = offset_log
+    estimator, state, run = offset_window
+    offset = np.asarray(state.camera_offset)
+    np.testing.assert_allclose(offset, np.asarray(batch.camera_offset), atol=0.05 * MM)
+    error = offset - _inverse(CAMERA)
+    covariance = np.asarray(state.camera_offset_covariance)
+    assert float(error @ np.linalg.solve(covariance, error)) < 16.27
+    assert np.all(np.linalg.eigvalsh(covariance) > 0)
+    without = WindowEstimator(shape, params, size=30, iterations=2).run(meas)
+
+    def rmse(poses):
+        return float(np.sqrt(np.mean(np.sum((np.asarray(poses)[:, :2] - truth[:, :2]) ** 2, 1))))
+
+    assert rmse(run.poses) < 0.6 * rmse(without.poses)
+    assert bool(np.all(np.asarray(run.health.status) == 0))
+
+
+def test_the_offset_windows_newest_covariance_is_wider_than_with_the_offset_known(offset_window):
+    """The newest pose's covariance adds the offset's uncertainty (A⁻¹ + A⁻¹E S⁻¹EᵀA⁻¹): it
+    exceeds the chain's own marginal by a positive semi-definite matrix."""
+    _, state, _ = offset_window
+    D, B, g, _ = state.terms.assemble()
+    chain_only = np.asarray(blocktri.solve_with_last_covariance(D, B, g)[1])
+    extra = np.asarray(state.newest_covariance) - chain_only
+    assert np.min(np.linalg.eigvalsh(0.5 * (extra + extra.T))) > -1e-15
+    assert np.max(np.linalg.eigvalsh(extra)) > 0.0
+
+
+def test_without_contact_the_window_holds_the_offset_at_its_prior(offset_log):
+    """No contact: no direction of the offset is observed (the data's information below the
+    guard's quarter of the prior's), so the guard holds it exactly at the camera correction
+    on every tick, while the poses follow the tags. The window starts at the first tag
+    (``init()`` with no pose): a start pose given in the robot's frame would itself tell the
+    offset, to its prior's σ."""
+    shape, meas, truth, params, on, *_ = offset_log
+    blind = jaxpush.Measurements(meas.vision_pose, meas.vision_valid, meas.finger_pos,
+                                 jnp.zeros_like(meas.finger_force), np.zeros(np.shape(meas.finger_force)[:-1], bool))
+    correction = np.array([1 * MM, 2 * MM, 0.1 * DEG])
+    estimator = WindowEstimator(shape, on.replace(camera_correction=correction), size=30, iterations=2)
+    state = estimator.init(num_fingers=meas.num_fingers)
+    for k in range(60):
+        state, pose = estimator.step(state, blind[k])
+        np.testing.assert_array_equal(np.asarray(state.camera_offset), correction)
+    assert bool(state.health.fresh)
+    information = np.asarray(state.camera_offset_information)
+    assert np.max(np.linalg.eigvalsh(information)) < 0.25 * float(OFFSET_PRIOR.information[2, 2])
+
+
+def test_a_restarted_window_keeps_its_offset_and_a_late_tag_keeps_it_too(offset_log, offset_window):
+    """restart() empties the window but keeps the offset learnt so far (with the information
+    the marginalised poses gave); insert_tag places a late frame without touching it."""
+    shape, meas, truth, params, on, *_ = offset_log
+    estimator, state, _ = offset_window
+    k = int(np.flatnonzero(np.asarray(meas.vision_valid))[-2])  # the last tag frame but one
+    placed, outcome = insert_tag(on, shape, state, truth.shape[0] - 1 - k, meas.vision_pose[k], estimator.recovery)
+    assert int(outcome) == TAG_PLACED
+    np.testing.assert_array_equal(np.asarray(placed.camera_offset), np.asarray(state.camera_offset))
+    restarted = estimator.restart(state)
+    assert not bool(restarted.started)
+    np.testing.assert_array_equal(np.asarray(restarted.camera_offset), np.asarray(state.camera_offset))
+    sigmas = np.sqrt(np.diag(np.asarray(restarted.camera_offset_covariance)))
+    assert np.all(sigmas < np.sqrt(np.diag(np.asarray(OFFSET_PRIOR.covariance))))
+
+
+def test_a_state_and_params_that_disagree_on_the_offset_are_refused(offset_log):
+    shape, meas, truth, params, on, *_ = offset_log
+    with pytest.raises(ValueError, match="camera offset"):
+        WindowEstimator(shape, on).step(WindowEstimator(shape, params).init(truth[0]), meas[0])
+    with pytest.raises(ValueError, match="does not carry the camera offset"):
+        _ = WindowEstimator(shape, params).init(truth[0]).camera_offset

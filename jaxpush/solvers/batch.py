@@ -109,11 +109,12 @@ def _smooth_with_offset(chain, params, init, solver, masked):
     poses, delta = result.poses
     offset = compose(delta, params.camera_correction)
     to_offset = jax.jacfwd(lambda d: compose(d, params.camera_correction))(delta)  # (3, 3) ∂offset/∂δ
-    covariance = to_offset @ result.terms.offset_covariance() @ to_offset.T
+    S = result.terms.schur()
+    covariance = to_offset @ jnp.linalg.inv(S) @ to_offset.T
     return Solution(poses, converged=result.converged, reason=result.reason, cost=bordered.cost(result.poses),
                     iterations=result.iterations, masked=masked, estimator="batch", camera_offset=offset,
                     camera_offset_covariance=covariance,
-                    camera_offset_information=result.terms.offset_information())
+                    camera_offset_information=S - result.terms.reference_information)
 
 
 @jax.jit

@@ -25,11 +25,13 @@ from jaxpush.measurements import Measurements
 from jaxpush.params import Params
 from jaxpush.solvers import blocktri
 from jaxpush.solvers.baseline import held_tag_poses
+from jaxpush.solvers.bordered import BorderedChain, last_covariance
 from jaxpush.solvers.arguments import as_pose, check_log_arguments
 from jaxpush.solvers.chain import ChainTerms, PoseChain
 from jaxpush.solvers.health import DIVERGED, NON_FINITE, OK, RELOCALISED, RESET, WAITING, Health, Recovery
 from jaxpush.solvers.implicit import solve_implicit
-from jaxpush.solvers.lm import FixedIterations
+from jaxpush.solvers.lm import FixedIterations, fixed_iterations
+from jaxpush.solvers.offset_prior import marginalise_oldest_with_offset, offset_marginal, start_prior
 from jaxpush.solvers.pushing_graph import GraphConstants, build_chain, prepare
 from jaxpush.solvers.solution import Solution
 
@@ -40,12 +42,14 @@ INITIAL_DAMPING = 1e-4  # also the largest λ carried to the next tick
 # its unary normal-equation terms and those of the link into it from the previous slot
 # (row 0's link columns are unused). One buffer rather than ~36 arrays: every array
 # crossing the jit boundary costs the hardware loop a few microseconds per tick.
-def _slot_fields(num_fingers: int):
+# With the camera offset on, each slot also holds its border block E (3, 3) (the terms'
+# coupling of its pose with the offset, jaxpush.solvers.bordered).
+def _slot_fields(num_fingers: int, offset: bool = False):
     F = num_fingers
     return (("pose", (3,)), ("vision_pose", (3,)), ("vision_valid", ()), ("finger_pos", (F, 2)),
             ("finger_force", (F, 2)), ("contact", (F,)), ("filled", ()), ("H", (3, 3)), ("g", (3,)),
             ("cost", ()), ("Haa", (3, 3)), ("Hab", (3, 3)), ("Hbb", (3, 3)), ("ga", (3,)), ("gb", (3,)),
-            ("link_cost", ()))
+            ("link_cost", ())) + ((("E", (3, 3)),) if offset else ())
 
 
 _SCALAR_FIELDS = (("prior_mean", (3,)), ("prior_sqrt_info", (3, 3)), ("count", ()), ("damping", ()),
@@ -56,6 +60,17 @@ _CORE_WIDTH = sum(int(np.prod(shape, dtype=int)) for _, shape in _SCALAR_FIELDS)
 _HEALTH_FIELDS = (("status", ()), ("fresh", ()), ("last_fault", ()), ("rejected", ()), ("in_a_row", ()),
                   ("resets", ()), ("relocalisations", ()), ("masked", ()), ("gated", ()), ("outlying", ()),
                   ("outlier_pose", (3,)))
+_HEALTH_WIDTH = sum(int(np.prod(shape, dtype=int)) for _, shape in _HEALTH_FIELDS)
+# With the camera offset on (Params.camera_offset_prior), after the health record: the
+# offset's correction δ on top of the camera correction, that correction, the joint prior
+# on (oldest filled pose, δ) (mean (6,), square-root information (6, 6)), δ's block C of the
+# normal equations at the state (factors and prior) and the square root of its prior's
+# information (the observability guard's reference). The pose prior fields are then unused.
+_OFFSET_FIELDS = (("offset", (3,)), ("correction", (3,)), ("joint_mean", (6,)), ("joint_sqrt_info", (6, 6)),
+                  ("offset_C", (3, 3)), ("offset_reference", (3, 3)))
+# the observability guard: δ moves only along directions in which the data's information
+# is at least this fraction of its prior's (jaxpush.solvers.bordered.observable_projector)
+OBSERVABLE_RATIO = 0.25
 
 
 def _pack(fields, values: dict, rows: int) -> jax.Array:
@@ -74,11 +89,12 @@ def _unpack(fields, buffer) -> dict:
     return out
 
 
-def _slot_buffer(poses, ticks: Measurements, filled, terms: ChainTerms) -> jax.Array:
-    """The per-slot buffer (N, K) of :class:`WindowState` from its parts."""
+def _slot_buffer(poses, ticks: Measurements, filled, terms: ChainTerms, E=None) -> jax.Array:
+    """The per-slot buffer (N, K) of :class:`WindowState` from its parts (``E`` (N, 3, 3):
+    the border blocks, with the camera offset on)."""
     N, F = poses.shape[0], ticks.finger_pos.shape[-2]
     link = lambda a: jnp.concatenate([jnp.zeros((1,) + a.shape[1:], a.dtype), a])  # noqa: E731
-    return _pack(_slot_fields(F), {
+    return _pack(_slot_fields(F, E is not None), {"E": E, 
         "pose": poses, "vision_pose": ticks.vision_pose, "vision_valid": ticks.vision_valid,
         "finger_pos": ticks.finger_pos, "finger_force": ticks.finger_force, "contact": ticks.contact,
         "filled": filled, "H": terms.H, "g": terms.g, "cost": terms.cost, "Haa": link(terms.Haa),
@@ -105,35 +121,71 @@ class WindowState(eqx.Module):
     ``terms`` (:class:`ChainTerms`), ``newest_pose`` (3,), ``newest_covariance`` (3, 3) and
     ``health`` (:class:`jaxpush.solvers.health.Health`: is the newest pose fresh, faults).
     ``num_fingers`` (static) is None until the first tick has fixed it.
+
+    With the camera offset on (``offset``, static: ``Params.camera_offset_prior`` set), the
+    buffers also hold the offset, the joint prior on (oldest filled pose, offset) that
+    replaces the pose prior, and the border terms (``_OFFSET_FIELDS``); read
+    :attr:`camera_offset` (3,), :attr:`camera_offset_covariance` (3, 3) and
+    :attr:`camera_offset_information` (3, 3).
     """
 
     slots: jax.Array
     scalars: jax.Array
     num_fingers: int | None = eqx.field(static=True)
+    offset: bool = eqx.field(static=True, default=False)
 
     @classmethod
     def pack(cls, poses, ticks: Measurements, filled, prior_mean, prior_sqrt_info, count, damping,
-             terms: ChainTerms, waiting=False, fingers_open: bool = False, health: dict | None = None
-             ) -> "WindowState":
+             terms: ChainTerms, waiting=False, fingers_open: bool = False, health: dict | None = None,
+             offset: dict | None = None, E=None) -> "WindowState":
         """Build the buffers from the parts (shapes as the properties'); ``ticks`` must carry
         ``contact``. ``fingers_open``: the ticks hold no fingers yet and the first tick's
         count is to be taken (``num_fingers`` None). ``health``: the health fields (zero
-        counters and status ``waiting``/``ok`` if None)."""
+        counters and status ``waiting``/``ok`` if None). ``offset``: None, or the fields of
+        ``_OFFSET_FIELDS`` (the camera offset on), with ``E`` (N, 3, 3) the border blocks."""
         F = ticks.finger_pos.shape[-2]
-        slots = _slot_buffer(poses, ticks, filled, terms)
+        slots = _slot_buffer(poses, ticks, filled, terms, E)
         if health is None:
             health = {name: jnp.zeros(shape) for name, shape in _HEALTH_FIELDS}
             health["status"] = jnp.where(waiting, WAITING, OK)
             health["fresh"] = ~jnp.asarray(waiting)
         scalars = jnp.concatenate([_core_scalars(prior_mean, prior_sqrt_info, count, damping, waiting),
-                                   _pack(_HEALTH_FIELDS, health, 1)[0]])
-        return cls(slots, scalars, None if fingers_open else F)
+                                   _pack(_HEALTH_FIELDS, health, 1)[0]]
+                                  + ([] if offset is None else [_pack(_OFFSET_FIELDS, offset, 1)[0]]))
+        return cls(slots, scalars, None if fingers_open else F, offset is not None)
 
     def _slots(self) -> dict:
-        return _unpack(_slot_fields(self.num_fingers or 0), self.slots)
+        return _unpack(_slot_fields(self.num_fingers or 0, self.offset), self.slots)
 
     def _scalars(self) -> dict:
-        return {k: v[0] for k, v in _unpack(_SCALAR_FIELDS + _HEALTH_FIELDS, self.scalars[None]).items()}
+        fields = _SCALAR_FIELDS + _HEALTH_FIELDS + (_OFFSET_FIELDS if self.offset else ())
+        return {k: v[0] for k, v in _unpack(fields, self.scalars[None]).items()}
+
+    def _offset_fields(self) -> dict:
+        """The fields of ``_OFFSET_FIELDS`` (the camera offset on)."""
+        if not self.offset:
+            raise ValueError("WindowState: this window does not carry the camera offset (Params.camera_offset_prior "
+                             "is None)")
+        return {k: v[0] for k, v in _unpack(_OFFSET_FIELDS, self.scalars[None, _CORE_WIDTH + _HEALTH_WIDTH:]).items()}
+
+    @property
+    def camera_offset(self) -> jax.Array:
+        """(3,) the camera offset learnt so far (m, m, rad), in ``Params.camera_correction``'s
+        convention (a tag seen at z is at ``offset ∘ z``): save it as the correction."""
+        d = self._offset_fields()
+        return compose(d["offset"], d["correction"])
+
+    @property
+    def camera_offset_covariance(self) -> jax.Array:
+        """(3, 3) the camera offset's marginal covariance at the state (m², m·rad, rad²)."""
+        return _offset_covariance(self)
+
+    @property
+    def camera_offset_information(self) -> jax.Array:
+        """(3, 3) the information on the offset's correction δ from the data so far: its Schur
+        complement less its prior's information (zero along a direction no contact has
+        observed; the observability guard holds δ there)."""
+        return _offset_information(self)
 
     @property
     def health(self) -> Health:
@@ -202,7 +254,28 @@ class WindowState(eqx.Module):
 
 def _newest_covariance(state: WindowState):
     D, B, g, _ = state.terms.assemble()
-    return blocktri.solve_with_last_covariance(D, B, g)[1]
+    if not state.offset:
+        return blocktri.solve_with_last_covariance(D, B, g)[1]
+    return last_covariance(D, B, state._slots()["E"], state._offset_fields()["offset_C"])[0]
+
+
+def _offset_schur(state: WindowState):
+    """(3, 3) the Schur complement of δ, the offset's correction, at the state."""
+    D, B, _, _ = state.terms.assemble()
+    return last_covariance(D, B, state._slots()["E"], state._offset_fields()["offset_C"])[1]
+
+
+@jax.jit
+def _offset_covariance(state: WindowState):
+    d = state._offset_fields()
+    to_offset = jax.jacfwd(lambda delta: compose(delta, d["correction"]))(d["offset"])  # ∂offset/∂δ
+    return to_offset @ jnp.linalg.inv(_offset_schur(state)) @ to_offset.T
+
+
+@jax.jit
+def _offset_information(state: WindowState):
+    R = state._offset_fields()["offset_reference"]
+    return _offset_schur(state) - R.T @ R
 
 
 _last_covariance = jax.jit(_newest_covariance)
@@ -248,13 +321,57 @@ def _append(window, new):
     return jax.tree.map(lambda w, x: jnp.concatenate([w, jnp.asarray(x, w.dtype)[None]]), window, new)
 
 
+class OffsetStart(eqx.Module):
+    """Where a window that carries the camera offset starts it: the correction ``delta`` (3,)
+    on top of ``correction`` (3,) (``Params.camera_correction``), with square-root
+    information ``sqrt_info`` (3, 3) (its prior at first; after a restart, the marginal of
+    the window's joint prior), ``reference`` (3, 3) the square root of the offset prior's
+    information (the observability guard's), and ``from_tag`` () bool: the start pose is a
+    tag pose seen through the camera (see :func:`jaxpush.solvers.offset_prior.start_prior`)."""
+
+    delta: jax.Array
+    correction: jax.Array
+    sqrt_info: jax.Array
+    reference: jax.Array
+    from_tag: jax.Array
+
+    @classmethod
+    def from_params(cls, params: Params, from_tag) -> "OffsetStart":
+        """The offset's prior from ``params`` (δ = 0), or None with the offset off."""
+        prior = params.camera_offset_prior
+        if prior is None:
+            return None
+        return cls(jnp.zeros(3), jnp.asarray(params.camera_correction, jnp.float64), prior.sqrt_info,
+                   prior.sqrt_info, jnp.asarray(from_tag))
+
+    def fields(self, pose0, pose_sqrt_info, E_rows: int) -> tuple[dict, jax.Array]:
+        """The ``_OFFSET_FIELDS`` of a window starting at ``pose0`` (3,) (square-root
+        information ``pose_sqrt_info``) and its zero border blocks (``E_rows``, 3, 3)."""
+        mean, R = start_prior(pose0, pose_sqrt_info, self.delta, self.sqrt_info, self.from_tag)
+        return ({"offset": self.delta, "correction": self.correction, "joint_mean": mean, "joint_sqrt_info": R,
+                 "offset_C": self.sqrt_info.T @ self.sqrt_info, "offset_reference": self.reference},
+                jnp.zeros((E_rows, 3, 3)))
+
+
+def _restart_offset(state: WindowState) -> OffsetStart | None:
+    """The offset a restarted window keeps: its correction δ so far, with the information of
+    the joint prior's marginal (what the poses that left told; the window's own ticks go)."""
+    if not state.offset:
+        return None
+    d = state._offset_fields()
+    _, R = offset_marginal(d["joint_mean"], d["joint_sqrt_info"])
+    return OffsetStart(d["offset"], d["correction"], R, d["offset_reference"], jnp.asarray(False))
+
+
 def empty_state(size: int, num_fingers: int, pose0, initial_sqrt_info, waiting, fingers_open: bool = False,
-                health: dict | None = None) -> WindowState:
+                health: dict | None = None, offset: OffsetStart | None = None) -> WindowState:
     """A window of ``size`` empty slots for ``num_fingers`` fingers whose initial prior is
     ``pose0`` (3,) with square-root information ``initial_sqrt_info`` (3, 3), or (``waiting``)
-    that waits for the first valid tag pose. Pure: also built inside the step to restart."""
+    that waits for the first valid tag pose; ``offset``: None, or where the camera offset
+    starts (:class:`OffsetStart`). Pure: also built inside the step to restart."""
     N = size
     pose0 = jnp.asarray(pose0, jnp.float64)
+    offset_fields, E = (None, None) if offset is None else offset.fields(pose0, initial_sqrt_info, N)
     return WindowState.pack(
         poses=jnp.tile(pose0, (N, 1)), ticks=Measurements.empty(N, num_fingers), filled=jnp.zeros((N,), bool),
         prior_mean=pose0, prior_sqrt_info=initial_sqrt_info, count=0, damping=INITIAL_DAMPING,
@@ -262,7 +379,7 @@ def empty_state(size: int, num_fingers: int, pose0, initial_sqrt_info, waiting, 
             H=jnp.tile(jnp.eye(3), (N, 1, 1)), g=jnp.zeros((N, 3)), cost=jnp.zeros((N,)),
             Haa=jnp.zeros((N - 1, 3, 3)), Hab=jnp.zeros((N - 1, 3, 3)), Hbb=jnp.zeros((N - 1, 3, 3)),
             ga=jnp.zeros((N - 1, 3)), gb=jnp.zeros((N - 1, 3)), link_cost=jnp.zeros((N - 1,))),
-        waiting=waiting, fingers_open=fingers_open, health=health)
+        waiting=waiting, fingers_open=fingers_open, health=health, offset=offset_fields, E=E)
 
 
 def _advance(params: Params, shape, state: WindowState, tick: Measurements, iterations: int, recovery: Recovery):
@@ -333,6 +450,73 @@ def _advance(params: Params, shape, state: WindowState, tick: Measurements, iter
     return slots, core, finite, diverged, taken
 
 
+def _advance_with_offset(params: Params, shape, state: WindowState, tick: Measurements, iterations: int,
+                         recovery: Recovery):
+    """:func:`_advance` for a window that carries the camera offset: returns its slot buffer
+    and leading scalars, the offset's fields (``_OFFSET_FIELDS``, packed), and the same
+    three flags.
+
+    The unknowns are the N poses and δ, the offset's correction (a
+    :class:`jaxpush.solvers.bordered.BorderedChain`: every tag seen through δ); the joint
+    prior on (oldest filled pose, δ) replaces the pose prior; the pose that leaves is folded
+    into the joint prior on the next pose and δ
+    (:func:`jaxpush.solvers.offset_prior.marginalise_oldest_with_offset`), so δ is never
+    marginalised; δ's steps pass the observability guard (``OBSERVABLE_RATIO``). Every tick
+    linearises the window afresh, since δ moves every slot's tag factor.
+    """
+    N = state.slots.shape[0]
+    count0 = state.count
+    waiting0 = ~state.started
+    start_now = waiting0 & tick.vision_valid
+    taken = ~(waiting0 & ~tick.vision_valid)
+    d = state._offset_fields()
+    delta = d["offset"]
+    # the first tag starts the window: its pose seen through δ, and the joint prior from it
+    _, offset_sqrt_info = offset_marginal(d["joint_mean"], d["joint_sqrt_info"])
+    started_mean, started_sqrt_info = start_prior(tick.vision_pose, params.initial.sqrt_info, delta,
+                                                  offset_sqrt_info, True)
+    joint_mean = jnp.where(start_now, started_mean, d["joint_mean"])
+    joint_sqrt_info = jnp.where(start_now, started_sqrt_info, d["joint_sqrt_info"])
+    poses = _append(state.poses, jnp.where(start_now, compose(delta, tick.vision_pose), state.poses[-1]))
+    ticks = _append(state.ticks, tick)
+    filled = _append(state.filled, taken)
+    no_prior = (-1, jnp.zeros(3), jnp.zeros((3, 3)))  # the joint prior stands in for the pose prior
+    extended = _chain(poses, ticks, filled, *no_prior, params, shape)
+    # the leaving slot 0 carries the joint prior whenever it holds a tick (the window is full)
+    leaving = BorderedChain(extended, joint_mean, joint_sqrt_info, joint_slot=0,
+                            reference_sqrt_info=d["offset_reference"])
+    seen = leaving.at(delta)
+    unary0 = seen.unary_terms(poses[0], _index(seen.unary_data, 0))[:2]
+    border0 = leaving.border_terms(poses[0], _index(extended.unary_data, 0), delta)
+    link0 = seen.binary_terms(poses[0], poses[1], _index(seen.binary_data, 0))[:5]
+    mean, sqrt_info = marginalise_oldest_with_offset(unary0, border0, link0, (joint_mean, joint_sqrt_info),
+                                                     poses[0], poses[1], delta, filled[0])
+    joint_mean = jnp.where(filled[0], mean, joint_mean)
+    joint_sqrt_info = jnp.where(filled[0], sqrt_info, joint_sqrt_info)
+    poses, ticks, filled = poses[1:], ticks[1:], filled[1:]
+    count = count0 + taken
+    chain = _chain(poses, ticks, filled, *no_prior, params, shape)
+    bordered = BorderedChain(chain, joint_mean, joint_sqrt_info, joint_slot=jnp.minimum(N - jnp.minimum(count, N), N - 1),
+                             reference_sqrt_info=d["offset_reference"], min_ratio=OBSERVABLE_RATIO)
+    result = fixed_iterations(bordered, (poses, delta), state.damping, iterations)
+    new_poses, new_delta = result.poses
+    damping = jnp.clip(result.damping, 1e-10, INITIAL_DAMPING)
+    finite = jnp.isfinite(result.cost)
+    limit = jnp.asarray([recovery.max_jump_m, recovery.max_jump_m, recovery.max_jump_rad])
+    diverged = jnp.max(jnp.abs(new_poses - poses) / limit) > 1.0
+    ok = finite & ~diverged
+    pick = lambda new, old: jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, old)  # noqa: E731
+    slots = _slot_buffer(pick(new_poses, state.poses), pick(ticks, state.ticks), pick(filled, state.filled),
+                         pick(result.terms.chain, state.terms), pick(result.terms.E, state._slots()["E"]))
+    core = _core_scalars(state.prior_mean, state.prior_sqrt_info, pick(count, state.count), pick(damping, state.damping),
+                         pick(~taken, ~state.started))
+    offset = _pack(_OFFSET_FIELDS, {
+        "offset": pick(new_delta, delta), "correction": d["correction"], "joint_mean": pick(joint_mean, d["joint_mean"]),
+        "joint_sqrt_info": pick(joint_sqrt_info, d["joint_sqrt_info"]), "offset_C": pick(result.terms.C, d["offset_C"]),
+        "offset_reference": d["offset_reference"]}, 1)[0]
+    return slots, core, offset, finite, diverged, taken
+
+
 def _disagreement(reference, frame, valid, started, d: dict, params: Params, recovery: Recovery):
     """Whether tag frame ``frame`` (3,) (``valid`` ()) disagrees with the estimate
     ``reference`` (3,) of its tick, the updated memory of disagreeing frames ``(count (),
@@ -367,7 +551,9 @@ def window_step(params: Params, shape, state: WindowState, tick: Measurements, i
     """
     tick, masked = prepare(tick, params)
     d = state._scalars()
-    disagrees, outlying, outlier_pose, relocalise = _disagreement(state.newest_pose, tick.vision_pose, tick.vision_valid,
+    # the gate judges the tag as the estimate sees it: through the learnt offset, when carried
+    seen = compose(d["offset"], tick.vision_pose) if state.offset else tick.vision_pose
+    disagrees, outlying, outlier_pose, relocalise = _disagreement(state.newest_pose, seen, tick.vision_valid,
                                                                   state.started, d, params, recovery)
     reset = d["in_a_row"] >= recovery.reset_after
     restart = relocalise | reset
@@ -375,13 +561,22 @@ def window_step(params: Params, shape, state: WindowState, tick: Measurements, i
     gated = disagrees & ~relocalise
     tick = eqx.tree_at(lambda m: m.vision_valid, tick, tick.vision_valid & ~gated)
 
+    if state.offset != (params.camera_offset_prior is not None):
+        raise ValueError("window_step: the state " + ("carries" if state.offset else "does not carry") + " the camera "
+                         "offset but params.camera_offset_prior is " + ("None" if state.offset else "set") +
+                         ": start the window from these params (WindowEstimator.init)")
+
     def blank():
         return empty_state(state.slots.shape[0], state.num_fingers or 0, jnp.zeros(3), params.initial.sqrt_info,
-                           waiting=True)
+                           waiting=True, offset=_restart_offset(state))
 
     # a branch, not a select: the common tick does not pay for building and choosing a blank window
     start = jax.lax.cond(restart, blank, lambda: state)
-    slots, core, finite, diverged, taken = _advance(params, shape, start, tick, iterations, recovery)
+    if state.offset:
+        slots, core, offset, finite, diverged, taken = _advance_with_offset(params, shape, start, tick, iterations,
+                                                                            recovery)
+    else:
+        (slots, core, finite, diverged, taken), offset = _advance(params, shape, start, tick, iterations, recovery), None
     ok = finite & ~diverged
     started = taken  # a started window takes every tick in
     status = jnp.where(~finite, NON_FINITE, jnp.where(diverged, DIVERGED, jnp.where(
@@ -396,7 +591,8 @@ def window_step(params: Params, shape, state: WindowState, tick: Measurements, i
     add = f64(status, ok & started, jnp.where(fault, status, 0), rejected, rejected, reset, relocalise, masked, gated)
     counters = state.scalars[_CORE_WIDTH:_CORE_WIDTH + 9] * keep + add
     health = jnp.concatenate([counters, f64(jnp.where(relocalise, 0.0, outlying)), outlier_pose])
-    new = WindowState(slots, jnp.concatenate([core, health]), state.num_fingers)
+    new = WindowState(slots, jnp.concatenate([core, health] + ([] if offset is None else [offset])),
+                      state.num_fingers, state.offset)
     return new, slots[-1, :3]
 
 
@@ -415,7 +611,8 @@ def insert_tag(params: Params, shape, state: WindowState, age, pose, recovery: R
 
     The frame is corrected by ``params.camera_correction`` as :func:`prepare` corrects the
     ticks, replaces a frame already in that slot, and the slot's normal-equation terms are
-    rebuilt at its pose. It is too old (the state unchanged) when the slot is outside the
+    rebuilt at its pose (with the camera offset on, the next step rebuilds every slot's, and
+    the gate sees the frame through the learnt offset). It is too old (the state unchanged) when the slot is outside the
     window or empty. A late frame passes the same outlier gate as one on its own tick
     (:func:`window_step`), judged against the estimate at its capture tick: a frame that
     is not finite, or disagrees by more than ``recovery.relocalise_sigma``, is gated (held
@@ -431,8 +628,9 @@ def insert_tag(params: Params, shape, state: WindowState, age, pose, recovery: R
     finite = jnp.all(jnp.isfinite(pose))
     corrected = compose(params.camera_correction, jnp.where(finite, pose, 0.0))
     d = state._scalars()
+    seen = compose(d["offset"], corrected) if state.offset else corrected  # as the estimate sees it
     disagrees, outlying, outlier_pose, relocalise = _disagreement(
-        state.poses[j], corrected, in_window & finite, state.started, d, params, recovery)
+        state.poses[j], seen, in_window & finite, state.started, d, params, recovery)
     placed = in_window & finite & ~disagrees
     gated = (disagrees & ~relocalise) | (in_window & ~finite)
     # a confirming frame is left for the next tick's step to count again (its memory one short)
@@ -449,17 +647,19 @@ def insert_tag(params: Params, shape, state: WindowState, age, pose, recovery: R
                   state.filled[j][None], prior_slot - j, state.prior_mean, state.prior_sqrt_info, params, shape)
     H, g, cost = slot.unary_terms(state.poses[j], _index(slot.unary_data, 0))
     old = state.terms
-    terms = eqx.tree_at(lambda t: (t.H, t.g, t.cost), old,
-                        (old.H.at[j].set(jnp.where(placed, H, old.H[j])), old.g.at[j].set(jnp.where(placed, g, old.g[j])),
-                         old.cost.at[j].set(jnp.where(placed, cost, old.cost[j]))))
-    slots = _slot_buffer(state.poses, ticks, state.filled, terms)
+    terms = old if state.offset else eqx.tree_at(  # with the offset, the next step linearises every slot afresh
+        lambda t: (t.H, t.g, t.cost), old,
+        (old.H.at[j].set(jnp.where(placed, H, old.H[j])), old.g.at[j].set(jnp.where(placed, g, old.g[j])),
+         old.cost.at[j].set(jnp.where(placed, cost, old.cost[j]))))
+    slots = _slot_buffer(state.poses, ticks, state.filled, terms, state._slots()["E"] if state.offset else None)
     health = dict(_unpack(_HEALTH_FIELDS, state.scalars[None, _CORE_WIDTH:]))
     health["gated"] = health["gated"] + gated
     health["outlying"], health["outlier_pose"] = outlying[None], outlier_pose[None]
-    scalars = jnp.concatenate([state.scalars[:_CORE_WIDTH], _pack(_HEALTH_FIELDS, health, 1)[0]])
+    scalars = jnp.concatenate([state.scalars[:_CORE_WIDTH], _pack(_HEALTH_FIELDS, health, 1)[0],
+                               state.scalars[_CORE_WIDTH + _HEALTH_WIDTH:]])
     outcome = jnp.where(placed, TAG_PLACED, jnp.where(~in_window, TAG_TOO_OLD,
                                                       jnp.where(relocalise, TAG_RELOCALISES, TAG_GATED)))
-    return WindowState(slots, scalars, state.num_fingers), outcome
+    return WindowState(slots, scalars, state.num_fingers, state.offset), outcome
 
 
 def host_health(state: WindowState) -> dict:
@@ -596,14 +796,21 @@ class WindowEstimator:
     def init(self, pose0=None, *, num_fingers: int | None = None) -> WindowState:
         """Empty window whose initial prior is ``pose0`` (3,) with ``params.initial``; with
         ``pose0=None`` it waits for the first valid tag pose. ``num_fingers`` None: taken from
-        the first tick."""
+        the first tick. With ``params.camera_offset_prior`` set the window also carries the
+        camera offset, from its prior (``pose0`` is then in the robot's frame, independent of
+        the camera; a window that waits starts from the first tag seen through the offset)."""
+        return self._init(pose0, num_fingers, from_tag=False)
+
+    def _init(self, pose0, num_fingers, from_tag: bool) -> WindowState:
+        """:meth:`init`; ``from_tag``: ``pose0`` is a tag pose (it moves with the offset)."""
         require_float64("WindowEstimator.init")
         waiting = pose0 is None
         pose0 = jnp.zeros(3) if waiting else as_pose(pose0, "pose0", "WindowEstimator.init")
         if num_fingers is not None and not (isinstance(num_fingers, (int, np.integer)) and num_fingers >= 0):
             raise ValueError(f"WindowEstimator.init: num_fingers must be an integer >= 0; got {num_fingers!r}")
         return empty_state(self.size, 0 if num_fingers is None else int(num_fingers), pose0,
-                           self.params.initial.sqrt_info, waiting, fingers_open=num_fingers is None)
+                           self.params.initial.sqrt_info, waiting, fingers_open=num_fingers is None,
+                           offset=OffsetStart.from_params(self.params, from_tag and not waiting))
 
     def restart(self, state: WindowState) -> WindowState:
         """``state``'s window emptied, waiting for the next valid tag pose, with its health
@@ -614,7 +821,8 @@ class WindowEstimator:
         health = {name: value[0] for name, value in _unpack(_HEALTH_FIELDS, state.scalars[None, _CORE_WIDTH:]).items()}
         health.update(status=RESET, fresh=0.0, last_fault=RESET, resets=health["resets"] + 1, outlying=0.0)
         return empty_state(self.size, state.num_fingers or 0, jnp.zeros(3), self.params.initial.sqrt_info,
-                           waiting=True, fingers_open=state.num_fingers is None, health=health)
+                           waiting=True, fingers_open=state.num_fingers is None, health=health,
+                           offset=_restart_offset(state))
 
     def _with_fingers(self, state: WindowState, fingers: int) -> WindowState:
         """``state`` with its finger count fixed to ``fingers`` if still open; raises on a mismatch."""
@@ -641,6 +849,10 @@ class WindowEstimator:
                              f"{tick.finger_pos.shape}")
         if not jax.config.jax_enable_x64:  # (a Measurements tick is float64 whenever it is on)
             require_float64("WindowEstimator.step")
+        if state.offset != (self.params.camera_offset_prior is not None):
+            raise ValueError("WindowEstimator.step: the state " + ("carries" if state.offset else "does not carry")
+                             + " the camera offset but this estimator's params.camera_offset_prior is "
+                             + ("None" if state.offset else "set") + ": start it with this estimator's init()")
 
     def step(self, state: WindowState, tick: Measurements):
         """Consume one tick; returns ``(state, newest pose (3,))``. Read ``state.health.fresh``
@@ -683,9 +895,10 @@ class WindowEstimator:
 
     def _run(self, meas, pose0, covariance):
         check_log_arguments("WindowEstimator.run", meas, self.params)
-        pose0 = held_tag_poses(meas, self.params.camera_correction)[0] if pose0 is None else as_pose(pose0, "pose0", "WindowEstimator.run")
-        return _run(self.params, self.shape, self.init(pose0, num_fingers=meas.num_fingers), meas, self.iterations,
-                    self.recovery, covariance)
+        from_tag = pose0 is None
+        pose0 = held_tag_poses(meas, self.params.camera_correction)[0] if from_tag else as_pose(pose0, "pose0", "WindowEstimator.run")
+        state = self._init(pose0, meas.num_fingers, from_tag)
+        return _run(self.params, self.shape, state, meas, self.iterations, self.recovery, covariance)
 
 
 @partial(jax.jit, static_argnames=("iterations", "recovery", "covariance"))
