@@ -9,11 +9,12 @@ Figures (printed and written to benchmarks/results/latency.json):
   Python loop, and the gradient through ``smooth`` (implicit differentiation) relative to
   the forward solve.
 
-Usage: ``python benchmarks/latency.py [--quick] [--one-thread] [--before COMMIT]`` (``--quick``:
+Usage: ``python benchmarks/latency.py [--quick] [--one-thread] [--offset] [--before COMMIT]`` (``--quick``:
 fewer sizes and ticks, < 3 min; ``--one-thread``: start XLA's CPU backend with a single worker
 thread first, the calling thread beside it, see :mod:`jaxpush.realtime`, and write
 ``latency_one_thread.json``; ``--before``: also time the step of the package at ``COMMIT``
-against today's, below).
+against today's, below; ``--offset``: also the step with the camera offset on against off,
+stepped alternately in this process, target on ≤ 1.3 × off at N = 200).
 
 ``--before COMMIT`` (default when given bare: the tree before the health checks of
 ``docs/design.md`` §7.1) imports that commit's package beside today's (:mod:`past_tree`) and
@@ -138,6 +139,34 @@ def before_after(commit, size, ticks=3000, iterations=2):
                                                        - np.asarray(states["before"].poses))))}
 
 
+OFFSET_PRIOR_SIGMAS = (0.02, 0.02, np.radians(2.0))  # m, m, rad: benchmarks/self_calibration.py's prior
+
+
+def offset_ratio(shape, meas, params, size, iterations=2):
+    """Per-tick latency (ms) of ``WindowEstimator.step`` with the camera offset on
+    (``Params.camera_offset_prior``) and off, the two stepped alternately on the same log
+    (which goes first alternates too), ``size`` slots: the p50 and p99 of each and their
+    ratios (target: on ≤ 1.3 × off at N = 200)."""
+    prior = jaxpush.NoiseModel.from_sigmas(OFFSET_PRIOR_SIGMAS, name="camera_offset_prior")
+    estimators = {"off": jaxpush.WindowEstimator(shape, params, size=size, iterations=iterations),
+                  "on": jaxpush.WindowEstimator(shape, params.replace(camera_offset_prior=prior), size=size,
+                                                iterations=iterations)}
+    ticks = [meas[t] for t in range(len(meas))]
+    states = {key: est.step(est.init(meas.vision_pose[0]), ticks[0])[0] for key, est in estimators.items()}
+    times = {"off": [], "on": []}
+    for t in range(1, len(ticks)):
+        for key in (("off", "on") if t % 2 else ("on", "off")):
+            start = time.perf_counter()
+            states[key], pose = estimators[key].step(states[key], ticks[t])
+            pose.block_until_ready()
+            times[key].append(time.perf_counter() - start)
+    off, on = (np.asarray(times[key]) * 1e3 for key in ("off", "on"))
+    return {"size": size, "ticks": len(on), "off_p50_ms": float(np.median(off)), "on_p50_ms": float(np.median(on)),
+            "off_p99_ms": float(np.percentile(off, 99)), "on_p99_ms": float(np.percentile(on, 99)),
+            "p50_ratio": float(np.median(on) / np.median(off)),
+            "p99_ratio": float(np.percentile(on, 99) / np.percentile(off, 99))}
+
+
 def batch_figures(shape, params, ticks, batch, repeats=3):
     """``smooth`` after compile on a log of ``ticks``; vmap over ``batch`` logs vs a loop; gradient cost."""
     _, meas = _log(ticks)
@@ -176,13 +205,16 @@ def batch_figures(shape, params, ticks, batch, repeats=3):
     }
 
 
-def _targets(windows, before_after=()):
+def _targets(windows, before_after=(), offset=()):
     """The issues' per-step targets at N = 200: ``{name: (value, met)}`` (ms, or the p50's rise)."""
     row = next((r for r in windows if r["size"] == 200), None)
     targets = {} if row is None else {"N200_p50_at_most_0.5ms": (row["p50_ms"], row["p50_ms"] <= 0.5),
                                       "N200_p99_at_most_1.5ms": (row["p99_ms"], row["p99_ms"] <= 1.5)}
     for r in before_after:
         targets[f"N{r['size']}_p50_rise_at_most_5pct"] = (r["p50_rise"], r["p50_rise"] <= 0.05)
+    for r in offset:
+        if r["size"] == 200:
+            targets["N200_offset_on_p50_at_most_1.3x_off"] = (r["p50_ratio"], r["p50_ratio"] <= 1.3)
     return targets
 
 
@@ -196,6 +228,8 @@ def main(argv=None):
     parser.add_argument("--sizes", type=int, nargs="+", default=None, help="window sizes (default: 50 100 200 400 "
                         "1000; --quick: 50 200)")
     parser.add_argument("--window-only", action="store_true", help="skip the batch smoother's figures")
+    parser.add_argument("--offset", action="store_true", help="also time the step with the camera offset on "
+                        "against off, alternately in this process")
     parser.add_argument("--before", nargs="?", const=BEFORE_HEALTH_CHECKS, default=None, metavar="COMMIT",
                         help="also time the step at COMMIT against today's, alternately in this process (default "
                              f"COMMIT: {BEFORE_HEALTH_CHECKS}, before the health checks; needs git history)")
@@ -235,7 +269,14 @@ def main(argv=None):
             print(f"  N={size:5d}, step at {row['commit']} vs now, alternately, {row['ticks']} ticks: p50 "
                   f"{row['before_p50_ms']:.3f} -> {row['after_p50_ms']:.3f} ms ({100 * row['p50_rise']:+.1f} %), "
                   f"p99 {row['before_p99_ms']:.3f} -> {row['after_p99_ms']:.3f} ms")
-    targets = _targets(windows, out.get("before_after", []))
+    if args.offset:
+        for size in sizes:
+            row = offset_ratio(shape, meas, params, size)
+            out.setdefault("offset", []).append(row)
+            print(f"  N={size:5d}, step with the camera offset on vs off, alternately, {row['ticks']} ticks: p50 "
+                  f"{row['off_p50_ms']:.3f} -> {row['on_p50_ms']:.3f} ms (x{row['p50_ratio']:.2f}), p99 "
+                  f"{row['off_p99_ms']:.3f} -> {row['on_p99_ms']:.3f} ms (x{row['p99_ratio']:.2f})")
+    targets = _targets(windows, out.get("before_after", []), out.get("offset", []))
     for name, (value, ok) in targets.items():
         print(f"target {name}: {'PASS' if ok else 'MISS'} ({value:.3f}{'' if 'rise' in name else ' ms'})")
     out["targets"] = {name: {"value": value, "met": ok} for name, (value, ok) in targets.items()}

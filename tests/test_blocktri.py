@@ -323,6 +323,41 @@ def test_batched_solves_match_dense_under_vmap():
             assert rel(cov[i, j], np.linalg.inv(H)[-3:, -3:]) < 1e-10
 
 
+solve_many = jax.jit(bt.solve_many)
+
+
+@pytest.mark.parametrize("N", [1, 2, 13, 200])
+def test_several_right_hand_sides_on_one_factorisation_match_dense_solves(N):
+    """solve_many: four right-hand sides, each H⁻¹g of a dense solve; one native call with a
+    (4, N, 3) operand where the kernel builds (one factorisation), and under vmap over systems."""
+    D, B, _, H = make_system(40 + N, N)
+    G = np.random.default_rng(N).normal(size=(4, N, 3))
+    X = solve_many(D, B, G)
+    for j in range(4):
+        assert rel(X[j], np.linalg.solve(H, G[j].ravel()).reshape(N, 3)) < 1e-10
+    from jaxpush.solvers import native
+    if native.available():
+        assert "jaxpush_blocktri_solve_many" in str(jax.make_jaxpr(bt.solve_many)(D, B, G))
+    D2, B2, _, H2 = make_system(90 + N, N)
+    Xv = jax.jit(jax.vmap(bt.solve_many, in_axes=(0, 0, None)))(np.stack([D, D2]), np.stack([B, B2]), G)
+    assert rel(Xv[1, 2], np.linalg.solve(H2, G[2].ravel()).reshape(N, 3)) < 1e-10
+    assert rel(Xv[0], X) < 1e-14
+
+
+def test_several_right_hand_sides_differentiate_as_the_dense_solve():
+    """Reverse and forward mode of solve_many through D, B and G against central differences."""
+    D, B, _, _ = make_system(7, 6)
+    G = np.random.default_rng(7).normal(size=(3, 6, 3))
+    W = np.random.default_rng(8).normal(size=(3, 6, 3))
+
+    def f(s):
+        return jnp.sum(W * bt.solve_many(D * (1 + s), B * (1 - s), G * (1 + 2 * s)))
+
+    numeric = (float(f(1e-6)) - float(f(-1e-6))) / 2e-6
+    assert abs(float(jax.grad(f)(0.0)) - numeric) < 1e-6 * abs(numeric)
+    assert abs(float(jax.jvp(f, (0.0,), (1.0,))[1]) - numeric) < 1e-6 * abs(numeric)
+
+
 @pytest.mark.parametrize("path", SOLVERS)
 def test_indefinite_pivot_gives_nan(path):
     """Not positive definite: NaN (which LM rejects), the same on both paths, never a finite
@@ -349,7 +384,9 @@ def test_fallback_without_native_kernel(tmp_path):
         "    warnings.simplefilter('always')\n"
         "    x = bt.solve(s['D'], s['B'], s['g'])\n"
         "    bt.solve(s['D'], s['B'], s['g'])\n"
+        "    X = bt.solve_many(s['D'], s['B'], np.stack([s['g'], 2 * s['g']]))\n"
         "assert 'ffi_call' not in str(jax.make_jaxpr(bt.solve)(s['D'], s['B'], s['g']))\n"
+        "np.testing.assert_allclose(np.asarray(X[1]), 2 * np.asarray(x), rtol=1e-12)\n"
         "assert sum('unavailable' in str(m.message) for m in w) == 1, [str(m.message) for m in w]\n"
         f"np.save({str(tmp_path / 'x.npy')!r}, np.asarray(x))\n"
     )

@@ -167,7 +167,7 @@ def test_the_observability_projector_keeps_observed_directions_and_drops_the_oth
     L = np.linalg.cholesky(np.array([[3.0, 0.4, 0.1], [0.4, 2.0, -0.3], [0.1, -0.3, 1.5]]))
     V = np.linalg.qr(rng.normal(size=(3, 3)))[0]
     data = L @ V @ np.diag([4.0, 0.1, 2.0]) @ V.T @ L.T
-    P = np.asarray(observable_projector(jnp.asarray(L @ L.T + data), jnp.asarray(L @ L.T), 0.25))
+    P = np.asarray(observable_projector(jnp.asarray(L @ L.T + data), jnp.asarray(L.T), 0.25))
     directions = np.linalg.solve(L.T, V)  # c = L⁻ᵀ v: the three directions in c's coordinates
     np.testing.assert_allclose(P @ directions[:, 0], directions[:, 0], atol=1e-12)
     np.testing.assert_allclose(P @ directions[:, 2], directions[:, 2], atol=1e-12)
@@ -249,7 +249,7 @@ def test_the_offset_windows_newest_covariance_is_wider_than_with_the_offset_know
     """The newest pose's covariance adds the offset's uncertainty (A⁻¹ + A⁻¹E S⁻¹EᵀA⁻¹): it
     exceeds the chain's own marginal by a positive semi-definite matrix."""
     _, state, _ = offset_window
-    D, B, g, _ = state.terms.assemble()
+    D, B, _, _, g, _ = state.bordered_terms.system()
     chain_only = np.asarray(blocktri.solve_with_last_covariance(D, B, g)[1])
     extra = np.asarray(state.newest_covariance) - chain_only
     assert np.min(np.linalg.eigvalsh(0.5 * (extra + extra.T))) > -1e-15
@@ -298,3 +298,23 @@ def test_a_state_and_params_that_disagree_on_the_offset_are_refused(offset_log):
         WindowEstimator(shape, on).step(WindowEstimator(shape, params).init(truth[0]), meas[0])
     with pytest.raises(ValueError, match="does not carry the camera offset"):
         _ = WindowEstimator(shape, params).init(truth[0]).camera_offset
+
+
+def test_the_tag_factors_alone_carry_the_offset(offset_log):
+    """BorderedChain.border_factors = TAG_FACTORS (the offset's blocks from the vision rows
+    only) gives the terms of differentiating every unary row in the offset, on the pushing
+    graph of the offset log with contact."""
+    from jaxpush.solvers.bordered import BorderedChain
+    from jaxpush.solvers.pushing_graph import TAG_FACTORS, GraphConstants, build_chain, prepare
+
+    shape, meas, truth, params, on, *_ = offset_log
+    prepared, _ = prepare(meas, on)
+    T = truth.shape[0]
+    chain = build_chain(prepared, jnp.ones(T), jnp.zeros(T), jnp.asarray(truth),
+                        GraphConstants(on, shape, jnp.zeros(3), jnp.zeros((3, 3))))
+    variables = (jnp.asarray(truth) + 1e-3, jnp.array([2 * MM, -1 * MM, 0.3 * DEG]))
+    every = BorderedChain(chain, jnp.zeros(3), OFFSET_PRIOR.sqrt_info).terms(variables)
+    tags = BorderedChain(chain, jnp.zeros(3), OFFSET_PRIOR.sqrt_info, border_factors=TAG_FACTORS).terms(variables)
+    assert float(jnp.max(jnp.abs(every.C))) > 0
+    for a, b in zip(jax.tree.leaves(every), jax.tree.leaves(tags)):
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-12, atol=1e-12 * float(jnp.max(jnp.abs(a))))

@@ -18,7 +18,7 @@ from jaxpush.solvers.bordered import BorderedChain
 from jaxpush.solvers.ekf import _ekf
 from jaxpush.solvers.implicit import solve_implicit
 from jaxpush.solvers.lm import CONVERGED, REASONS, ToConvergence
-from jaxpush.solvers.pushing_graph import GraphConstants, build_chain, prepare
+from jaxpush.solvers.pushing_graph import TAG_FACTORS, GraphConstants, build_chain, prepare
 from jaxpush.solvers.solution import Solution
 
 
@@ -104,7 +104,7 @@ def _smooth_with_offset(chain, params, init, solver, masked):
     whole log the tags place pose 0 themselves. No implicit rule
     covers the border, so this path has no gradient (reverse mode through its LM loop is
     refused by JAX)."""
-    bordered = BorderedChain(chain, jnp.zeros(3), params.camera_offset_prior.sqrt_info)
+    bordered = BorderedChain(chain, jnp.zeros(3), params.camera_offset_prior.sqrt_info, border_factors=TAG_FACTORS)
     result = solver(bordered, (init, jnp.zeros(3)))
     poses, delta = result.poses
     offset = compose(delta, params.camera_correction)

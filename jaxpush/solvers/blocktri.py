@@ -202,6 +202,22 @@ def inv_spd3(A):
     return _stack(_mtm_sym(Li, Li))
 
 
+def symmetric_eigen3(A, sweeps: int = 4):
+    """Eigenvalues (3,) and orthonormal eigenvectors (3, 3) (columns, same order) of a
+    symmetric 3x3 matrix ``A``, by cyclic Jacobi rotations: ``sweeps`` passes over the three
+    off-diagonal entries, each rotation zeroing one (quadratic convergence: four sweeps
+    reach rounding). Elementwise operations only: no LAPACK call inside a compiled step."""
+    V = jnp.eye(3, dtype=A.dtype)
+    for _ in range(sweeps):
+        for p, q in ((0, 1), (0, 2), (1, 2)):
+            theta = 0.5 * jnp.arctan2(2 * A[p, q], A[q, q] - A[p, p])
+            c, s = jnp.cos(theta), jnp.sin(theta)
+            J = jnp.eye(3, dtype=A.dtype).at[p, p].set(c).at[q, q].set(c).at[p, q].set(s).at[q, p].set(-s)
+            A = J.T @ A @ J
+            V = V @ J
+    return jnp.diagonal(A), V
+
+
 # ---------------------------------------------------------------------------
 # Cyclic reduction.
 #
@@ -512,6 +528,50 @@ def solve(D, B, g):
       (the covariance is a by-product of the elimination order).
     """
     return solve_with_last_covariance(D, B, g)[0]
+
+
+def _solve_many_primal(D, B, G):
+    if D.dtype == jnp.float64 and native.available():
+        return lax.platform_dependent(D, B, G, cpu=native.solve_many,
+                                      default=lambda D, B, G: jax.vmap(lambda g: _cyclic_reduction(D, B, g)[0])(G))
+    _warn_no_native()
+    return jax.vmap(lambda g: _cyclic_reduction(D, B, g)[0])(G)
+
+
+@jax.custom_jvp
+def _solve_many(D, B, G):
+    return _solve_many_primal(D, B, G)
+
+
+@_solve_many.defjvp
+def _solve_many_jvp(primals, tangents):
+    """``dX[j] = H^{-1} (dG[j] − dH X[j])``: :func:`solve`'s rule for each right-hand side
+    (a ``lax.custom_linear_solve``, so that reverse mode transposes it)."""
+    D, B, G = primals
+    dD, dB, dG = tangents
+    X = _solve_many(D, B, G)
+    rhs = dG - jax.vmap(lambda x: matvec(dD, dB, x))(X)
+    dX = jax.vmap(lambda r: lax.custom_linear_solve(lambda u: matvec(D, B, u), r,
+                                                    lambda _, b: _solve_primal(D, B, b)[0], symmetric=True))(rhs)
+    return X, dX
+
+
+def solve_many(D, B, G):
+    """Solve ``H X[j] = G[j]`` for m right-hand sides on one factorisation of H.
+
+    Args:
+      D, B: H's blocks as :func:`solve` takes them.
+      G: ``(m, N, 3)`` the right-hand sides.
+
+    Returns:
+      ``X`` ``(m, N, 3)``. On the CPU the native kernel factors H once and substitutes m
+      times; the JAX cyclic reduction, under ``vmap`` over the right-hand sides, computes
+      what depends on H alone once.
+    """
+    D, B = _prepare(D, B)
+    if G.ndim != 3 or G.shape[1:] != (D.shape[0], 3):
+        raise ValueError(f"solve_many: expected G (m, {D.shape[0]}, 3); got {G.shape}")
+    return _solve_many(D, B, G.astype(D.dtype))
 
 
 # ---------------------------------------------------------------------------

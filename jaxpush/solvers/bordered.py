@@ -48,11 +48,11 @@ def solve_bordered(D, B, E, C, g, h, keep=None):
 
     Returns:
       ``(x (N, 3), c (3,), S (3, 3))``, S = C − EᵀA⁻¹E the Schur complement (c's block of
-      the inverse is S⁻¹). One factorisation of A serves the four solves: under ``vmap``
-      over the right-hand sides, D and B are not batched.
+      the inverse is S⁻¹). One factorisation of A serves the four solves
+      (:func:`jaxpush.solvers.blocktri.solve_many`).
     """
     y, Z, S = _eliminate(D, B, E, C, g)
-    c = jnp.linalg.solve(S, h - jnp.einsum("kai,ka->i", E, y))
+    c = blocktri.inv_spd3(S) @ (h - jnp.einsum("kai,ka->i", E, y))
     if keep is not None:
         c = keep(S) @ c
     return y - jnp.einsum("jka,j->ka", Z, c), c, S
@@ -62,7 +62,7 @@ def _eliminate(D, B, E, C, g):
     """``(A⁻¹g (N, 3), Z (3, N, 3), S (3, 3))`` with ``Z[j] = A⁻¹E[:, :, j]`` and the Schur
     complement ``S = C − EᵀA⁻¹E``: one factorisation of A for the four right-hand sides."""
     rhs = jnp.concatenate([g[None], jnp.moveaxis(E, -1, 0)])  # (4, N, 3): g, then E's columns
-    solved = jax.vmap(lambda r: blocktri.solve(D, B, r))(rhs)
+    solved = blocktri.solve_many(D, B, rhs)
     y, Z = solved[0], solved[1:]
     S = C - jnp.einsum("kai,jka->ij", E, Z)
     return y, Z, 0.5 * (S + S.T)
@@ -81,21 +81,22 @@ def last_covariance(D, B, E, C):
     return 0.5 * (covariance + covariance.T), S
 
 
-def observable_projector(S, reference_information, min_ratio):
+def observable_projector(S, reference_sqrt_info, min_ratio):
     """(3, 3) the projection that keeps c's directions observed by the data.
 
-    The data's information on c is ``S − reference_information`` (S: c's Schur complement;
-    the reference: what is not data, the prior). In the coordinates that whiten the
-    reference (``u = Lᵀc``, ``LLᵀ`` the reference), the data's information has eigenvalues
-    μᵢ, each the data's information along a direction in units of the prior's; a direction
-    with μᵢ < ``min_ratio`` is held fixed (its component of a step removed), the others
-    pass unchanged. All directions observed: the identity; none: zero."""
-    L = jnp.linalg.cholesky(reference_information)
-    whiten = lambda M: jax.scipy.linalg.solve_triangular(L, M, lower=True)  # noqa: E731  L⁻¹M
-    data = whiten(whiten(S - reference_information).T)  # L⁻¹ (S − ref) L⁻ᵀ, symmetric
-    mu, V = jnp.linalg.eigh(0.5 * (data + data.T))
+    The data's information on c is ``S − RᵀR`` (S: c's Schur complement; R =
+    ``reference_sqrt_info``, the square root of what is not data, the prior's
+    information). In the coordinates that whiten the reference (``u = Rc``), the data's
+    information has eigenvalues μᵢ, each the data's information along a direction in units
+    of the prior's; a direction with μᵢ < ``min_ratio`` is held fixed (its component of a
+    step removed), the others pass unchanged. All directions observed: the identity; none:
+    zero. Closed-form 3x3 algebra (:func:`jaxpush.solvers.blocktri.symmetric_eigen3`)."""
+    R = reference_sqrt_info
+    R_inv = blocktri.inv3(R)
+    data = R_inv.T @ (S - R.T @ R) @ R_inv
+    mu, V = blocktri.symmetric_eigen3(0.5 * (data + data.T))
     kept = (V * (mu >= min_ratio)) @ V.T
-    return jax.scipy.linalg.solve_triangular(L.T, kept @ L.T, lower=False)  # L⁻ᵀ kept Lᵀ
+    return R_inv @ kept @ R  # c → u = Rc → kept u → R⁻¹(kept u)
 
 
 def offset_tags(c, slot):
@@ -104,24 +105,66 @@ def offset_tags(c, slot):
     return eqx.tree_at(lambda s: s.tick.vision_pose, slot, compose(c, slot.tick.vision_pose))
 
 
+def prior_terms(poses, c, mean, sqrt_info, joint_slot=None):
+    """A Gaussian prior ``½‖R(v − μ)‖²``: its information (3, 3) or (6, 6), gradient (3,) or
+    (6,) and cost () at the variables. v is c (3,), or with ``joint_slot`` () the pair
+    (``poses[joint_slot]``, c) (6,), the pose part's angle difference wrapped."""
+    information = sqrt_info.T @ sqrt_info
+    if joint_slot is None:
+        d = c - mean
+    else:
+        d = jnp.concatenate([pose_prior_residual(poses[joint_slot], mean[:3]), c - mean[3:]])
+    r = sqrt_info @ d
+    return information, information @ d, 0.5 * jnp.sum(r**2)
+
+
 class BorderedTerms(eqx.Module):
-    """The normal-equation terms of a :class:`BorderedChain` at ``(poses, c)``: the chain's
-    own ``chain`` (:class:`jaxpush.solvers.chain.ChainTerms`, with c's effect on the slots
-    and a joint prior's pose block), the border ``E`` (N, 3, 3), c's block ``C`` (3, 3) and
-    gradient ``h`` (3,) (factors and prior), the prior's cost ``prior_cost`` (), the
-    ``reference_information`` (3, 3) on c that is not the data's (the prior's own), and
-    ``min_ratio`` (static): None, or the observability guard of :meth:`damped_step`."""
+    """The normal-equation terms of a :class:`BorderedChain` at ``(poses, c)``, kept per
+    slot so that a window can shift them by one:
+
+    - ``chain`` (:class:`jaxpush.solvers.chain.ChainTerms`): the chain's own, with c applied
+      to the slots, without the prior;
+    - ``E`` (N, 3, 3), ``C`` (N, 3, 3), ``h`` (N, 3): each slot's blocks in c (its pose's
+      coupling with c, c's own information and gradient from its rows);
+    - ``prior_information``, ``prior_gradient`` and ``prior_cost`` (:func:`prior_terms`), on
+      c or, with ``joint_slot`` (), on (pose of that slot, c);
+    - ``reference_sqrt_info`` (3, 3): the square root of the information on c that is not
+      the data's (the offset's prior), and ``min_ratio`` (static): None, or the
+      observability guard of :meth:`damped_step`.
+
+    :meth:`system` folds the prior in: the bordered normal equations.
+    """
 
     chain: ChainTerms
     E: jax.Array
     C: jax.Array
     h: jax.Array
-    reference_information: jax.Array
+    prior_information: jax.Array
+    prior_gradient: jax.Array
     prior_cost: jax.Array
+    reference_sqrt_info: jax.Array
+    joint_slot: jax.Array | None = None
     min_ratio: float | None = eqx.field(static=True, default=None)
 
+    @property
+    def reference_information(self):
+        """(3, 3) the information on c that is not the data's, ``RᵀR``."""
+        return self.reference_sqrt_info.T @ self.reference_sqrt_info
+
+    def system(self):
+        """``(D (N, 3, 3), B (N − 1, 3, 3), E (N, 3, 3), C (3, 3), g (N, 3), h (3,))``: the
+        bordered normal equations of :func:`solve_bordered`, the prior included."""
+        D, B, g, _ = self.chain.assemble()
+        E, C, h = self.E, jnp.sum(self.C, 0), jnp.sum(self.h, 0)
+        information, gradient = self.prior_information, self.prior_gradient
+        if self.joint_slot is None:
+            return D, B, E, C + information, g, h + gradient
+        at_slot = (jnp.arange(D.shape[0]) == self.joint_slot).astype(D.dtype)
+        return (D + at_slot[:, None, None] * information[:3, :3], B, E + at_slot[:, None, None] * information[:3, 3:],
+                C + information[3:, 3:], g + at_slot[:, None] * gradient[:3], h + gradient[3:])
+
     def total_cost(self):
-        """The robust cost () at these terms' variables, the prior on c included."""
+        """The robust cost () at these terms' variables, the prior included."""
         return self.chain.total_cost() + self.prior_cost
 
     def damped_step(self, damping):
@@ -130,17 +173,17 @@ class BorderedTerms(eqx.Module):
         has no component along a direction the data observe less than ``min_ratio`` times
         the reference (:func:`observable_projector`, on the damped Schur complement), so an
         unobserved direction of c stays where it is."""
-        D, B, g, _ = self.chain.assemble()
+        D, B, E, C, g, h = self.system()
         keep = None if self.min_ratio is None else (
-            lambda S: observable_projector(S, self.reference_information, self.min_ratio))
-        dx, dc, _ = solve_bordered(damp(D, damping), B, self.E, damp(self.C[None], damping)[0], g, self.h, keep)
+            lambda S: observable_projector(S, self.reference_sqrt_info, self.min_ratio))
+        dx, dc, _ = solve_bordered(damp(D, damping), B, E, damp(C[None], damping)[0], g, h, keep)
         return dx, dc
 
     def schur(self):
         """(3, 3) c's Schur complement S of the undamped system: S⁻¹ is c's marginal
         covariance (m² and rad²), ``S − reference_information`` the data's information."""
-        D, B, g, _ = self.chain.assemble()
-        return solve_bordered(D, B, self.E, self.C, g, self.h)[2]
+        D, B, E, C, g, h = self.system()
+        return solve_bordered(D, B, E, C, g, h)[2]
 
     def offset_covariance(self):
         """(3, 3) c's marginal covariance, S⁻¹ of the undamped system (m² and rad²)."""
@@ -165,7 +208,10 @@ class BorderedChain(eqx.Module):
     - ``reference_sqrt_info`` (3, 3): the square root of the information on c that is not
       the data's, the guard's and :meth:`BorderedTerms.offset_information`'s reference (None:
       the prior's, which holds for a prior on c alone);
-    - ``min_ratio`` (static): None, or the observability guard (:meth:`BorderedTerms.damped_step`).
+    - ``min_ratio`` (static): None, or the observability guard (:meth:`BorderedTerms.damped_step`);
+    - ``border_factors`` (static): None, or how many leading factors of a slot's unary rows
+      the border changes (the others' blocks in c are zero and not computed: for the
+      pushing graph, :data:`jaxpush.solvers.pushing_graph.TAG_FACTORS`).
 
     Variables are ``(poses (N, 3), c (3,))``. c enters the unary factors and the prior only.
     """
@@ -177,62 +223,56 @@ class BorderedChain(eqx.Module):
     joint_slot: jax.Array | None = None
     reference_sqrt_info: jax.Array | None = None
     min_ratio: float | None = eqx.field(static=True, default=None)
+    border_factors: int | None = eqx.field(static=True, default=None)
+
+    def __check_init__(self):
+        if self.joint_slot is not None and self.reference_sqrt_info is None:
+            raise ValueError("BorderedChain: a joint prior needs reference_sqrt_info")
 
     def at(self, c) -> PoseChain:
         """The plain chain with c applied to every slot."""
         data = jax.vmap(self.border, in_axes=(None, 0))(c, self.chain.unary_data)
         return eqx.tree_at(lambda ch: ch.unary_data, self.chain, data)
 
-    def _prior(self, poses, c):
-        """The prior's information (3, 3) or (6, 6), gradient (3,) or (6,) and cost () at
-        the variables (with ``joint_slot``, in the pair (pose of that slot, c))."""
-        R = self.prior_sqrt_info
-        information = R.T @ R
-        if self.joint_slot is None:
-            d = c - self.prior_mean
-        else:
-            d = jnp.concatenate([pose_prior_residual(poses[self.joint_slot], self.prior_mean[:3]),
-                                 c - self.prior_mean[3:]])
-        r = R @ d
-        return information, information @ d, 0.5 * jnp.sum(r**2)
-
-    def border_terms(self, x, slot, c):
-        """One slot's ``(E (3, 3), C (3, 3), h (3,))`` from its unary residual rows, with the
-        same IRLS weights as the chain's own terms."""
+    def slot_terms(self, x, slot, c):
+        """One slot's unary terms with c applied, ``(H (3, 3), g (3,), cost ())`` as
+        :meth:`jaxpush.solvers.chain.PoseChain.unary_terms` gives them, and their blocks in c,
+        ``(E (3, 3), C (3, 3), h (3,))``: one evaluation of the residual rows, their
+        Jacobian in the pose (the chain's, closed form where it has one) and in c (forward
+        mode, three directions), one IRLS reweighting for both."""
         chain = self.chain
-
-        def rows(x, c):
-            r, k = chain.unary(x, self.border(c, slot), chain.shared)
-            return r, (r, k)
-
-        (J_x, J_c), (r, k) = jax.jacfwd(rows, argnums=(0, 1), has_aux=True)(x, c)
-        r, J_x, J_c, _ = _reweighted(r, k, J_x, J_c)
-        return _gram(J_x, J_c), _gram(J_c, J_c), _project(J_c, r)
+        seen = self.border(c, slot)
+        if chain.unary_linearized is not None:
+            r, k, J_x = chain.unary_linearized(x, seen, chain.shared)
+        else:
+            J_x = jax.jacfwd(lambda x: chain.unary(x, seen, chain.shared)[0])(x)
+            r, k = chain.unary(x, seen, chain.shared)
+        rows = slice(None) if self.border_factors is None else slice(0, self.border_factors)
+        J_c = jax.jacfwd(lambda c: chain.unary(x, self.border(c, slot), chain.shared)[0][rows])(c)
+        r_c, J_xc, J_c, _ = _reweighted(r[rows], k[rows], J_x[rows], J_c)
+        r, J_x, cost = _reweighted(r, k, J_x)
+        Hq, gq, cq = chain.quadratic_unary_terms(x, seen)
+        return (_gram(J_x, J_x) + Hq, _project(J_x, r) + gq, cost + cq), (_gram(J_xc, J_c), _gram(J_c, J_c),
+                                                                           _project(J_c, r_c))
 
     def terms(self, variables) -> BorderedTerms:
         """:class:`BorderedTerms` at ``variables = (poses (N, 3), c (3,))``."""
         poses, c = variables
-        chain_terms = self.at(c).terms(poses)
-        E, C, h = jax.vmap(self.border_terms, in_axes=(0, 0, None))(poses, self.chain.unary_data, c)
-        information, gradient, prior_cost = self._prior(poses, c)
-        if self.joint_slot is None:
-            C_prior, h_prior, reference = information, gradient, information
-        else:  # the pose block on the joint slot's terms, the cross block on its border
-            at_slot = (jnp.arange(poses.shape[0]) == self.joint_slot).astype(poses.dtype)
-            chain_terms = eqx.tree_at(lambda t: (t.H, t.g), chain_terms,
-                                      (chain_terms.H + at_slot[:, None, None] * information[:3, :3],
-                                       chain_terms.g + at_slot[:, None] * gradient[:3]))
-            E = E + at_slot[:, None, None] * information[:3, 3:]
-            C_prior, h_prior = information[3:, 3:], gradient[3:]
-            reference = None
-        if self.reference_sqrt_info is not None:
-            reference = self.reference_sqrt_info.T @ self.reference_sqrt_info
-        if reference is None:
-            raise ValueError("BorderedChain: a joint prior needs reference_sqrt_info")
-        return BorderedTerms(chain_terms, E, jnp.sum(C, 0) + C_prior, jnp.sum(h, 0) + h_prior, reference,
-                             prior_cost, self.min_ratio)
+        chain = self.chain
+        (H, g, cost), (E, C, h) = jax.vmap(self.slot_terms, in_axes=(0, 0, None))(poses, chain.unary_data, c)
+        links = jax.vmap(chain.binary_terms)(poses[:-1], poses[1:], chain.binary_data)
+        return self.with_prior(variables, ChainTerms(H, g, cost, *links), E, C, h)
+
+    def with_prior(self, variables, chain_terms: ChainTerms, E, C, h) -> BorderedTerms:
+        """:class:`BorderedTerms` at ``variables`` from the per-slot terms computed there
+        (as :meth:`terms` computes them: a window passes its last tick's, shifted)."""
+        poses, c = variables
+        information, gradient, cost = prior_terms(poses, c, self.prior_mean, self.prior_sqrt_info, self.joint_slot)
+        R = self.prior_sqrt_info if self.reference_sqrt_info is None else self.reference_sqrt_info
+        return BorderedTerms(chain_terms, E, C, h, information, gradient, cost, R, self.joint_slot, self.min_ratio)
 
     def cost(self, variables) -> jax.Array:
-        """Total robust cost () at ``(poses, c)``, the prior on c included."""
+        """Total robust cost () at ``(poses, c)``, the prior included."""
         poses, c = variables
-        return self.at(c).cost(poses) + self._prior(poses, c)[2]
+        return self.at(c).cost(poses) + prior_terms(poses, c, self.prior_mean, self.prior_sqrt_info,
+                                                    self.joint_slot)[2]

@@ -71,5 +71,22 @@ def marginalise_oldest_with_offset(unary, border, link, prior, pose0, pose1, off
     new_information = own - K.T @ A_inv @ K
     new_information = jnp.where(valid, 0.5 * (new_information + new_information.T), jnp.eye(6))
     new_gradient = jnp.concatenate([gb, h0 + gradient[3:]]) - K.T @ (A_inv @ (gu + ga + gradient[:3]))
-    new_mean = jnp.concatenate([pose1, offset]) - jnp.linalg.solve(new_information, new_gradient)
-    return new_mean, jnp.linalg.cholesky(new_information).T
+    R = sqrt_information6(new_information)
+    R1_inv, R2_inv = blocktri.inv3(R[:3, :3]), blocktri.inv3(R[3:, 3:])
+    # H'⁻¹g' = R⁻¹R⁻ᵀg' by block substitution (R upper triangular by 3 × 3 blocks)
+    w1 = R1_inv.T @ new_gradient[:3]
+    w2 = R2_inv.T @ (new_gradient[3:] - R[:3, 3:].T @ w1)
+    u2 = R2_inv @ w2
+    u1 = R1_inv @ (w1 - R[:3, 3:] @ u2)
+    return jnp.concatenate([pose1, offset]) - jnp.concatenate([u1, u2]), R
+
+
+def sqrt_information6(M):
+    """The upper-triangular R (6, 6) with ``RᵀR = M`` for a symmetric positive definite M
+    (6, 6), by 3 × 3 blocks in closed form (:func:`jaxpush.solvers.blocktri.cholesky3`: no
+    LAPACK call inside the compiled step): ``R₁ᵀR₁ = M₁₁``, ``R₁₂ = R₁⁻ᵀM₁₂``,
+    ``R₂ᵀR₂ = M₂₂ − R₁₂ᵀR₁₂``."""
+    R1 = blocktri.cholesky3(M[:3, :3]).T
+    R12 = blocktri.inv3(R1).T @ M[:3, 3:]
+    R2 = blocktri.cholesky3(M[3:, 3:] - R12.T @ R12).T
+    return jnp.block([[R1, R12], [jnp.zeros((3, 3), M.dtype), R2]])

@@ -25,6 +25,15 @@ from jaxpush.params import Params
 from jaxpush.solvers.chain import PoseChain
 
 
+# The unary factors that read the tag pose, which the camera offset moves
+# (jaxpush.solvers.bordered.BorderedChain.border_factors): the vision kind's one row group,
+# first in kinds("pose") order. A user's unary kind comes after them: one that reads the
+# tag pose sees it through the offset, but its rows' dependence on the offset is left out
+# of the offset's normal equations.
+TAG_FACTORS = 1
+assert kinds("pose")[0].name == "vision"
+
+
 class SlotData(eqx.Module):
     """Per-slot data (leading axis N): the tick's measurements, ``filled`` (1 where the slot
     holds a tick, else 0), ``prior_weight`` (1 on the slot carrying the pose prior) and the

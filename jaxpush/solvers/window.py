@@ -25,14 +25,14 @@ from jaxpush.measurements import Measurements
 from jaxpush.params import Params
 from jaxpush.solvers import blocktri
 from jaxpush.solvers.baseline import held_tag_poses
-from jaxpush.solvers.bordered import BorderedChain, last_covariance
+from jaxpush.solvers.bordered import BorderedChain, BorderedTerms, last_covariance, prior_terms
 from jaxpush.solvers.arguments import as_pose, check_log_arguments
 from jaxpush.solvers.chain import ChainTerms, PoseChain
 from jaxpush.solvers.health import DIVERGED, NON_FINITE, OK, RELOCALISED, RESET, WAITING, Health, Recovery
 from jaxpush.solvers.implicit import solve_implicit
 from jaxpush.solvers.lm import FixedIterations, fixed_iterations
 from jaxpush.solvers.offset_prior import marginalise_oldest_with_offset, offset_marginal, start_prior
-from jaxpush.solvers.pushing_graph import GraphConstants, build_chain, prepare
+from jaxpush.solvers.pushing_graph import TAG_FACTORS, GraphConstants, build_chain, prepare
 from jaxpush.solvers.solution import Solution
 
 INITIAL_DAMPING = 1e-4  # also the largest λ carried to the next tick
@@ -42,14 +42,15 @@ INITIAL_DAMPING = 1e-4  # also the largest λ carried to the next tick
 # its unary normal-equation terms and those of the link into it from the previous slot
 # (row 0's link columns are unused). One buffer rather than ~36 arrays: every array
 # crossing the jit boundary costs the hardware loop a few microseconds per tick.
-# With the camera offset on, each slot also holds its border block E (3, 3) (the terms'
-# coupling of its pose with the offset, jaxpush.solvers.bordered).
+# With the camera offset on, each slot also holds its terms' blocks in the offset
+# (jaxpush.solvers.bordered.BorderedTerms): E (3, 3), its pose's coupling with the offset,
+# C (3, 3) and h (3,), the offset's information and gradient from the slot's rows.
 def _slot_fields(num_fingers: int, offset: bool = False):
     F = num_fingers
     return (("pose", (3,)), ("vision_pose", (3,)), ("vision_valid", ()), ("finger_pos", (F, 2)),
             ("finger_force", (F, 2)), ("contact", (F,)), ("filled", ()), ("H", (3, 3)), ("g", (3,)),
             ("cost", ()), ("Haa", (3, 3)), ("Hab", (3, 3)), ("Hbb", (3, 3)), ("ga", (3,)), ("gb", (3,)),
-            ("link_cost", ())) + ((("E", (3, 3)),) if offset else ())
+            ("link_cost", ())) + ((("E", (3, 3)), ("C", (3, 3)), ("h", (3,))) if offset else ())
 
 
 _SCALAR_FIELDS = (("prior_mean", (3,)), ("prior_sqrt_info", (3, 3)), ("count", ()), ("damping", ()),
@@ -63,11 +64,11 @@ _HEALTH_FIELDS = (("status", ()), ("fresh", ()), ("last_fault", ()), ("rejected"
 _HEALTH_WIDTH = sum(int(np.prod(shape, dtype=int)) for _, shape in _HEALTH_FIELDS)
 # With the camera offset on (Params.camera_offset_prior), after the health record: the
 # offset's correction δ on top of the camera correction, that correction, the joint prior
-# on (oldest filled pose, δ) (mean (6,), square-root information (6, 6)), δ's block C of the
-# normal equations at the state (factors and prior) and the square root of its prior's
-# information (the observability guard's reference). The pose prior fields are then unused.
+# on (oldest filled pose, δ) (mean (6,), square-root information (6, 6)) and the square root
+# of δ's prior's information (the observability guard's reference). The pose prior fields
+# are then unused.
 _OFFSET_FIELDS = (("offset", (3,)), ("correction", (3,)), ("joint_mean", (6,)), ("joint_sqrt_info", (6, 6)),
-                  ("offset_C", (3, 3)), ("offset_reference", (3, 3)))
+                  ("offset_reference", (3, 3)))
 # the observability guard: δ moves only along directions in which the data's information
 # is at least this fraction of its prior's (jaxpush.solvers.bordered.observable_projector)
 OBSERVABLE_RATIO = 0.25
@@ -89,12 +90,13 @@ def _unpack(fields, buffer) -> dict:
     return out
 
 
-def _slot_buffer(poses, ticks: Measurements, filled, terms: ChainTerms, E=None) -> jax.Array:
-    """The per-slot buffer (N, K) of :class:`WindowState` from its parts (``E`` (N, 3, 3):
-    the border blocks, with the camera offset on)."""
+def _slot_buffer(poses, ticks: Measurements, filled, terms: ChainTerms, border=None) -> jax.Array:
+    """The per-slot buffer (N, K) of :class:`WindowState` from its parts (``border``: with
+    the camera offset on, the slots' blocks in it ``(E (N, 3, 3), C (N, 3, 3), h (N, 3))``)."""
     N, F = poses.shape[0], ticks.finger_pos.shape[-2]
     link = lambda a: jnp.concatenate([jnp.zeros((1,) + a.shape[1:], a.dtype), a])  # noqa: E731
-    return _pack(_slot_fields(F, E is not None), {"E": E, 
+    E, C, h = (None, None, None) if border is None else border
+    return _pack(_slot_fields(F, border is not None), {"E": E, "C": C, "h": h, 
         "pose": poses, "vision_pose": ticks.vision_pose, "vision_valid": ticks.vision_valid,
         "finger_pos": ticks.finger_pos, "finger_force": ticks.finger_force, "contact": ticks.contact,
         "filled": filled, "H": terms.H, "g": terms.g, "cost": terms.cost, "Haa": link(terms.Haa),
@@ -137,14 +139,15 @@ class WindowState(eqx.Module):
     @classmethod
     def pack(cls, poses, ticks: Measurements, filled, prior_mean, prior_sqrt_info, count, damping,
              terms: ChainTerms, waiting=False, fingers_open: bool = False, health: dict | None = None,
-             offset: dict | None = None, E=None) -> "WindowState":
+             offset: dict | None = None, border=None) -> "WindowState":
         """Build the buffers from the parts (shapes as the properties'); ``ticks`` must carry
         ``contact``. ``fingers_open``: the ticks hold no fingers yet and the first tick's
         count is to be taken (``num_fingers`` None). ``health``: the health fields (zero
         counters and status ``waiting``/``ok`` if None). ``offset``: None, or the fields of
-        ``_OFFSET_FIELDS`` (the camera offset on), with ``E`` (N, 3, 3) the border blocks."""
+        ``_OFFSET_FIELDS`` (the camera offset on), with ``border`` the slots' blocks in it
+        (:func:`_slot_buffer`)."""
         F = ticks.finger_pos.shape[-2]
-        slots = _slot_buffer(poses, ticks, filled, terms, E)
+        slots = _slot_buffer(poses, ticks, filled, terms, border)
         if health is None:
             health = {name: jnp.zeros(shape) for name, shape in _HEALTH_FIELDS}
             health["status"] = jnp.where(waiting, WAITING, OK)
@@ -179,6 +182,18 @@ class WindowState(eqx.Module):
     def camera_offset_covariance(self) -> jax.Array:
         """(3, 3) the camera offset's marginal covariance at the state (m², m·rad, rad²)."""
         return _offset_covariance(self)
+
+    @property
+    def bordered_terms(self) -> BorderedTerms:
+        """The normal-equation terms at the state with the camera offset on
+        (:class:`jaxpush.solvers.bordered.BorderedTerms`: the joint prior on the oldest
+        filled slot; ``system()`` gives the bordered normal equations)."""
+        d, slots = self._offset_fields(), self._slots()
+        N = self.slots.shape[0]
+        slot = jnp.minimum(N - jnp.minimum(self.count, N), N - 1)
+        information, gradient, cost = prior_terms(self.poses, d["offset"], d["joint_mean"], d["joint_sqrt_info"], slot)
+        return BorderedTerms(self.terms, slots["E"], slots["C"], slots["h"], information, gradient, cost,
+                             d["offset_reference"], slot)
 
     @property
     def camera_offset_information(self) -> jax.Array:
@@ -253,16 +268,17 @@ class WindowState(eqx.Module):
 
 
 def _newest_covariance(state: WindowState):
-    D, B, g, _ = state.terms.assemble()
     if not state.offset:
+        D, B, g, _ = state.terms.assemble()
         return blocktri.solve_with_last_covariance(D, B, g)[1]
-    return last_covariance(D, B, state._slots()["E"], state._offset_fields()["offset_C"])[0]
+    D, B, E, C, _, _ = state.bordered_terms.system()
+    return last_covariance(D, B, E, C)[0]
 
 
 def _offset_schur(state: WindowState):
     """(3, 3) the Schur complement of δ, the offset's correction, at the state."""
-    D, B, _, _ = state.terms.assemble()
-    return last_covariance(D, B, state._slots()["E"], state._offset_fields()["offset_C"])[1]
+    D, B, E, C, _, _ = state.bordered_terms.system()
+    return last_covariance(D, B, E, C)[1]
 
 
 @jax.jit
@@ -344,13 +360,14 @@ class OffsetStart(eqx.Module):
         return cls(jnp.zeros(3), jnp.asarray(params.camera_correction, jnp.float64), prior.sqrt_info,
                    prior.sqrt_info, jnp.asarray(from_tag))
 
-    def fields(self, pose0, pose_sqrt_info, E_rows: int) -> tuple[dict, jax.Array]:
-        """The ``_OFFSET_FIELDS`` of a window starting at ``pose0`` (3,) (square-root
-        information ``pose_sqrt_info``) and its zero border blocks (``E_rows``, 3, 3)."""
+    def fields(self, pose0, pose_sqrt_info, size: int) -> tuple[dict, tuple]:
+        """The ``_OFFSET_FIELDS`` of a window of ``size`` empty slots starting at ``pose0``
+        (3,) (square-root information ``pose_sqrt_info``), and its slots' zero blocks in the
+        offset ``(E, C, h)``."""
         mean, R = start_prior(pose0, pose_sqrt_info, self.delta, self.sqrt_info, self.from_tag)
         return ({"offset": self.delta, "correction": self.correction, "joint_mean": mean, "joint_sqrt_info": R,
-                 "offset_C": self.sqrt_info.T @ self.sqrt_info, "offset_reference": self.reference},
-                jnp.zeros((E_rows, 3, 3)))
+                 "offset_reference": self.reference},
+                (jnp.zeros((size, 3, 3)), jnp.zeros((size, 3, 3)), jnp.zeros((size, 3))))
 
 
 def _restart_offset(state: WindowState) -> OffsetStart | None:
@@ -371,7 +388,7 @@ def empty_state(size: int, num_fingers: int, pose0, initial_sqrt_info, waiting, 
     starts (:class:`OffsetStart`). Pure: also built inside the step to restart."""
     N = size
     pose0 = jnp.asarray(pose0, jnp.float64)
-    offset_fields, E = (None, None) if offset is None else offset.fields(pose0, initial_sqrt_info, N)
+    offset_fields, border = (None, None) if offset is None else offset.fields(pose0, initial_sqrt_info, N)
     return WindowState.pack(
         poses=jnp.tile(pose0, (N, 1)), ticks=Measurements.empty(N, num_fingers), filled=jnp.zeros((N,), bool),
         prior_mean=pose0, prior_sqrt_info=initial_sqrt_info, count=0, damping=INITIAL_DAMPING,
@@ -379,7 +396,7 @@ def empty_state(size: int, num_fingers: int, pose0, initial_sqrt_info, waiting, 
             H=jnp.tile(jnp.eye(3), (N, 1, 1)), g=jnp.zeros((N, 3)), cost=jnp.zeros((N,)),
             Haa=jnp.zeros((N - 1, 3, 3)), Hab=jnp.zeros((N - 1, 3, 3)), Hbb=jnp.zeros((N - 1, 3, 3)),
             ga=jnp.zeros((N - 1, 3)), gb=jnp.zeros((N - 1, 3)), link_cost=jnp.zeros((N - 1,))),
-        waiting=waiting, fingers_open=fingers_open, health=health, offset=offset_fields, E=E)
+        waiting=waiting, fingers_open=fingers_open, health=health, offset=offset_fields, border=border)
 
 
 def _advance(params: Params, shape, state: WindowState, tick: Measurements, iterations: int, recovery: Recovery):
@@ -461,15 +478,16 @@ def _advance_with_offset(params: Params, shape, state: WindowState, tick: Measur
     prior on (oldest filled pose, δ) replaces the pose prior; the pose that leaves is folded
     into the joint prior on the next pose and δ
     (:func:`jaxpush.solvers.offset_prior.marginalise_oldest_with_offset`), so δ is never
-    marginalised; δ's steps pass the observability guard (``OBSERVABLE_RATIO``). Every tick
-    linearises the window afresh, since δ moves every slot's tag factor.
+    marginalised; δ's steps pass the observability guard (``OBSERVABLE_RATIO``). The state's
+    terms are at its poses and δ, so, shifted by one, they are the new window's but for the
+    new slot and link (the leaving slot's are what marginalisation takes).
     """
     N = state.slots.shape[0]
     count0 = state.count
     waiting0 = ~state.started
     start_now = waiting0 & tick.vision_valid
     taken = ~(waiting0 & ~tick.vision_valid)
-    d = state._offset_fields()
+    d, old_slots = state._offset_fields(), state._slots()
     delta = d["offset"]
     # the first tag starts the window: its pose seen through δ, and the joint prior from it
     _, offset_sqrt_info = offset_marginal(d["joint_mean"], d["joint_sqrt_info"])
@@ -481,24 +499,35 @@ def _advance_with_offset(params: Params, shape, state: WindowState, tick: Measur
     ticks = _append(state.ticks, tick)
     filled = _append(state.filled, taken)
     no_prior = (-1, jnp.zeros(3), jnp.zeros((3, 3)))  # the joint prior stands in for the pose prior
-    extended = _chain(poses, ticks, filled, *no_prior, params, shape)
+    extended = BorderedChain(_chain(poses, ticks, filled, *no_prior, params, shape), joint_mean, joint_sqrt_info,
+                             border_factors=TAG_FACTORS)
+    new_slot, new_border = extended.slot_terms(poses[N], _index(extended.chain.unary_data, N), delta)
+    new_link = extended.chain.binary_terms(poses[N - 1], poses[N], _index(extended.chain.binary_data, N - 1))
+    old = state.terms
+    old_border = (old_slots["E"], old_slots["C"], old_slots["h"])
+    old_links = (old.Haa, old.Hab, old.Hbb, old.ga, old.gb, old.link_cost)
     # the leaving slot 0 carries the joint prior whenever it holds a tick (the window is full)
-    leaving = BorderedChain(extended, joint_mean, joint_sqrt_info, joint_slot=0,
-                            reference_sqrt_info=d["offset_reference"])
-    seen = leaving.at(delta)
-    unary0 = seen.unary_terms(poses[0], _index(seen.unary_data, 0))[:2]
-    border0 = leaving.border_terms(poses[0], _index(extended.unary_data, 0), delta)
-    link0 = seen.binary_terms(poses[0], poses[1], _index(seen.binary_data, 0))[:5]
-    mean, sqrt_info = marginalise_oldest_with_offset(unary0, border0, link0, (joint_mean, joint_sqrt_info),
-                                                     poses[0], poses[1], delta, filled[0])
+    link0 = new_link[:5] if N == 1 else tuple(a[0] for a in old_links[:5])
+    mean, sqrt_info = marginalise_oldest_with_offset((old.H[0], old.g[0]), tuple(a[0] for a in old_border), link0,
+                                                     (joint_mean, joint_sqrt_info), poses[0], poses[1], delta, filled[0])
     joint_mean = jnp.where(filled[0], mean, joint_mean)
     joint_sqrt_info = jnp.where(filled[0], sqrt_info, joint_sqrt_info)
     poses, ticks, filled = poses[1:], ticks[1:], filled[1:]
     count = count0 + taken
     chain = _chain(poses, ticks, filled, *no_prior, params, shape)
     bordered = BorderedChain(chain, joint_mean, joint_sqrt_info, joint_slot=jnp.minimum(N - jnp.minimum(count, N), N - 1),
-                             reference_sqrt_info=d["offset_reference"], min_ratio=OBSERVABLE_RATIO)
-    result = fixed_iterations(bordered, (poses, delta), state.damping, iterations)
+                             reference_sqrt_info=d["offset_reference"], min_ratio=OBSERVABLE_RATIO,
+                             border_factors=TAG_FACTORS)
+    start_terms = None
+    if N > 1:
+        def shifted(old, new):
+            return jnp.concatenate([old[1:], new[None]])
+
+        chain_terms = ChainTerms(*(shifted(o, n) for o, n in zip((old.H, old.g, old.cost) + old_links,
+                                                                  tuple(new_slot) + tuple(new_link))))
+        start_terms = bordered.with_prior((poses, delta), chain_terms,
+                                          *(shifted(o, n) for o, n in zip(old_border, new_border)))
+    result = fixed_iterations(bordered, (poses, delta), state.damping, iterations, start_terms)
     new_poses, new_delta = result.poses
     damping = jnp.clip(result.damping, 1e-10, INITIAL_DAMPING)
     finite = jnp.isfinite(result.cost)
@@ -506,14 +535,15 @@ def _advance_with_offset(params: Params, shape, state: WindowState, tick: Measur
     diverged = jnp.max(jnp.abs(new_poses - poses) / limit) > 1.0
     ok = finite & ~diverged
     pick = lambda new, old: jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, old)  # noqa: E731
+    terms = result.terms
     slots = _slot_buffer(pick(new_poses, state.poses), pick(ticks, state.ticks), pick(filled, state.filled),
-                         pick(result.terms.chain, state.terms), pick(result.terms.E, state._slots()["E"]))
+                         pick(terms.chain, old), pick((terms.E, terms.C, terms.h), old_border))
     core = _core_scalars(state.prior_mean, state.prior_sqrt_info, pick(count, state.count), pick(damping, state.damping),
                          pick(~taken, ~state.started))
     offset = _pack(_OFFSET_FIELDS, {
         "offset": pick(new_delta, delta), "correction": d["correction"], "joint_mean": pick(joint_mean, d["joint_mean"]),
-        "joint_sqrt_info": pick(joint_sqrt_info, d["joint_sqrt_info"]), "offset_C": pick(result.terms.C, d["offset_C"]),
-        "offset_reference": d["offset_reference"]}, 1)[0]
+        "joint_sqrt_info": pick(joint_sqrt_info, d["joint_sqrt_info"]), "offset_reference": d["offset_reference"]},
+        1)[0]
     return slots, core, offset, finite, diverged, taken
 
 
@@ -611,8 +641,8 @@ def insert_tag(params: Params, shape, state: WindowState, age, pose, recovery: R
 
     The frame is corrected by ``params.camera_correction`` as :func:`prepare` corrects the
     ticks, replaces a frame already in that slot, and the slot's normal-equation terms are
-    rebuilt at its pose (with the camera offset on, the next step rebuilds every slot's, and
-    the gate sees the frame through the learnt offset). It is too old (the state unchanged) when the slot is outside the
+    rebuilt at its pose (with the camera offset on, also its blocks in the offset, and the
+    gate sees the frame through the learnt offset). It is too old (the state unchanged) when the slot is outside the
     window or empty. A late frame passes the same outlier gate as one on its own tick
     (:func:`window_step`), judged against the estimate at its capture tick: a frame that
     is not finite, or disagrees by more than ``recovery.relocalise_sigma``, is gated (held
@@ -641,17 +671,26 @@ def insert_tag(params: Params, shape, state: WindowState, age, pose, recovery: R
                         (ticks.vision_pose.at[j].set(jnp.where(placed, corrected, ticks.vision_pose[j])),
                          ticks.vision_valid.at[j].set(ticks.vision_valid[j] | placed)))
     # only slot j changes: its unary terms are rebuilt from a chain of that one slot (the
-    # pose prior included when j is the slot that carries it)
+    # pose prior included when j is the slot that carries it; with the offset, the joint
+    # prior is not in the slots' terms, and the slot's blocks in the offset are rebuilt too)
     prior_slot = N - jnp.minimum(state.count, N)
-    slot = _chain(state.poses[j][None], jax.tree.map(lambda a: a[j][None], ticks),
-                  state.filled[j][None], prior_slot - j, state.prior_mean, state.prior_sqrt_info, params, shape)
-    H, g, cost = slot.unary_terms(state.poses[j], _index(slot.unary_data, 0))
-    old = state.terms
-    terms = old if state.offset else eqx.tree_at(  # with the offset, the next step linearises every slot afresh
-        lambda t: (t.H, t.g, t.cost), old,
-        (old.H.at[j].set(jnp.where(placed, H, old.H[j])), old.g.at[j].set(jnp.where(placed, g, old.g[j])),
-         old.cost.at[j].set(jnp.where(placed, cost, old.cost[j]))))
-    slots = _slot_buffer(state.poses, ticks, state.filled, terms, state._slots()["E"] if state.offset else None)
+    prior = (-1, jnp.zeros(3), jnp.zeros((3, 3))) if state.offset else (prior_slot - j, state.prior_mean,
+                                                                           state.prior_sqrt_info)
+    slot = _chain(state.poses[j][None], jax.tree.map(lambda a: a[j][None], ticks), state.filled[j][None], *prior,
+                  params, shape)
+    old, border = state.terms, None
+    if state.offset:
+        (H, g, cost), rebuilt = BorderedChain(slot, jnp.zeros(3), jnp.eye(3), border_factors=TAG_FACTORS).slot_terms(
+            state.poses[j], _index(slot.unary_data, 0), d["offset"])
+        old_slots = state._slots()
+        border = tuple(a.at[j].set(jnp.where(placed, b, a[j])) for a, b in zip(
+            (old_slots["E"], old_slots["C"], old_slots["h"]), rebuilt))
+    else:
+        H, g, cost = slot.unary_terms(state.poses[j], _index(slot.unary_data, 0))
+    terms = eqx.tree_at(lambda t: (t.H, t.g, t.cost), old,
+                        (old.H.at[j].set(jnp.where(placed, H, old.H[j])), old.g.at[j].set(jnp.where(placed, g, old.g[j])),
+                         old.cost.at[j].set(jnp.where(placed, cost, old.cost[j]))))
+    slots = _slot_buffer(state.poses, ticks, state.filled, terms, border)
     health = dict(_unpack(_HEALTH_FIELDS, state.scalars[None, _CORE_WIDTH:]))
     health["gated"] = health["gated"] + gated
     health["outlying"], health["outlier_pose"] = outlying[None], outlier_pose[None]

@@ -31,6 +31,7 @@ import jax
 import jaxlib
 
 TARGET = "jaxpush_blocktri_solve"
+TARGET_MANY = "jaxpush_blocktri_solve_many"
 SOURCE = Path(__file__).with_name("blocktri_cpu.cc")
 
 
@@ -85,6 +86,7 @@ def _load() -> str | None:
     try:
         library = ctypes.cdll.LoadLibrary(str(build()))
         jax.ffi.register_ffi_target(TARGET, jax.ffi.pycapsule(library.JaxpushBlocktriSolve), platform="cpu")
+        jax.ffi.register_ffi_target(TARGET_MANY, jax.ffi.pycapsule(library.JaxpushBlocktriSolveMany), platform="cpu")
     except (RuntimeError, OSError, AttributeError) as error:
         return str(error)
     return None
@@ -108,3 +110,13 @@ def solve_with_last_covariance(D, B, g):
         raise RuntimeError(f"the native block-tridiagonal solver is unavailable: {reason()}")
     out = (jax.ShapeDtypeStruct(g.shape, g.dtype), jax.ShapeDtypeStruct(D.shape[:-3] + (3, 3), D.dtype))
     return jax.ffi.ffi_call(TARGET, out, vmap_method="broadcast_all")(D, B, g)
+
+
+def solve_many(D, B, G):
+    """``X (..., m, N, 3)`` with ``H X[j] = G[j]`` for float64 ``D`` (..., N, 3, 3) (exactly
+    symmetric), ``B`` (..., N−1, 3, 3) and m right-hand sides ``G`` (..., m, N, 3): one
+    factorisation of H for all m. CPU only; needs :func:`available`; not differentiable by
+    itself."""
+    if not available():
+        raise RuntimeError(f"the native block-tridiagonal solver is unavailable: {reason()}")
+    return jax.ffi.ffi_call(TARGET_MANY, jax.ShapeDtypeStruct(G.shape, G.dtype), vmap_method="broadcast_all")(D, B, G)

@@ -18,7 +18,9 @@
 // loop does ~150 flops per block, ~60 ns per block (the sqrt/divide chain is sequential).
 //
 // Shapes: D (..., N, 3, 3), B (..., N-1, 3, 3), g (..., N, 3) -> x (..., N, 3),
-// cov (..., 3, 3); leading (batch) dimensions must agree (vmap broadcasts them).
+// cov (..., 3, 3); leading (batch) dimensions must agree (vmap broadcasts them). A second
+// target solves several right-hand sides on one factorisation: G (..., m, N, 3) ->
+// X (..., m, N, 3) (the bordered solve's four, jaxpush/solvers/bordered.py).
 
 #include <cmath>
 #include <cstdint>
@@ -57,18 +59,16 @@ inline void BackSubstitute(const double* l, double* v) {
   v[0] = (v[0] - l[1] * v[1] - l[3] * v[2]) * l[0];
 }
 
-void SolveOne(const double* D, const double* B, const double* g, int64_t n, double* x, double* cov,
-              std::vector<double>& work) {
-  // per block: L (6 entries) and G (9 entries, row-major; G_0 unused)
+// The factorisation: per block, L_k (6 entries, see Cholesky) and G_k (9, row-major; G_0
+// unused) in work (15 n doubles).
+void Factor(const double* D, const double* B, int64_t n, std::vector<double>& work) {
   work.resize(static_cast<size_t>(n) * 15);
   double* Ls = work.data();
   double* Gs = work.data() + 6 * n;
   double s[9];
   for (int64_t k = 0; k < n; ++k) {
     const double* d = D + 9 * k;
-    double* y = x + 3 * k;
     for (int i = 0; i < 9; ++i) s[i] = d[i];
-    y[0] = g[3 * k]; y[1] = g[3 * k + 1]; y[2] = g[3 * k + 2];
     if (k > 0) {
       const double* lp = Ls + 6 * (k - 1);
       const double* b = B + 9 * (k - 1);
@@ -81,25 +81,25 @@ void SolveOne(const double* D, const double* B, const double* g, int64_t n, doub
       for (int i = 0; i < 3; ++i)
         for (int j = 0; j <= i; ++j)  // s -= G^T G (lower triangle)
           s[3 * i + j] -= G[i] * G[j] + G[3 + i] * G[3 + j] + G[6 + i] * G[6 + j];
+    }
+    Cholesky(s, Ls + 6 * k);
+  }
+}
+
+// x = H^{-1} g from the factorisation: forward, then backward substitution.
+void Substitute(const std::vector<double>& work, const double* g, int64_t n, double* x) {
+  const double* Ls = work.data();
+  const double* Gs = work.data() + 6 * n;
+  for (int64_t k = 0; k < n; ++k) {
+    double* y = x + 3 * k;
+    y[0] = g[3 * k]; y[1] = g[3 * k + 1]; y[2] = g[3 * k + 2];
+    if (k > 0) {
+      const double* G = Gs + 9 * k;
       const double* yp = x + 3 * (k - 1);
       for (int i = 0; i < 3; ++i) y[i] -= G[i] * yp[0] + G[3 + i] * yp[1] + G[6 + i] * yp[2];
     }
-    Cholesky(s, Ls + 6 * k);
     ForwardSubstitute(Ls + 6 * k, y);
   }
-  // covariance of the last block: S^{-1} = L^{-T} L^{-1}, from the columns of L^{-1}
-  const double* l = Ls + 6 * (n - 1);
-  double m[9];  // row-major L^{-1}
-  for (int j = 0; j < 3; ++j) {
-    double e[3] = {0.0, 0.0, 0.0};
-    e[j] = 1.0;
-    ForwardSubstitute(l, e);
-    m[j] = e[0]; m[3 + j] = e[1]; m[6 + j] = e[2];
-  }
-  for (int i = 0; i < 3; ++i)
-    for (int j = 0; j <= i; ++j)
-      cov[3 * i + j] = cov[3 * j + i] = m[i] * m[j] + m[3 + i] * m[3 + j] + m[6 + i] * m[6 + j];
-  // backward
   for (int64_t k = n - 1; k >= 0; --k) {
     double* xk = x + 3 * k;
     if (k < n - 1) {
@@ -111,22 +111,67 @@ void SolveOne(const double* D, const double* B, const double* g, int64_t n, doub
   }
 }
 
-ffi::Error SolveImpl(ffi::Buffer<ffi::F64> D, ffi::Buffer<ffi::F64> B, ffi::Buffer<ffi::F64> g,
-                     ffi::ResultBuffer<ffi::F64> x, ffi::ResultBuffer<ffi::F64> cov) {
+// The last block's covariance S_{N-1}^{-1} = L^{-T} L^{-1}, from the columns of L^{-1}.
+void LastCovariance(const std::vector<double>& work, int64_t n, double* cov) {
+  const double* l = work.data() + 6 * (n - 1);
+  double m[9];  // row-major L^{-1}
+  for (int j = 0; j < 3; ++j) {
+    double e[3] = {0.0, 0.0, 0.0};
+    e[j] = 1.0;
+    ForwardSubstitute(l, e);
+    m[j] = e[0]; m[3 + j] = e[1]; m[6 + j] = e[2];
+  }
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j <= i; ++j)
+      cov[3 * i + j] = cov[3 * j + i] = m[i] * m[j] + m[3 + i] * m[3 + j] + m[6 + i] * m[6 + j];
+}
+
+// D's shape (..., N, 3, 3): the number of systems (its leading dimensions) and N, or an error.
+ffi::Error Systems(const ffi::Buffer<ffi::F64>& D, int64_t* batch, int64_t* n) {
   auto dims = D.dimensions();
   if (dims.size() < 3 || dims[dims.size() - 1] != 3 || dims[dims.size() - 2] != 3)
     return ffi::Error::InvalidArgument("blocktri_solve: D must have shape (..., N, 3, 3)");
-  const int64_t n = dims[dims.size() - 3];
-  if (n < 1) return ffi::Error::InvalidArgument("blocktri_solve: N must be at least 1");
-  int64_t batch = 1;
-  for (size_t i = 0; i + 3 < dims.size(); ++i) batch *= dims[i];
+  *n = dims[dims.size() - 3];
+  if (*n < 1) return ffi::Error::InvalidArgument("blocktri_solve: N must be at least 1");
+  *batch = 1;
+  for (size_t i = 0; i + 3 < dims.size(); ++i) *batch *= dims[i];
+  return ffi::Error::Success();
+}
+
+ffi::Error SolveImpl(ffi::Buffer<ffi::F64> D, ffi::Buffer<ffi::F64> B, ffi::Buffer<ffi::F64> g,
+                     ffi::ResultBuffer<ffi::F64> x, ffi::ResultBuffer<ffi::F64> cov) {
+  int64_t batch, n;
+  ffi::Error shape = Systems(D, &batch, &n);
+  if (shape.failure()) return shape;
   if (g.element_count() != static_cast<size_t>(batch * n * 3) ||
       B.element_count() != static_cast<size_t>(batch * (n - 1) * 9))
     return ffi::Error::InvalidArgument("blocktri_solve: B or g does not match D's shape");
   std::vector<double> work;
-  for (int64_t i = 0; i < batch; ++i)
-    SolveOne(D.typed_data() + i * n * 9, B.typed_data() + i * (n - 1) * 9, g.typed_data() + i * n * 3, n,
-             x->typed_data() + i * n * 3, cov->typed_data() + i * 9, work);
+  for (int64_t i = 0; i < batch; ++i) {
+    Factor(D.typed_data() + i * n * 9, B.typed_data() + i * (n - 1) * 9, n, work);
+    Substitute(work, g.typed_data() + i * n * 3, n, x->typed_data() + i * n * 3);
+    LastCovariance(work, n, cov->typed_data() + i * 9);
+  }
+  return ffi::Error::Success();
+}
+
+// Several right-hand sides on one factorisation: G (..., m, N, 3) -> X (..., m, N, 3).
+ffi::Error SolveManyImpl(ffi::Buffer<ffi::F64> D, ffi::Buffer<ffi::F64> B, ffi::Buffer<ffi::F64> G,
+                         ffi::ResultBuffer<ffi::F64> X) {
+  int64_t batch, n;
+  ffi::Error shape = Systems(D, &batch, &n);
+  if (shape.failure()) return shape;
+  const int64_t per_system = static_cast<int64_t>(G.element_count()) / batch;
+  if (B.element_count() != static_cast<size_t>(batch * (n - 1) * 9) || per_system % (n * 3) != 0 ||
+      G.element_count() != static_cast<size_t>(batch * per_system))
+    return ffi::Error::InvalidArgument("blocktri_solve_many: B or G does not match D's shape");
+  const int64_t m = per_system / (n * 3);
+  std::vector<double> work;
+  for (int64_t i = 0; i < batch; ++i) {
+    Factor(D.typed_data() + i * n * 9, B.typed_data() + i * (n - 1) * 9, n, work);
+    for (int64_t j = 0; j < m; ++j)
+      Substitute(work, G.typed_data() + (i * m + j) * n * 3, n, X->typed_data() + (i * m + j) * n * 3);
+  }
   return ffi::Error::Success();
 }
 
@@ -138,4 +183,11 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxpushBlocktriSolve, SolveImpl,
                                   .Arg<ffi::Buffer<ffi::F64>>()
                                   .Arg<ffi::Buffer<ffi::F64>>()
                                   .Ret<ffi::Buffer<ffi::F64>>()
+                                  .Ret<ffi::Buffer<ffi::F64>>());
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxpushBlocktriSolveMany, SolveManyImpl,
+                              ffi::Ffi::Bind()
+                                  .Arg<ffi::Buffer<ffi::F64>>()
+                                  .Arg<ffi::Buffer<ffi::F64>>()
+                                  .Arg<ffi::Buffer<ffi::F64>>()
                                   .Ret<ffi::Buffer<ffi::F64>>());
