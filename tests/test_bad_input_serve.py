@@ -31,12 +31,13 @@ def log(tmp_path_factory):
     return M.write(folder / "push.mcap", run)
 
 
-def _serve_and_stop(log, path, stop_signal):
-    """Serve with ``--record path``, replay FEED_S s of ``log`` into it, then send
-    ``stop_signal``; returns the seconds of the push played and the server's exit status."""
+def _serve_and_stop(log, path, stop_signal, extra=()):
+    """Serve with ``--record path`` (and the arguments ``extra``), replay FEED_S s of ``log``
+    into it, then send ``stop_signal``; returns the seconds of the push played and the
+    server's exit status."""
     sensors, estimates = free_endpoint(), free_endpoint()
     server = subprocess.Popen([sys.executable, "-m", "jaxpush.cli", "serve", "--shape", "rect1", "--window", "50",
-                               "--sensors", sensors, "--estimates", estimates, "--record", str(path)],
+                               "--sensors", sensors, "--estimates", estimates, "--record", str(path), *extra],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         line = server.stdout.readline()
@@ -96,6 +97,26 @@ def test_a_server_told_to_stop_finishes_its_recording(log, tmp_path, stop_signal
     assert run.t[-1] >= FEED_S - 0.5
     estimates, recorded = recording.rerun(path)
     assert recording.same(estimates, recorded) and len(recorded) >= 100 * (FEED_S - 0.5)
+
+
+def test_a_server_that_learns_the_camera_offset_saves_it_for_the_next_run(log, tmp_path):
+    """``--camera-offset --save-params``: stopped, the server writes its parameters with the
+    offset it learnt from the pushes as their camera correction (closer to the correction
+    that undoes the simulated camera than none), and the offset's prior, so that the next
+    ``serve --params`` starts from it."""
+    from jaxpush.geometry import relative
+    from jaxpush.sim.sensors import camera_error
+
+    saved = tmp_path / "learnt.json"
+    _, code = _serve_and_stop(log, tmp_path / "s.mcap", signal.SIGINT, ["--camera-offset", "--save-params", str(saved)])
+    assert code == 0
+    params = jaxpush.Params.load(saved, "rect1")
+    truth = np.asarray(relative(camera_error(0), np.zeros(3)))  # the log's camera (camera_seed 0)
+    learnt = np.asarray(params.camera_correction)
+    assert np.linalg.norm(learnt[:2] - truth[:2]) < 0.7 * np.linalg.norm(truth[:2])
+    assert params.camera_offset_prior is not None
+    np.testing.assert_allclose(np.asarray(params.camera_offset_prior.sqrt_info),
+                               np.diag([1 / 0.02, 1 / 0.02, 1 / np.radians(2.0)]), rtol=1e-12)
 
 
 def test_serve_runs_with_a_calibrated_parameter_file(tmp_path):

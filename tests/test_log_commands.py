@@ -64,6 +64,39 @@ def test_estimate_copies_the_log_and_adds_the_estimates(simulated, capsys):
                                   np.asarray(run.measurements.vision_pose))
 
 
+def test_estimate_with_the_camera_offset_learns_it_and_says_so(simulated, capsys):
+    """``--camera-offset``: the estimates are the window's with the offset's prior of the
+    default σ (20 mm, 20 mm, 2°), and the offset it learnt is printed."""
+    folder, path = simulated
+    out = folder / "offset.mcap"
+    assert cli.main(["estimate", str(path), "-o", str(out), "--window", "20", "--camera-offset"]) == 0
+    printed = capsys.readouterr().out
+    run = M.read(path)
+    prior = jaxpush.NoiseModel.from_sigmas([0.02, 0.02, np.radians(2.0)])
+    solution = jaxpush.WindowEstimator(run.shape, run.default_params().replace(camera_offset_prior=prior),
+                                       size=20).run(run.measurements)
+    offset = np.asarray(solution.camera_offset)
+    assert f"camera offset learnt (window, at the end of the log): x {offset[0] * 1e3:+.2f}" in printed
+    with open(out, "rb") as stream:
+        messages = [json.loads(m.data) for _, _, m in make_reader(stream).iter_messages(topics=["/estimate/window"])]
+    np.testing.assert_allclose([[m["x"], m["y"], m["theta"]] for m in messages], np.asarray(solution.poses), atol=1e-12)
+
+
+@pytest.mark.slow
+def test_the_demo_shows_the_window_that_learns_the_camera_offset_beside_the_plain_one(tmp_path):
+    """``jaxpush demo`` as a new user runs it (its own process): the Table II rows, the
+    figures and results.json, where the window that learns the simulated camera's offset
+    on line is closer to the truth than the one that takes the camera as it is."""
+    done = subprocess.run([sys.executable, "-m", "jaxpush.cli", "demo", "--out", str(tmp_path / "demo"), "--window",
+                           "50"], capture_output=True, text=True, timeout=1200)
+    assert done.returncode == 0, done.stderr
+    assert "window 50 + offset" in done.stdout and "camera offset learnt on line by the end" in done.stdout
+    results = json.loads((tmp_path / "demo" / "results.json").read_text())
+    rmse = results["rmse"]
+    assert rmse["window 50 + offset"]["trans_rmse_mm"] < 0.6 * rmse["window 50"]["trans_rmse_mm"]
+    assert all((tmp_path / "demo" / name).stat().st_size > 0 for name in ("scene.png", "errors.png"))
+
+
 def test_window_covariance_is_the_states_newest_covariance(simulated):
     run = M.read(simulated[1])
     meas = run.measurements

@@ -251,3 +251,52 @@ def replacing(path):
         os.replace(temporary, path)
     finally:
         temporary.unlink(missing_ok=True)
+
+
+OFFSET_SIGMAS = (20.0, 20.0, 2.0)  # mm, mm, deg: the camera offset's prior for a bare --camera-offset
+
+
+def offset_sigmas(text) -> tuple[float, float, float]:
+    """An argparse type: the camera offset prior's σ as ``X,Y,THETA`` (mm, mm, deg), each > 0."""
+    parts = str(text).split(",")
+    if len(parts) != 3:
+        raise argparse.ArgumentTypeError(f"must be three σ, X,Y,THETA in mm, mm, deg (e.g. 20,20,2); got {text!r}")
+    return tuple(_number(p, "a σ > 0 (mm, mm, deg)", lambda v: v > 0) for p in parts)
+
+
+offset_sigmas.__name__ = "X,Y,THETA"
+
+
+def add_camera_offset(parser, default_on: bool = False) -> None:
+    """``--camera-offset [X,Y,THETA]``: learn the camera's offset with the poses
+    (``Params.camera_offset_prior`` with these σ, mm, mm, deg)."""
+    sigmas = ",".join(f"{s:g}" for s in OFFSET_SIGMAS)
+    if default_on:
+        parser.add_argument("--camera-offset", type=offset_sigmas, default=OFFSET_SIGMAS, metavar="X,Y,THETA",
+                            help=f"σ of the camera offset's prior, mm, mm, deg (default: {sigmas})")
+    else:
+        parser.add_argument("--camera-offset", type=offset_sigmas, nargs="?", const=OFFSET_SIGMAS, default=None,
+                            metavar="X,Y,THETA", help="learn the camera's offset from touch while estimating, with "
+                                                      f"a prior of these σ, mm, mm, deg (default when given bare: "
+                                                      f"{sigmas})")
+
+
+def with_camera_offset(params, sigmas):
+    """``params`` with the camera offset's prior of ``sigmas`` (mm, mm, deg), or as they are for None."""
+    if sigmas is None:
+        return params
+    from jaxpush.noise import NoiseModel
+
+    x, y, theta = sigmas
+    prior = NoiseModel.from_sigmas([x * 1e-3, y * 1e-3, math.radians(theta)], name="camera_offset_prior")
+    return params.replace(camera_offset_prior=prior)
+
+
+def describe_offset(offset, covariance) -> str:
+    """A learnt camera offset (3,) with the σ of its covariance (3, 3), in words (mm, mm, deg)."""
+    import numpy as np
+
+    offset = np.asarray(offset)
+    sigma = np.sqrt(np.diag(np.asarray(covariance)))
+    return (f"x {offset[0] * 1e3:+.2f} ± {sigma[0] * 1e3:.2f} mm, y {offset[1] * 1e3:+.2f} ± {sigma[1] * 1e3:.2f} mm, "
+            f"θ {math.degrees(offset[2]):+.3f} ± {math.degrees(sigma[2]):.3f} deg")

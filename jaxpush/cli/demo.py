@@ -9,7 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxpush.cli._common import add_shape, add_surface, int_at_least, load_params, output_folder_problem, params_for
+from jaxpush.cli._common import (add_camera_offset, add_shape, add_surface, describe_offset, int_at_least, load_params,
+                                 output_folder_problem, params_for, with_camera_offset)
 
 
 def add_commands(sub) -> None:
@@ -29,6 +30,7 @@ def add_commands(sub) -> None:
                       help="form of the motion residual (default: paper; with --params, the file's)")
     demo.add_argument("--params", default=None, help="parameters saved by Params.save or jaxpush calibrate "
                                                      "(default: Params.default for the shape)")
+    add_camera_offset(demo, default_on=True)
     demo.set_defaults(check=check, func=_run)
 
 
@@ -54,6 +56,18 @@ def _snapshot_ticks(contact, count=6):
         return np.linspace(0, len(contact) - 1, count).astype(int)
     longest = sorted(runs, key=lambda r: r[1] - r[0], reverse=True)[:count]
     return np.array(sorted((s + e) // 2 for s, e in longest))
+
+
+def _true_correction() -> str:
+    """The correction that undoes the demo camera's simulated extrinsic error E (E⁻¹), in words."""
+    import math
+
+    from jaxpush.geometry import relative
+    from jaxpush.sim.sensors import camera_error
+
+    # the demo's camera: jaxpush.sim.standard_procedure's camera_seed 0
+    x, y, theta = np.asarray(relative(camera_error(0), np.zeros(3)))
+    return f"x {x * 1e3:+.2f} mm, y {y * 1e3:+.2f} mm, θ {math.degrees(theta):+.3f} deg"
 
 
 def _run(args) -> int:
@@ -99,17 +113,27 @@ def _run(args) -> int:
     }
     batch = jaxpush.estimate(meas, shape, params, "batch")
     estimates["batch smoother"] = np.asarray(batch.poses)
+    # the simulated camera sees the world off by its extrinsic error: the window that learns
+    # that offset from touch while it runs, beside the one that takes the camera as it is
+    print("running the window smoother that learns the camera offset...", flush=True)
+    learning = jaxpush.estimate(meas, shape, with_camera_offset(params, args.camera_offset), "window",
+                                size=args.window, iterations=args.iterations)
+    estimates[f"window {args.window} + offset"] = np.asarray(learning.poses)
 
     print(f"\nTable II ({args.shape}/{args.surface}, seed {args.seed}; paper's iSAM-200: 6.0 mm / 2.3 deg)")
-    print(f"{'method':<18} {'trans. RMSE (mm)':>18} {'rot. RMSE (deg)':>16}")
+    width = max(len(name) for name in estimates) + 1
+    print(f"{'method':<{width}} {'trans. RMSE (mm)':>18} {'rot. RMSE (deg)':>16}")
     rows = {}
     for name, value in estimates.items():
         err = jaxpush.metrics.rmse(value, truth)
         rows[name] = err._asdict()
-        print(f"{name:<18} {err.trans_rmse_mm:>10.1f} ± {err.trans_std_mm:<5.1f} {err.rot_rmse_deg:>8.1f} ± {err.rot_std_deg:<5.1f}")
+        print(f"{name:<{width}} {err.trans_rmse_mm:>10.1f} ± {err.trans_std_mm:<5.1f} {err.rot_rmse_deg:>8.1f} ± {err.rot_std_deg:<5.1f}")
     print(f"\nwindow step ({jax.default_backend()}): compile {compile_s:.1f} s, then p50 {np.median(latency_ms):.3f} ms, "
           f"p99 {np.percentile(latency_ms, 99):.3f} ms, max {latency_ms.max():.3f} ms over {len(latency_ms)} ticks "
           f"(budget 10 ms at 100 Hz); batch smoother: {int(batch.iterations)} LM iterations")
+    learnt = describe_offset(learning.camera_offset, learning.camera_offset_covariance)
+    print(f"camera offset learnt on line by the end: {learnt} (the simulated camera's error undone: "
+          f"{_true_correction()})")
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -126,6 +150,7 @@ def _run(args) -> int:
         "window_latency_ms": {"p50": float(np.median(latency_ms)), "p99": float(np.percentile(latency_ms, 99)),
                               "max": float(latency_ms.max()), "compile_s": compile_s},
         "batch_iterations": int(batch.iterations),
+        "camera_offset_learnt": np.asarray(learning.camera_offset).tolist(),
     }, indent=2))
     print(f"figures and results in {out}/ (scene.png, errors.png, results.json)")
     return 0

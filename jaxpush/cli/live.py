@@ -9,8 +9,8 @@ import sys
 import threading
 from pathlib import Path
 
-from jaxpush.cli._common import (add_shape, check_input_file, check_outputs, int_at_least, load_params, positive,
-                                 replacing)
+from jaxpush.cli._common import (add_camera_offset, add_shape, check_input_file, check_outputs, describe_offset,
+                                 int_at_least, load_params, positive, replacing, with_camera_offset)
 
 SENSORS, ESTIMATES = "tcp://127.0.0.1:5555", "tcp://127.0.0.1:5556"
 
@@ -40,6 +40,11 @@ def add_commands(sub) -> None:
     serve.add_argument("--stats", default=None, help="write the loop's timing and counters to this JSON file on exit")
     serve.add_argument("--report-every", type=positive, default=None, metavar="S",
                        help="print a 'report: {json}' line (memory, compilations, queue lengths) every S seconds")
+    add_camera_offset(serve)
+    serve.add_argument("--save-params", default=None, metavar="FILE",
+                       help="on stop, write the parameters served with, the camera offset learnt as their "
+                            "camera_correction (with --camera-offset or a file's camera_offset_prior), to FILE "
+                            "for the next run's --params")
     serve.add_argument("--all-cpus", action="store_true",
                        help="leave XLA its thread pool (default: one CPU thread beside the loop)")
     serve.set_defaults(check=_check_serve, func=_serve)
@@ -62,7 +67,10 @@ def _check_serve(parser, args) -> None:
         path = getattr(args, name)
         if path is not None and not Path(path).resolve().parent.is_dir():
             parser.error(f"--{name} {path}: the folder does not exist")
-    check_outputs(parser, {"--record": args.record, "--stats": args.stats}, {"--params": args.params})
+    if args.save_params is not None and not Path(args.save_params).resolve().parent.is_dir():
+        parser.error(f"--save-params {args.save_params}: the folder does not exist")
+    check_outputs(parser, {"--record": args.record, "--stats": args.stats, "--save-params": args.save_params},
+                  {"--params": args.params})
     if not args.all_cpus:
         from jaxpush.realtime import use_one_cpu_thread
 
@@ -79,6 +87,7 @@ def _serve(args) -> int:
     params = Params.default(shape) if args.loaded_params is None else args.loaded_params.for_shape(shape)
     if args.finger_radius is not None:
         params = params.replace(finger_radius=args.finger_radius)
+    params = with_camera_offset(params, args.camera_offset)
     view = None
     if args.view is not None:
         from jaxpush.live.view import LiveView
@@ -109,12 +118,28 @@ def _serve(args) -> int:
     if args.stats is not None:
         with replacing(args.stats) as written:
             written.write_text(json.dumps(stats, indent=1))
+    _save_params(args, server.estimator, params)
     if server.recorder is not None and server.recorder.error is not None:
         print(f"jaxpush serve: not recorded to {args.record}: {server.recorder.error}", file=sys.stderr)
         return 1
     if args.record is not None:
         print(f"recorded: {args.record}")
     return 0
+
+
+def _save_params(args, estimator, params) -> None:
+    """``--save-params``: the parameters served with, the offset learnt as the camera correction."""
+    if args.save_params is None:
+        return
+    state = estimator.state
+    if state.offset:
+        offset = state.camera_offset
+        params = params.replace(camera_correction=offset)
+        print(f"camera offset learnt: {describe_offset(offset, state.camera_offset_covariance)}", flush=True)
+    with replacing(args.save_params) as written:
+        params.save(written, method="jaxpush serve", notes="camera_correction: the offset learnt on line"
+                    if state.offset else "the parameters served with")
+    print(f"parameters saved: {args.save_params}", flush=True)
 
 
 def _wait(stop: threading.Event, server, duration, every):

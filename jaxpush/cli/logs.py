@@ -8,8 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxpush.cli._common import (add_shape, add_surface, check_input_file, check_output_file, check_outputs,
-                                 int_at_least, load_params, params_for, replacing)
+from jaxpush.cli._common import (add_camera_offset, add_shape, add_surface, check_input_file, check_output_file,
+                                 check_outputs, describe_offset, int_at_least, load_params, params_for, replacing,
+                                 with_camera_offset)
 
 ESTIMATORS = ("window", "batch", "ekf")
 FIGURE_SUFFIXES = (".png", ".pdf", ".svg", ".jpg")  # what the errors figure may be written as
@@ -50,6 +51,7 @@ def add_commands(sub) -> None:
                                                          "(default: Params.default for the log's shape)")
     estimate.add_argument("--figure", default=None, help="the errors figure (default: OUTPUT with .png; written "
                                                          "when the log has ground truth)")
+    add_camera_offset(estimate)
     estimate.set_defaults(check=_check_estimate, func=_estimate)
 
 
@@ -80,6 +82,10 @@ def _check_estimate(parser, args) -> None:
     check_outputs(parser, {"-o": args.output, "--figure": _figure_path(args)}, inputs)
     check_output_file(parser, args.output)
     args.loaded_params = load_params(parser, args.params)
+    offset_in_file = args.loaded_params is not None and args.loaded_params.params.camera_offset_prior is not None
+    if args.estimator == "ekf" and (args.camera_offset is not None or offset_in_file):
+        parser.error("--estimator ekf: the EKF does not learn the camera offset (--camera-offset, or a parameter "
+                     "file's camera_offset_prior); use the window or the batch smoother")
 
 
 def _phases(names):
@@ -141,6 +147,11 @@ def _run_estimator(args, run, params):
     solution = jaxpush.estimate(run.measurements, run.shape, params, args.estimator, covariance=True, **options)
     if args.estimator == "batch":
         print(f"batch smoother: {solution.status} after {int(solution.iterations)} LM iterations")
+    if solution.camera_offset is not None:
+        when = ", at the end of the log" if args.estimator == "window" else ""
+        print(f"camera offset learnt ({args.estimator}{when}): "
+              f"{describe_offset(solution.camera_offset, solution.camera_offset_covariance)}; "
+              "save it as Params.camera_correction")
     fresh = None if solution.health is None else np.asarray(solution.health.fresh)
     return np.asarray(solution.poses), np.asarray(solution.covariances), fresh
 
@@ -155,7 +166,7 @@ def _estimate(args) -> int:
         bar.set_description(phase)
         if phase == "read":
             run = mcap.read(args.file)
-            params, meas = params_for(run, args.loaded_params), run.measurements
+            params, meas = with_camera_offset(params_for(run, args.loaded_params), args.camera_offset), run.measurements
             bar.write(f"{args.file}: {_summary(run)}")
             if args.params:
                 bar.write(f"parameters from {args.params}")

@@ -32,11 +32,13 @@ class Solution(eqx.Module):
       faults.
     - ``camera_offset`` (3,), ``camera_offset_covariance`` (3, 3) and
       ``camera_offset_information`` (3, 3), or None: with ``Params.camera_offset_prior``
-      set, the batch smoother's estimate of the camera's offset (m, m, rad; the convention
-      of ``Params.camera_correction``, ready to be saved as one), its marginal covariance,
-      and the information the log itself holds on it (without the prior; zero along a
-      direction the log does not observe, in the coordinates of the correction applied on
-      top of ``camera_correction``).
+      set, the batch or the window smoother's estimate of the camera's offset (m, m, rad;
+      the convention of ``Params.camera_correction``, ready to be saved as one; the
+      window's at the end of the log), its marginal covariance, and the information the
+      log itself holds on it (without the prior; zero along a direction the log does not
+      observe, in the coordinates of the correction applied on top of
+      ``camera_correction``). ``camera_offset_track`` (T, 3) or None: the window's offset
+      after every tick.
     - ``estimator`` (static): ``"window"``, ``"batch"``, ``"ekf"`` or ``"vision"``.
 
     A pytree: it passes through ``jit``, ``vmap`` and ``grad`` (``estimator`` is static).
@@ -54,6 +56,7 @@ class Solution(eqx.Module):
     camera_offset: jax.Array | None = None
     camera_offset_covariance: jax.Array | None = None
     camera_offset_information: jax.Array | None = None
+    camera_offset_track: jax.Array | None = None
     estimator: str = eqx.field(static=True, default="batch")
 
     @property

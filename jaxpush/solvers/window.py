@@ -918,19 +918,28 @@ class WindowEstimator:
         log's first valid tag pose); ``health``, the record after every tick (fields (T,));
         with ``covariance``, ``covariances`` (T, 3, 3), the marginal of each tick's newest
         pose (:attr:`WindowState.newest_covariance`; one more block-tridiagonal solve per
-        tick); ``converged``, whether every pose is finite."""
-        poses, health, *covariances = self._run(meas, pose0, covariance=covariance)
-        return Solution(poses, covariances[0] if covariance else None, health,
-                        converged=jnp.all(jnp.isfinite(poses)), estimator="window")
+        tick); ``converged``, whether every pose is finite. With ``params.camera_offset_prior``
+        set, also the offset learnt by the end of the log (``camera_offset``,
+        ``camera_offset_covariance``, ``camera_offset_information``, as
+        :attr:`WindowState.camera_offset` gives them) and after every tick
+        (``camera_offset_track`` (T, 3))."""
+        state, (poses, health, *rest) = self._run(meas, pose0, covariance=covariance)
+        covariances = rest.pop(0) if covariance else None
+        offset = {}
+        if state.offset:
+            offset = {"camera_offset": state.camera_offset, "camera_offset_covariance": state.camera_offset_covariance,
+                      "camera_offset_information": state.camera_offset_information, "camera_offset_track": rest[0]}
+        return Solution(poses, covariances, health, converged=jnp.all(jnp.isfinite(poses)), estimator="window",
+                        **offset)
 
     def run_with_health(self, meas: Measurements, pose0=None) -> tuple[jax.Array, Health]:
         """``(poses (T, 3), health)``: :meth:`run`'s poses and health record as a pair."""
-        return self._run(meas, pose0, covariance=False)
+        return tuple(self._run(meas, pose0, covariance=False)[1][:2])
 
     def run_with_covariance(self, meas: Measurements, pose0=None) -> tuple[jax.Array, Health, jax.Array]:
         """``(poses (T, 3), health, covariances (T, 3, 3))``: :meth:`run` with
         ``covariance=True`` as a triple."""
-        return self._run(meas, pose0, covariance=True)
+        return tuple(self._run(meas, pose0, covariance=True)[1][:3])
 
     def _run(self, meas, pose0, covariance):
         check_log_arguments("WindowEstimator.run", meas, self.params)
@@ -944,6 +953,7 @@ class WindowEstimator:
 def _run(params, shape, state, meas, iterations, recovery, covariance=False):
     def body(state, tick):
         state, pose = window_step(params, shape, state, tick, iterations, recovery)
-        return state, (pose, state.health) + ((_newest_covariance(state),) if covariance else ())
+        out = (pose, state.health) + ((_newest_covariance(state),) if covariance else ())
+        return state, out + ((state.camera_offset,) if state.offset else ())
 
-    return jax.lax.scan(body, state, meas)[1]
+    return jax.lax.scan(body, state, meas)
