@@ -278,7 +278,8 @@ def main(argv=None):
                   f"{row['off_p99_ms']:.3f} -> {row['on_p99_ms']:.3f} ms (x{row['p99_ratio']:.2f})")
     targets = _targets(windows, out.get("before_after", []), out.get("offset", []))
     for name, (value, ok) in targets.items():
-        print(f"target {name}: {'PASS' if ok else 'MISS'} ({value:.3f}{'' if 'rise' in name else ' ms'})")
+        unit = "" if "rise" in name or name.endswith("x_off") else " ms"
+        print(f"target {name}: {'PASS' if ok else 'MISS'} ({value:.3f}{unit})")
     out["targets"] = {name: {"value": value, "met": ok} for name, (value, ok) in targets.items()}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=2))

@@ -217,6 +217,12 @@ def latency(files: dict[str, dict]) -> list[str]:
             out += ["The step at a past commit and today's, stepped alternately in one process (`--before`):",
                     table(["N", "commit", "before p50 (ms)", "after p50 (ms)", "p50 rise", "before p99 (ms)",
                            "after p99 (ms)", "largest pose difference (m)", "ticks"], rows)]
+        if "offset" in d:
+            rows = [[o["size"], o["off_p50_ms"], o["on_p50_ms"], o["p50_ratio"], o["off_p99_ms"], o["on_p99_ms"],
+                     o["p99_ratio"], o["ticks"]] for o in d["offset"]]
+            out += ["The step with the camera offset on and off, stepped alternately in one process (`--offset`):",
+                    table(["N", "off p50 (ms)", "on p50 (ms)", "p50 ratio", "off p99 (ms)", "on p99 (ms)",
+                           "p99 ratio", "ticks"], rows)]
         s, v, g = d["smooth"], d["vmap"], d["gradient"]
         out += [table(["figure", "value"], [
             [f"`smooth`, {fmt(s['ticks'])} ticks: compile / run (s)", f"{fmt(s['compile_s'])} / {fmt(s['run_s'])}"],
@@ -476,25 +482,40 @@ def learn(d: dict) -> list[str]:
 
 def self_calibration(d: dict) -> list[str]:
     """The camera's offset learnt without labels (``self_calibration.json``)."""
-    def row(label, summary):
-        return [label, summary["batch_off"]["translation_mm"], summary["batch_off"]["rotation_deg"],
-                summary["batch_on"]["translation_mm"], summary["batch_on"]["rotation_deg"],
-                summary["offset_error_max"]["translation_mm"], summary["offset_error_max"]["rotation_deg"],
-                summary["nees_mean"]]
+    def row(label, summary, smoother):
+        part = summary if smoother == "batch" else summary["window"]
+        off, on = (summary["batch_off"], summary["batch_on"]) if smoother == "batch" else (part["off"], part["on"])
+        half = part["on_second_half"]["translation_mm"] if smoother == "window" else ""
+        return [label, smoother, off["translation_mm"], off["rotation_deg"], on["translation_mm"], on["rotation_deg"],
+                half, part["offset_error_max"]["translation_mm"], part["offset_error_max"]["rotation_deg"],
+                part["nees_mean"]]
 
-    rows = [row(f"cameras {', '.join(d['cameras'])}, {d['seeds']} seeds each", d["summary"])]
-    rows += [row(f"camera 0, {label}", entry["summary"]) for label, entry in d.get("sources", {}).items()]
+    cells = [(f"cameras {', '.join(d['cameras'])}, {d['seeds']} seeds each", d["summary"])]
+    cells += [(f"camera 0, {label}", entry["summary"]) for label, entry in d.get("sources", {}).items()]
+    rows = [row(label, summary, smoother) for label, summary in cells for smoother in ("window", "batch")
+            if smoother == "batch" or "window" in summary]
     perfect = d.get("perfect_camera")
-    return [f"{d['procedure']}, default parameters, no labels; the batch smoother with the offset off and on "
+    mit = d.get("mit")
+    mit_rows = [[shape, r["files"], r["tag"]["translation_mm"], r["tag"]["rotation_deg"], r["off"]["translation_mm"],
+                 r["off"]["rotation_deg"], r["on"]["translation_mm"], r["on"]["rotation_deg"]]
+                for shape, r in (mit or {}).get("shapes", {}).items()]
+    return [f"{d['procedure']}, default parameters, no labels; the window (N = 200, from the first tag) and the "
+            "batch smoother with the offset off and on "
             f"(prior σ {', '.join(fmt(v) for v in d['prior_sigmas'])} mm, mm, deg). Mean over runs of each run's "
-            "RMSE; the offset's largest error over the runs; its NEES (3 on average if its covariance is right).",
-            table(["runs", "batch off mm", "batch off deg", "batch on mm", "batch on deg", "offset error mm",
-                   "offset error deg", "mean NEES"], rows),
-            *([f"Perfect camera: the offset on gives {fmt(perfect['translation_on_over_off'])}× the translation "
-               "RMSE of the offset off."] if perfect else []),
-            *(["**Targets** (the window smoother does not carry the offset yet; these are the batch's):",
-               targets_list(d["targets"])] if "targets" in d else []),
-            figure("benchmarks/results/self_calibration.png", "the learnt offset's error per run, ±2σ")]
+            "RMSE (the window's also over the procedure's second half); the offset's largest error over the runs "
+            "(the window's at the end); its NEES (3 on average if its covariance is right).",
+            table(["runs", "smoother", "off mm", "off deg", "on mm", "on deg", "on, second half mm",
+                   "offset error mm", "offset error deg", "mean NEES"], rows),
+            *([f"Perfect camera: the offset on gives {fmt(perfect['window_translation_on_over_off'])}× (window) and "
+               f"{fmt(perfect['translation_on_over_off'])}× (batch) the translation RMSE of the offset off."]
+              if perfect and "window_translation_on_over_off" in perfect else []),
+            *([f"**MIT files**, the synthetic tag through camera {mit['camera']}, no labels: the window with the "
+               "offset off and on (mean over the files of each file's RMSE):",
+               table(["shape", "files", "tag mm", "tag deg", "window off mm", "window off deg", "window on mm",
+                      "window on deg"], mit_rows)] if mit_rows else []),
+            *(["**Targets:**", targets_list(d["targets"])] if "targets" in d else []),
+            figure("benchmarks/results/self_calibration.png",
+                   "the learnt offset's error per run and the window's over time, ±2σ")]
 
 
 def gtsam_peer(d: dict) -> list[str]:
@@ -572,7 +593,8 @@ def single(section):
 # (title, command, the JSON files it reads, the function that writes its blocks)
 SECTIONS = (
     ("Accuracy", "python benchmarks/accuracy.py", ("accuracy",), single(accuracy)),
-    ("Latency", "python benchmarks/latency.py [--one-thread] [--before]", ("latency", "latency_one_thread"), latency),
+    ("Latency", "python benchmarks/latency.py [--one-thread] [--offset] [--before]", ("latency", "latency_one_thread"),
+     latency),
     ("Occlusion ablation", "python benchmarks/ablation.py", ("ablation",), single(ablation)),
     ("Robustness", "python benchmarks/robustness.py", ("robustness",), single(robustness)),
     ("MIT pushes", "python benchmarks/real.py [--seeds K]", ("real",), single(real)),
@@ -627,6 +649,15 @@ def headline_table(files: dict[str, dict]) -> str:
         rows.append([f"simulated standard procedure, {name} ({r['runs']} seeds)",
                      f"{pm(r['trans_mean_mm'], r['trans_std_mm'])} mm, {pm(r['rot_mean_deg'], r['rot_std_deg'])}°",
                      "`accuracy.json`"])
+    selfcal = files.get("benchmarks/results/self_calibration.json")
+    if selfcal and "window" in selfcal["summary"]:
+        w = selfcal["summary"]["window"]
+        runs = sum(len(rows) for rows in selfcal["cameras"].values())
+        rows.append([f"simulated standard procedure, window 200 learning the camera offset, no labels ({runs} runs, "
+                     f"cameras {', '.join(selfcal['cameras'])})",
+                     f"{fmt(w['on']['translation_mm'])} mm, {fmt(w['on']['rotation_deg'])}° (without it "
+                     f"{fmt(w['off']['translation_mm'])} mm, {fmt(w['off']['rotation_deg'])}°)",
+                     "`self_calibration.json`"])
     for stem, setup in (("latency_one_thread", "one XLA thread"), ("latency", "default threads")):
         d = files.get(f"benchmarks/results/{stem}.json")
         if d:

@@ -294,6 +294,8 @@ def test_a_restarted_window_keeps_its_offset_and_a_late_tag_keeps_it_too(offset_
 
 def test_a_state_and_params_that_disagree_on_the_offset_are_refused(offset_log):
     shape, meas, truth, params, on, *_ = offset_log
+    with pytest.raises(ValueError, match="EKF does not learn the camera offset"):
+        jaxpush.ekf(meas, shape, on)
     with pytest.raises(ValueError, match="camera offset"):
         WindowEstimator(shape, on).step(WindowEstimator(shape, params).init(truth[0]), meas[0])
     with pytest.raises(ValueError, match="does not carry the camera offset"):

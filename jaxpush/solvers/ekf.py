@@ -92,5 +92,8 @@ def ekf_with_covariance(meas: Measurements, shape, params: Params, *, pose0=None
     if process:
         raise ValueError(f"ekf: the EKF predicts with the built-in stationary prior only; the user factor(s) "
                          f"{process} have role 'process' (give them role 'measurement', or use a smoother)")
+    if params.camera_offset_prior is not None:
+        raise ValueError("ekf: the EKF does not learn the camera offset (params.camera_offset_prior is set); it takes "
+                         "params.camera_correction as given: set camera_offset_prior=None, or use a smoother")
     pose0 = held_tag_poses(meas, params.camera_correction)[0] if pose0 is None else as_pose(pose0, "pose0", "ekf")
     return _ekf(meas, shape, params, pose0)
