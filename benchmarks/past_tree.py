@@ -24,7 +24,7 @@ import tempfile
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-_NATIVE_TARGET = '"jaxpush_blocktri_solve"'
+_NATIVE_TARGETS = ("jaxpush_blocktri_solve", "jaxpush_blocktri_solve_many")  # its XLA FFI targets
 
 
 def import_past(commit: str, name: str = "jaxpush_before"):
@@ -50,7 +50,9 @@ def import_past(commit: str, name: str = "jaxpush_before"):
     pattern = re.compile(r"\bjaxpush\b")
     for source in package.rglob("*.py"):
         text = pattern.sub(name, source.read_text())
-        source.write_text(text.replace(_NATIVE_TARGET, f'"{name}_blocktri_solve"'))
+        for target in _NATIVE_TARGETS:
+            text = text.replace(f'"{target}"', f'"{name}{target.removeprefix("jaxpush")}"')
+        source.write_text(text)
     return _import_package(name, package)
 
 
