@@ -39,6 +39,7 @@ RESULTS = Path(__file__).parent / "results"
 MM, DEG = 1e-3, np.pi / 180
 PRIOR = jaxpush.NoiseModel.from_sigmas([20 * MM, 20 * MM, 2 * DEG], name="camera_offset_prior")
 MIT_CAMERA = 3  # the synthetic tag's camera on the MIT files
+EVERY = 5  # the offset over time is kept at every 5th tick (20 Hz)
 
 
 def inverse(E) -> np.ndarray:
@@ -179,7 +180,9 @@ def offset_over_time(run, correction) -> dict:
     error = np.asarray(offsets) - correction
     sigma = np.sqrt(np.diagonal(np.asarray(covariances), axis1=1, axis2=2))
     scale = np.array([1 / MM, 1 / MM, 1 / DEG])
-    return {"t": np.asarray(run.t).tolist(), "error": (error * scale).tolist(), "sigma": (sigma * scale).tolist()}
+    every = slice(None, None, EVERY)  # the JSON keeps every EVERY-th tick (the figure needs no more)
+    return {"t": np.asarray(run.t)[every].tolist(), "error": (error * scale)[every].tolist(),
+            "sigma": (sigma * scale)[every].tolist()}
 
 
 def mit(quick: bool) -> dict:
